@@ -1,0 +1,55 @@
+"""ROS_DOMAIN_ID allocation for runs that must not see each other (two experiments on one
+machine, parallel runs of one experiment, parallel test processes).
+
+A claim is an exclusive flock on a per-domain file, so it is released by the kernel even when
+the claiming process is killed: a crashed run never leaves a domain taken.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+# DDS port arithmetic allows 0..232 on Linux; stay in the range every RMW accepts.
+FIRST, LAST = 1, 101
+LOCK_DIR = Path(os.environ.get("KIN_DOMAIN_LOCK_DIR", Path(tempfile.gettempdir()) / "kin-domains"))
+
+
+class DomainClaim:
+    def __init__(self, domain_id: int, fd: int):
+        self.domain_id, self._fd = domain_id, fd
+
+    def release(self) -> None:
+        if self._fd >= 0:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = -1
+
+
+def claim_domain(start: int | None = None) -> DomainClaim:
+    """Claim the first free domain at or after `start` (wrapping); raise RuntimeError if none."""
+    LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    first = FIRST if start is None else max(FIRST, min(LAST, start))
+    span = LAST - FIRST + 1
+    for k in range(span):
+        dom = FIRST + (first - FIRST + k) % span
+        fd = os.open(LOCK_DIR / f"{dom}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        return DomainClaim(dom, fd)
+    raise RuntimeError(f"no free ROS_DOMAIN_ID in {FIRST}..{LAST} (locks in {LOCK_DIR})")
+
+
+@contextmanager
+def private_domain(start: int | None = None):
+    claim = claim_domain(start)
+    try:
+        yield claim.domain_id
+    finally:
+        claim.release()

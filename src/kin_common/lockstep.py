@@ -1,0 +1,146 @@
+"""Lockstep command/reply over a simulator's topics: send a JointState command with a unique
+stamp, match the simulator's stamped joint_states + end_effector replies to it, retry on a
+timeout, give up after the retries. Used by the learner (babbling) and the transfer node
+(replaying commands on the source robot).
+
+Callback-driven so it lives inside an executor; no thread blocks waiting for a reply.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PointStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from kin_common import qos
+from kin_common.diagnostics import Counters
+
+Done = Callable[[int, np.ndarray, np.ndarray, np.ndarray], None]  # (tag, q_cmd, q_reached, x)
+Failed = Callable[[int, np.ndarray], None]  # (tag, q_cmd) after the last retry timed out
+
+
+@dataclass
+class _Pending:
+    tag: int
+    q: np.ndarray
+    sent: float
+    tries: int = 1
+    state: np.ndarray | None = None
+    ee: np.ndarray | None = None
+    stamps: list = field(default_factory=list)
+
+
+class LockstepClient:
+    """Talks to one simulator under `prefix` (e.g. '/source' or '' for the node's namespace)."""
+
+    def __init__(self, node: Node, dof: int, joint_names: tuple[str, ...], prefix: str = "",
+                 on_done: Done | None = None, on_failed: Failed | None = None, timeout_s: float = 2.0,
+                 retries: int = 2, counters: Counters | None = None):
+        self.node, self.dof, self.joint_names = node, dof, list(joint_names)
+        self.on_done, self.on_failed = on_done, on_failed
+        self.timeout_s, self.retries = timeout_s, retries
+        self.counters = counters if counters is not None else Counters()
+        for name in ("replies_unmatched", "replies_rejected", "timeouts", "retries", "gave_up"):
+            self.counters.inc(name, 0)
+        p = prefix.rstrip("/")
+        topic = (lambda t: f"{p}/{t}") if p else (lambda t: t)
+        self._pub = node.create_publisher(JointState, topic("joint_command"), qos.COMMAND)
+        node.create_subscription(JointState, topic("joint_states"), self._on_state, qos.COMMAND)
+        node.create_subscription(PointStamped, topic("end_effector"), self._on_ee, qos.COMMAND)
+        self._pending: dict[tuple[int, int], _Pending] = {}
+        self._last_ns = 0
+        self._tag = 0
+        self._timer = node.create_timer(min(0.1, timeout_s / 4), self._check_timeouts)
+
+    @property
+    def busy(self) -> int:
+        return len({id(p) for p in self._pending.values()})
+
+    def ready(self) -> bool:
+        """True once the simulator's command subscription is matched."""
+        return self._pub.get_subscription_count() > 0
+
+    def _stamp(self) -> Time:
+        # Strictly increasing stamps make every command's key unique, even within one clock tick.
+        ns = max(self.node.get_clock().now().nanoseconds, self._last_ns + 1)
+        self._last_ns = ns
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def send(self, q: np.ndarray) -> int:
+        """Send command q; returns its tag (passed back to on_done / on_failed)."""
+        self._tag += 1
+        p = _Pending(tag=self._tag, q=np.asarray(q, dtype=float).copy(), sent=time.monotonic())
+        self._publish(p)
+        return p.tag
+
+    def _publish(self, p: _Pending) -> None:
+        stamp = self._stamp()
+        p.stamps.append((stamp.sec, stamp.nanosec))
+        self._pending[(stamp.sec, stamp.nanosec)] = p
+        msg = JointState(name=self.joint_names, position=p.q.tolist())
+        msg.header.stamp = stamp
+        self._pub.publish(msg)
+
+    def _take(self, stamp) -> _Pending | None:
+        p = self._pending.get((stamp.sec, stamp.nanosec))
+        if p is None:
+            self.counters.inc("replies_unmatched")
+        return p
+
+    def _on_state(self, msg: JointState) -> None:
+        p = self._take(msg.header.stamp)
+        if p is None:
+            return
+        q = np.asarray(msg.position, dtype=float)
+        if q.shape != (self.dof,) or not np.all(np.isfinite(q)):
+            self.counters.inc("replies_rejected")
+            return
+        p.state = q
+        self._maybe_done(p)
+
+    def _on_ee(self, msg: PointStamped) -> None:
+        p = self._take(msg.header.stamp)
+        if p is None:
+            return
+        x = np.array([msg.point.x, msg.point.y])
+        if not np.all(np.isfinite(x)):
+            self.counters.inc("replies_rejected")
+            return
+        p.ee = x
+        self._maybe_done(p)
+
+    def _maybe_done(self, p: _Pending) -> None:
+        if p.state is None or p.ee is None:
+            return
+        for s in p.stamps:  # late replies to an earlier try of this command are now unmatched
+            self._pending.pop(s, None)
+        if self.on_done is not None:
+            self.on_done(p.tag, p.q, p.state, p.ee)
+
+    def _check_timeouts(self) -> None:
+        now = time.monotonic()
+        for p in {id(p): p for p in self._pending.values()}.values():
+            if now - p.sent < self.timeout_s:
+                continue
+            self.counters.inc("timeouts")
+            if p.tries <= self.retries:
+                self.counters.inc("retries")
+                p.tries += 1
+                p.sent = now
+                p.state = p.ee = None
+                self._publish(p)
+            else:
+                self.counters.inc("gave_up")
+                for s in p.stamps:
+                    self._pending.pop(s, None)
+                if self.on_failed is not None:
+                    self.on_failed(p.tag, p.q)
+
+    def cancel_all(self) -> None:
+        self._pending.clear()

@@ -1,0 +1,26 @@
+"""QoS profiles, chosen per kind of topic (contract.md: commands and samples reliable,
+snapshots reliable + transient local so late joiners get the last one)."""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# Lockstep command/response traffic: nothing may be dropped, the queue only needs to absorb
+# a burst (an evaluator sends one command per test goal back to back).
+COMMAND = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=200,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+# Streams of new samples: reliable, deep enough that a slow recorder does not lose rows.
+SAMPLES = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+# Latched snapshots (database, transferred batch): the last one is kept for late joiners.
+LATCHED = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+# Evaluations and requests: reliable, modest depth.
+EVENTS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=50,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
