@@ -1,0 +1,151 @@
+"""Evaluator node: at every learner checkpoint, asks the learner for its inverse answers on the
+fixed test grid, executes each answer in its own PyBullet world of the same arm (the reached
+position is measured, never taken from the model) and publishes the result.
+
+Topics (relative to the robot namespace <r>):
+  sub checkpoint        std_msgs/UInt64     the learner paused at this own-sample count (latched)
+  pub inverse/request   PoseArray           the grid goals; sub inverse/reply JointTrajectory
+  pub evaluation        DiagnosticStatus    samples, reaching_rate, mean_error_m, threshold_m, model
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Pose, PoseArray
+from rclpy.context import Context
+from rclpy.node import Node
+from std_msgs.msg import UInt64
+from trajectory_msgs.msg import JointTrajectory
+
+from kin_common import qos
+from kin_common.diagnostics import Counters, DiagnosticsPublisher
+from kin_common.errors import ConfigError
+from kin_common.params import declare
+from kin_common.runner import run_node
+from kin_eval.grid import load_grid, test_grid
+from kin_eval.metrics import Evaluation, evaluate
+from kin_sim.arm import load_arm
+from kin_sim.node import frame_for
+from kin_sim.world import ArmWorld
+
+
+def evaluation_status(ev: Evaluation, name: str) -> DiagnosticStatus:
+    values = [KeyValue(key=k, value=repr(v) if isinstance(v, float) else str(v)) for k, v in ev.to_dict().items()]
+    return DiagnosticStatus(level=DiagnosticStatus.OK, name=name, hardware_id=ev.model,
+                            message=f"{ev.reaching_rate:.3f} reached at {ev.samples} samples", values=values)
+
+
+def evaluation_from_status(st: DiagnosticStatus) -> Evaluation:
+    return Evaluation.from_dict({kv.key: kv.value for kv in st.values})
+
+
+class EvaluatorNode(Node):
+    def __init__(self, context: Context | None = None, name: str = "evaluator", namespace: str | None = None,
+                 **node_kwargs):
+        super().__init__(name, context=context, namespace=namespace, **node_kwargs)
+        self.arm = load_arm(declare(self, "arm", "configs/arms/two_link.yaml", "arm description YAML"))
+        grid_file = declare(self, "grid_file", "", "test grid CSV (kin_eval.grid.save_grid); '' builds one")
+        count = declare(self, "grid_count", 100, "goals in a built grid", lo=4, hi=10_000)
+        self.threshold = declare(self, "threshold_m", 0.01, "reaching threshold (m)", lo=1e-6, hi=1.0)
+        self.label = declare(self, "model_label", "", "model name reported with each evaluation")
+        self.reply_timeout = declare(self, "reply_timeout_s", 10.0, "inverse reply timeout (s)", lo=0.01, hi=600.0)
+        self.retries = declare(self, "retries", 3, "request resends before giving up", lo=0, hi=1000)
+        period = declare(self, "diagnostics_period", 1.0, "seconds between /diagnostics", lo=0.05, hi=3600.0)
+        if grid_file:
+            try:
+                arm_name, self.goals = load_grid(grid_file)
+            except (OSError, ValueError, KeyError) as e:
+                raise ConfigError("grid_file", grid_file, f"a readable grid CSV ({e})") from None
+            if arm_name != self.arm.name:
+                raise ConfigError("grid_file", grid_file, f"a grid of arm {self.arm.name!r}, not {arm_name!r}")
+        else:
+            self.goals = test_grid(self.arm, count)
+        self.world = ArmWorld(self.arm, mode="kinematic")
+        self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
+        self.counters = Counters("evaluations", "rejected_replies", "replies_unmatched", "request_timeouts", "gave_up")
+        self.evaluations: list[Evaluation] = []
+        self._request_pub = self.create_publisher(PoseArray, "inverse/request", qos.EVENTS)
+        self._eval_pub = self.create_publisher(DiagnosticStatus, "evaluation", qos.EVENTS)
+        self.create_subscription(JointTrajectory, "inverse/reply", self._on_reply, qos.EVENTS)
+        self.create_subscription(UInt64, "checkpoint", self._on_checkpoint, qos.LATCHED)
+        self.diagnostics = DiagnosticsPublisher(self, self.counters, period)
+        self._done_counts: set[int] = set()
+        self._pending: tuple[tuple[int, int], int, float, int] | None = None  # stamp, samples, sent, tries
+        self._queue: list[int] = []
+        self._last_ns = 0
+        self.create_timer(0.1, self._check_timeout)
+        self.get_logger().info(f"{len(self.goals)} test goals for {self.arm.name}")
+
+    def _on_checkpoint(self, msg: UInt64) -> None:
+        n = int(msg.data)
+        if n in self._done_counts or n in self._queue or (self._pending and self._pending[1] == n):
+            return  # latched re-delivery, or already being evaluated
+        self._queue.append(n)
+        self._send_next()
+
+    def _send_next(self) -> None:
+        if self._pending is None and self._queue:
+            self._request(self._queue.pop(0), tries=1)
+
+    def _request(self, samples: int, tries: int) -> None:
+        ns = max(self.get_clock().now().nanoseconds, self._last_ns + 1)
+        self._last_ns = ns
+        msg = PoseArray(poses=[Pose() for _ in range(len(self.goals))])
+        for pose, (x, y) in zip(msg.poses, self.goals, strict=True):
+            pose.position.x, pose.position.y = float(x), float(y)
+            pose.orientation.w = 1.0
+        msg.header.stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        msg.header.frame_id = self.frame_id
+        self._pending = ((msg.header.stamp.sec, msg.header.stamp.nanosec), samples, time.monotonic(), tries)
+        self._request_pub.publish(msg)
+
+    def _on_reply(self, msg: JointTrajectory) -> None:
+        if self._pending is None or (msg.header.stamp.sec, msg.header.stamp.nanosec) != self._pending[0]:
+            self.counters.inc("replies_unmatched")
+            return
+        q = np.array([p.positions for p in msg.points], dtype=float) if msg.points else np.empty((0, 0))
+        if q.shape != (len(self.goals), self.arm.dof):
+            self.counters.inc("rejected_replies")
+            self.get_logger().warn(f"inverse reply of shape {q.shape} rejected (expected {(len(self.goals), self.arm.dof)})",
+                                   throttle_duration_sec=1.0)
+            return
+        samples = self._pending[1]
+        self._pending = None
+        reached = np.full((len(self.goals), 2), np.nan)
+        for i, qi in enumerate(q):
+            if np.all(np.isfinite(qi)):  # a non-finite answer counts as a goal not reached
+                reached[i] = self.world.execute(self.arm.clip(qi)).x
+        ev = evaluate(self.goals, reached, samples=samples, model=self.label or "model", threshold_m=self.threshold)
+        self.evaluations.append(ev)
+        self._done_counts.add(samples)
+        self.counters.inc("evaluations")
+        self._eval_pub.publish(evaluation_status(ev, self.get_fully_qualified_name()))
+        self._send_next()
+
+    def _check_timeout(self) -> None:
+        if self._pending is None or time.monotonic() - self._pending[2] < self.reply_timeout:
+            return
+        self.counters.inc("request_timeouts")
+        _, samples, _, tries = self._pending
+        if tries <= self.retries:
+            self._request(samples, tries + 1)
+        else:
+            self.counters.inc("gave_up")
+            self.get_logger().warn(f"no inverse reply for the evaluation at {samples} samples; skipped")
+            self._pending = None
+            self._send_next()
+
+    def close(self) -> None:
+        self.world.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(lambda ctx: EvaluatorNode(context=ctx), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

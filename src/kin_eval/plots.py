@@ -1,0 +1,183 @@
+"""Plots of a results folder: reaching_rate.png, mean_error.png, workspace.png.
+
+Figures are built with matplotlib.figure.Figure directly (Agg canvas, no pyplot): no display
+is needed and no global figure state is kept, so nodes and tests can call these freely.
+
+workspace.png needs data that summary.json does not hold; the orchestrator writes it with
+save_workspace_data() into workspace.json:
+  {"arm": Arm.to_dict(), "grid": [[x, y], ...], "label": str,
+   "samples": {"x": [[x, y], ...], "origin": [0|1|2, ...]}}
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from kin_common import origins
+from kin_eval.grid import ReachableRegion, reachable_region
+from kin_eval.results import SUMMARY_FILE, load_summary
+from kin_sim.arm import Arm, arm_from_dict
+
+REACHING_RATE_PNG = "reaching_rate.png"
+MEAN_ERROR_PNG = "mean_error.png"
+WORKSPACE_PNG = "workspace.png"
+WORKSPACE_FILE = "workspace.json"
+DPI = 120
+
+ORIGIN_STYLE = {  # colour-blind-safe (Okabe-Ito) colours per sample origin
+    origins.OWN: ("#0072B2", "own"),
+    origins.TRANSFERRED: ("#E69F00", "transferred"),
+    origins.CORRESPONDENCE: ("#009E73", "correspondence"),
+}
+_CURVE_LABELS = {
+    "reaching_rate": "reaching rate (share of goals with error < {t})",
+    "mean_error_m": "mean reaching error (m)",
+}
+
+
+def _fmt_m(value: float) -> str:
+    return f"{value * 100:g} cm" if value < 1 else f"{value:g} m"
+
+
+def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = None) -> Figure:
+    """Learning curves of one metric ("reaching_rate" or "mean_error_m"): per condition the
+    mean over runs (a line labelled with the condition) and a +-std band."""
+    if metric not in _CURVE_LABELS:
+        raise ValueError(f"metric: got {metric!r}; allowed: {', '.join(_CURVE_LABELS)}")
+    threshold = float(summary.get("threshold_m") or math.nan)
+    fig = Figure(figsize=(7, 4.5), layout="constrained")
+    ax = fig.add_subplot()
+    positive = True
+    for name, cond in summary["conditions"].items():
+        x = np.asarray(cond["samples"], dtype=float)
+        mean = np.asarray(cond[metric]["mean"], dtype=float)
+        std = np.asarray(cond[metric]["std"], dtype=float)
+        (line,) = ax.plot(x, mean, marker="o", markersize=3, label=name)
+        lo, hi = mean - std, mean + std
+        if metric == "reaching_rate":
+            lo, hi = np.clip(lo, 0, 1), np.clip(hi, 0, 1)
+        ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+        finite = mean[np.isfinite(mean)]
+        positive &= bool(finite.size == 0 or finite.min() > 0)
+    ax.set_xlabel("samples (own database size)")
+    t = _fmt_m(threshold) if math.isfinite(threshold) else "the threshold"
+    ax.set_ylabel(_CURVE_LABELS[metric].format(t=t))
+    if metric == "reaching_rate":
+        ax.set_ylim(-0.02, 1.02)
+    else:
+        if math.isfinite(threshold):
+            ax.axhline(threshold, color="0.4", linestyle="--", linewidth=1, label=f"threshold {_fmt_m(threshold)}")
+        if positive:  # errors span decades as learning proceeds
+            ax.set_yscale("log")
+    runs = summary.get("runs", "?")
+    ax.set_title(f"{summary.get('experiment', '')}: mean ± std over {runs} runs")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    if path is not None:
+        fig.savefig(path, dpi=DPI)
+    return fig
+
+
+def plot_workspace(
+    arm: Arm,
+    grid: np.ndarray,
+    x: np.ndarray,
+    origin: np.ndarray,
+    path: str | Path | None = None,
+    region: ReachableRegion | None = None,
+    show_home: bool = True,
+    label: str = "",
+) -> Figure:
+    """The reachable region (grey), the test grid (black +), the sample cloud x (n, 2)
+    coloured by origin (n,) (own / transferred / correspondence) and the arm at home."""
+    x = np.asarray(x, dtype=float).reshape(-1, 2)
+    origin = np.asarray(origin).reshape(-1)
+    grid = np.asarray(grid, dtype=float).reshape(-1, 2)
+    if origin.shape[0] != x.shape[0]:
+        raise ValueError(f"origin: got {origin.shape[0]} entries; allowed: one per sample ({x.shape[0]})")
+    region = reachable_region(arm) if region is None else region
+    fig = Figure(figsize=(8.5, 6), layout="constrained")
+    ax = fig.add_subplot()
+    ax.imshow(region.mask, origin="lower", extent=region.extent, cmap="Greys", vmin=0, vmax=4, interpolation="nearest")
+    for code, (colour, name) in ORIGIN_STYLE.items():
+        sel = origin == code
+        if sel.any():
+            ax.scatter(x[sel, 0], x[sel, 1], s=4, color=colour, alpha=0.6, linewidths=0, label=f"{name} ({sel.sum()})")
+    ax.plot(grid[:, 0], grid[:, 1], "k+", markersize=6, label=f"test grid ({len(grid)})")
+    if show_home:
+        joints = arm.joint_positions(arm.home)
+        ax.plot(joints[:, 0], joints[:, 1], "-o", color="#CC0000", linewidth=2, markersize=4, label="arm at home")
+    ax.set_aspect("equal")
+    xmin, xmax, ymin, ymax = region.extent
+    pad = 0.04 * max(xmax - xmin, ymax - ymin)
+    ax.set_xlim(xmin - pad, xmax + pad)
+    ax.set_ylim(ymin - pad, ymax + pad)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    title = f"{arm.name}: reachable region (grey), test grid and samples"
+    ax.set_title(title + (f"\n{label}" if label else ""), fontsize="medium")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize="small", markerscale=2)
+    if path is not None:
+        fig.savefig(path, dpi=DPI)
+    return fig
+
+
+@dataclass(frozen=True)
+class WorkspaceData:
+    arm: Arm
+    grid: np.ndarray  # (g, 2)
+    x: np.ndarray  # (n, 2)
+    origin: np.ndarray  # (n,) int
+    label: str = ""
+
+
+def save_workspace_data(results_dir: str | Path, arm: Arm, grid: np.ndarray, x: np.ndarray, origin: np.ndarray, label: str = "") -> Path:
+    """Write workspace.json (the input of workspace.png) into results_dir."""
+    d = Path(results_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    data = {
+        "arm": arm.to_dict(),
+        "grid": np.asarray(grid, dtype=float).reshape(-1, 2).tolist(),
+        "label": label,
+        "samples": {"x": np.asarray(x, dtype=float).reshape(-1, 2).tolist(), "origin": np.asarray(origin, dtype=int).reshape(-1).tolist()},
+    }
+    path = d / WORKSPACE_FILE
+    path.write_text(json.dumps(data, allow_nan=False))
+    return path
+
+
+def load_workspace_data(path: str | Path) -> WorkspaceData:
+    """workspace.json from a results folder (or the file itself)."""
+    p = Path(path)
+    p = p / WORKSPACE_FILE if p.is_dir() else p
+    data = json.loads(p.read_text())
+    return WorkspaceData(
+        arm=arm_from_dict(data["arm"], source=str(p)),
+        grid=np.asarray(data["grid"], dtype=float).reshape(-1, 2),
+        x=np.asarray(data["samples"]["x"], dtype=float).reshape(-1, 2),
+        origin=np.asarray(data["samples"]["origin"], dtype=int).reshape(-1),
+        label=str(data.get("label", "")),
+    )
+
+
+def plot_results(results_dir: str | Path) -> list[Path]:
+    """Redraw every plot of a results folder from its files; returns the PNGs written.
+    workspace.png is drawn only if workspace.json is there."""
+    d = Path(results_dir)
+    summary = load_summary(d / SUMMARY_FILE)
+    written = []
+    for metric, name in (("reaching_rate", REACHING_RATE_PNG), ("mean_error_m", MEAN_ERROR_PNG)):
+        plot_curves(summary, metric, d / name)
+        written.append(d / name)
+    if (d / WORKSPACE_FILE).is_file():
+        w = load_workspace_data(d / WORKSPACE_FILE)
+        plot_workspace(w.arm, w.grid, w.x, w.origin, d / WORKSPACE_PNG, label=w.label)
+        written.append(d / WORKSPACE_PNG)
+    return written
