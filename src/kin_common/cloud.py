@@ -28,6 +28,13 @@ class CloudError(ValueError):
     """A PointCloud2 that is not a well-formed sample cloud."""
 
 
+_TYPE_IDS = {("f", 8): PointField.FLOAT64, ("u", 4): PointField.UINT32, ("u", 1): PointField.UINT8}
+
+
+def _type_id(dt: np.dtype) -> int:
+    return _TYPE_IDS[(dt.kind, dt.itemsize)]
+
+
 def _dtype(dof: int) -> np.dtype:
     names = ["x", "y", "z"] + [f"q{i}" for i in range(dof)] + ["index", "origin"]
     formats = ["<f8"] * (3 + dof) + ["<u4", "<u1"]
@@ -35,18 +42,20 @@ def _dtype(dof: int) -> np.dtype:
 
 
 def to_cloud(batch: SampleBatch, frame_id: str = "", stamp=None) -> PointCloud2:
-    n, dof = batch.q.shape if batch.q.ndim == 2 else (0, 0)
+    q = np.asarray(batch.q, dtype=float)
+    if q.ndim != 2:
+        raise CloudError(f"q must be (n, d), got shape {q.shape}")
+    n, dof = q.shape
     dt = _dtype(dof)
     arr = np.zeros(n, dtype=dt)
-    xs = np.asarray(batch.x, dtype=float).reshape(n, -1)
+    xs = np.asarray(batch.x, dtype=float).reshape(n, -1) if n else np.empty((0, 2))
     for j, c in enumerate("xyz"[: xs.shape[1]]):
         arr[c] = xs[:, j]
     for i in range(dof):
-        arr[f"q{i}"] = batch.q[:, i]
+        arr[f"q{i}"] = q[:, i]
     arr["index"] = np.asarray(batch.index, dtype=np.uint32)
     arr["origin"] = np.asarray(batch.origin, dtype=np.uint8)
-    type_ids = {"<f8": PointField.FLOAT64, "<u4": PointField.UINT32, "<u1": PointField.UINT8}
-    fields = [PointField(name=name, offset=dt.fields[name][1], datatype=type_ids[dt.fields[name][0].str], count=1)
+    fields = [PointField(name=name, offset=dt.fields[name][1], datatype=_type_id(dt.fields[name][0]), count=1)
               for name in dt.names]
     msg = PointCloud2(height=1, width=n, fields=fields, is_bigendian=False,
                       point_step=dt.itemsize, row_step=dt.itemsize * n, is_dense=True)
@@ -68,9 +77,8 @@ def from_cloud(msg: PointCloud2, dof: int | None = None) -> SampleBatch:
         raise CloudError(f"joint fields must be q0..q{{d-1}}, got {qs}")
     dt = _dtype(d)
     got = {f.name: (f.offset, f.datatype, f.count) for f in msg.fields}
-    type_ids = {"<f8": PointField.FLOAT64, "<u4": PointField.UINT32, "<u1": PointField.UINT8}
     for name in dt.names:
-        want = (dt.fields[name][1], type_ids[dt.fields[name][0].str], 1)
+        want = (dt.fields[name][1], _type_id(dt.fields[name][0]), 1)
         if got.get(name) != want:
             raise CloudError(f"field {name!r}: got {got.get(name)}, expected (offset, type, count) {want}")
     n = msg.width * msg.height

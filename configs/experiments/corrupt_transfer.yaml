@@ -1,0 +1,20 @@
+# The thesis's central question: does age weighting (NSWNN) protect a learner against corrupt
+# transferred points? Three-link pair, 0/10/30/50 % of the mapped points perturbed in task space.
+name: corrupt_transfer
+description: Corrupted LPA transfer on the three-link pair, WNN vs NSWNN
+target_arm: configs/arms/three_link_target.yaml
+source_arm: configs/arms/three_link_source.yaml
+samples: 3000
+eval_every: 100
+runs: 10
+seed: 0
+source: {samples: 5000, model: wnn}
+conditions:
+  wnn_0: {model: wnn, transfer: {method: lpa, at: 900}}
+  nswnn_0: {model: nswnn, transfer: {method: lpa, at: 900}}
+  wnn_10: {model: wnn, transfer: {method: lpa, at: 900, corruption: {fraction: 0.1, kind: gaussian_x, size: 0.05}}}
+  nswnn_10: {model: nswnn, transfer: {method: lpa, at: 900, corruption: {fraction: 0.1, kind: gaussian_x, size: 0.05}}}
+  wnn_30: {model: wnn, transfer: {method: lpa, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  nswnn_30: {model: nswnn, transfer: {method: lpa, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  wnn_50: {model: wnn, transfer: {method: lpa, at: 900, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  nswnn_50: {model: nswnn, transfer: {method: lpa, at: 900, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}

@@ -1,0 +1,16 @@
+# The README's main job: a short three_link_transfer.yaml with every node kind in play
+# (two simulators, two learners, the transfer node, the evaluator) in a few minutes.
+name: quick
+description: Short three-link LPA transfer (README main job)
+target_arm: configs/arms/three_link_target.yaml
+source_arm: configs/arms/three_link_source.yaml
+samples: 1500
+eval_every: 100
+runs: 2
+seed: 0
+source: {samples: 3000, model: wnn}
+conditions:
+  wnn_scratch: {model: wnn}
+  nswnn_scratch: {model: nswnn}
+  wnn_lpa: {model: wnn, transfer: {method: lpa, at: 600}}
+  nswnn_lpa: {model: nswnn, transfer: {method: lpa, at: 600}}

@@ -1,0 +1,11 @@
+# Thesis 4.2.1 (Fig. 4.5): three-link target arm 0.5/0.25/0.5, 2000 samples, WNN vs NSWNN.
+name: three_link
+description: Thesis 4.2.1 - WNN vs NSWNN on the redundant three-link arm
+target_arm: configs/arms/three_link_target.yaml
+samples: 2000
+eval_every: 100
+runs: 10
+seed: 0
+conditions:
+  wnn: {model: wnn, params: {k: 3}}
+  nswnn: {model: nswnn, params: {k: 3, c: 0.5, l: 0.5}}

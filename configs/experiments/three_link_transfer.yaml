@@ -1,0 +1,18 @@
+# Thesis 4.2.2 (Fig. 4.7) / Makondo & Rosman 2019: a source pre-trained on 5000 samples hands
+# its database, mapped by LPA, to the three-link target after 900 target samples.
+name: three_link_transfer
+description: Thesis 4.2.2 / Makondo & Rosman 2019 - LPA transfer on the three-link pair
+target_arm: configs/arms/three_link_target.yaml
+source_arm: configs/arms/three_link_source.yaml
+samples: 5000
+eval_every: 100
+runs: 10
+seed: 0
+source: {samples: 5000, model: wnn}
+conditions:
+  wnn_scratch: {model: wnn}
+  nswnn_scratch: {model: nswnn}
+  wnn_lpa: {model: wnn, transfer: {method: lpa, at: 900}}
+  nswnn_lpa: {model: nswnn, transfer: {method: lpa, at: 900}}
+  wnn_lpa_oracle: {model: wnn, transfer: {method: lpa, at: 900, oracle_threshold_m: 0.005},
+                   label: "wnn, LPA + oracle filter (< 5 mm)"}

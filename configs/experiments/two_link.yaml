@@ -1,0 +1,15 @@
+# Thesis 4.1 (Madula 2019, Fig. 4.2): two-link arm 0.7/0.5, learning from scratch,
+# WNN vs NSWNN (K = 3), with the single nearest neighbour and the local-linear model beside them.
+name: two_link
+description: Thesis 4.1 - inverse models learnt by online goal babbling on the two-link arm
+target_arm: configs/arms/two_link.yaml
+samples: 1000
+eval_every: 100
+runs: 10
+seed: 0
+parallel: 2
+conditions:
+  wnn: {model: wnn, params: {k: 3}}
+  nswnn: {model: nswnn, params: {k: 3, c: 0.5, l: 0.5}}
+  nn: {model: nn}
+  llm: {model: llm}

@@ -1,0 +1,16 @@
+# Makondo & Rosman 2019, two-link pair (0.5/0.5 -> 0.7/0.4): when to transfer.
+name: two_link_transfer
+description: Makondo & Rosman 2019 - LPA transfer on the two-link pair at 60, 120, 180 and 240 samples
+target_arm: configs/arms/makondo_target.yaml
+source_arm: configs/arms/makondo_source.yaml
+samples: 1000
+eval_every: 20
+runs: 10
+seed: 0
+source: {samples: 2000, model: wnn}
+conditions:
+  scratch: {model: wnn}
+  lpa_at_60: {model: wnn, transfer: {method: lpa, at: 60}}
+  lpa_at_120: {model: wnn, transfer: {method: lpa, at: 120}}
+  lpa_at_180: {model: wnn, transfer: {method: lpa, at: 180}}
+  lpa_at_240: {model: wnn, transfer: {method: lpa, at: 240}}

@@ -1,0 +1,228 @@
+"""Experiment configs (configs/experiments/*.yaml): what to compare, on which arms, how long.
+
+Everything is checked before any process starts: unknown keys, wrong types, out-of-range
+values, unknown model or mapping parameters and missing arm files are all ConfigErrors that
+name the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from kin_bringup.schema import Field, check_mapping
+from kin_common.errors import ConfigError
+from kin_sim.arm import Arm, load_arm
+
+MODELS = ("nn", "wnn", "nswnn", "llm")
+
+TOP = {
+    "name": Field(str, help="experiment name (results folder, summary.json)"),
+    "description": Field(str, ""),
+    "target_arm": Field(str, help="arm YAML of the learning robot"),
+    "source_arm": Field(str, None, nullable=True, help="arm YAML of the experienced robot"),
+    "samples": Field(int, lo=1, hi=10_000_000),
+    "eval_every": Field(int, 100, lo=1, hi=1_000_000),
+    "runs": Field(int, 10, lo=1, hi=1000),
+    "seed": Field(int, 0, lo=0, hi=2**31 - 1),
+    "parallel": Field(int, 2, lo=1, hi=16, help="runs side by side, each on its own ROS domain"),
+    "threshold_m": Field(float, 0.01, lo=1e-6, hi=1.0),
+    "grid": Field(dict, None, nullable=True),
+    "sim": Field(dict, None, nullable=True),
+    "babbling": Field(dict, None, nullable=True),
+    "source": Field(dict, None, nullable=True),
+    "timeouts": Field(dict, None, nullable=True),
+    "conditions": Field(dict),
+}
+GRID = {"count": Field(int, 100, lo=4, hi=10_000)}
+SIM = {
+    "mode": Field(str, "kinematic", choices=("kinematic", "dynamic")),
+    "noise_std": Field(float, 0.0, lo=0.0, hi=1.0),
+    "max_steps": Field(int, 2000, lo=1, hi=1_000_000),
+}
+BABBLING = {
+    "T": Field(int, 10, lo=1, hi=10_000, help="sub-targets per goal"),
+    "sigma": Field(float, 0.05, lo=0.0, hi=10.0),
+    "sigma_delta_ratio": Field(float, 0.1, lo=0.0, hi=10.0),
+    "p_home": Field(float, 0.0, lo=0.0, hi=1.0),
+}
+SOURCE = {
+    "samples": Field(int, 5000, lo=1, hi=10_000_000, help="own samples the source babbles before transfer"),
+    "model": Field(str, "wnn", choices=MODELS),
+    "params": Field(dict, None, nullable=True),
+    "store": Field(str, None, nullable=True, help="a saved source database to load instead of pre-training"),
+}
+TIMEOUTS = {
+    "startup_s": Field(float, 60.0, lo=1.0, hi=3600.0),
+    "reply_s": Field(float, 2.0, lo=0.05, hi=600.0),
+    "run_s": Field(float, 3600.0, lo=1.0, hi=86400.0, help="a run that takes longer fails"),
+    "transfer_s": Field(float, 300.0, lo=1.0, hi=86400.0),
+}
+CONDITION = {
+    "model": Field(str, choices=MODELS),
+    "params": Field(dict, None, nullable=True),
+    "transfer": Field(dict, None, nullable=True),
+    "label": Field(str, None, nullable=True),
+}
+TRANSFER = {
+    "method": Field(str, "lpa", choices=("lpa", "pa")),
+    "at": Field(int, 900, lo=1, hi=10_000_000, help="T_guided: target samples used as correspondences"),
+    "source_samples": Field(int, None, lo=1, hi=10_000_000, nullable=True, help="how many source samples to map (all if null)"),
+    "params": Field(dict, None, nullable=True, help="mapping hyper-parameters (c_min, n_min, ...)"),
+    "corruption": Field(dict, None, nullable=True),
+    "oracle_threshold_m": Field(float, None, lo=0.0, hi=1.0, nullable=True),
+}
+CORRUPTION = {
+    "fraction": Field(float, lo=0.0, hi=1.0),
+    "kind": Field(str, "gaussian_x", choices=("gaussian_q", "gaussian_x", "swap")),
+    "size": Field(float, 0.05, lo=0.0, hi=100.0),
+}
+
+
+@dataclass
+class Condition:
+    name: str
+    model: str
+    params: dict
+    transfer: dict | None
+    label: str
+
+    @property
+    def uses_transfer(self) -> bool:
+        return self.transfer is not None
+
+
+@dataclass
+class Experiment:
+    name: str
+    description: str
+    path: Path
+    target_arm_path: Path
+    source_arm_path: Path | None
+    target_arm: Arm
+    source_arm: Arm | None
+    samples: int
+    eval_every: int
+    runs: int
+    seed: int
+    parallel: int
+    threshold_m: float
+    grid: dict
+    sim: dict
+    babbling: dict
+    source: dict
+    timeouts: dict
+    conditions: dict[str, Condition] = field(default_factory=dict)
+    raw: dict = field(default_factory=dict)
+
+    @property
+    def needs_source(self) -> bool:
+        return any(c.uses_transfer for c in self.conditions.values())
+
+    def resolved(self) -> dict:
+        """The config with every default filled in (written as results/config.yaml)."""
+        out = copy.deepcopy(self.raw)
+        out["target_arm"] = str(self.target_arm_path)
+        out["source_arm"] = str(self.source_arm_path) if self.source_arm_path else None
+        for key in ("samples", "eval_every", "runs", "seed", "parallel", "threshold_m", "grid", "sim",
+                    "babbling", "source", "timeouts"):
+            out[key] = getattr(self, key)
+        out["conditions"] = {n: {"model": c.model, "params": c.params, "transfer": c.transfer, "label": c.label}
+                             for n, c in self.conditions.items()}
+        return out
+
+
+def _resolve_path(value: str, config_path: Path, key: str, source: str) -> Path:
+    p = Path(value)
+    for cand in ([p] if p.is_absolute() else [Path.cwd() / p, config_path.parent / p]):
+        if cand.is_file():
+            return cand.resolve()
+    raise ConfigError(key, value, "a path to an existing arm YAML file (relative to the working directory or the config)", source)
+
+
+def _check_model(path: str, model: str, params: dict, arm: Arm, source: str) -> dict:
+    from kin_learner.models import make_model
+
+    try:
+        make_model(model, arm.dof, arm.limits, **params)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"{path}.params", params, str(e), source) from None
+    return params
+
+
+def _check_mapping(path: str, method: str, params: dict, source: str) -> dict:
+    from kin_transfer.mapping import make_mapper
+
+    try:
+        make_mapper(method, **params)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"{path}.params", params, str(e), source) from None
+    return params
+
+
+def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) -> Experiment:
+    src = str(path)
+    data = dict(data) if isinstance(data, dict) else data
+    top = check_mapping("", data, TOP, src)
+    for k, v in (overrides or {}).items():
+        if v is not None:
+            top[k] = v
+    for k in ("samples", "runs", "seed"):
+        from kin_bringup.schema import check_value
+        check_value(k, top[k], TOP[k], "command line" if overrides and overrides.get(k) is not None else src)
+    target_path = _resolve_path(top["target_arm"], path, "target_arm", src)
+    target_arm = load_arm(target_path)
+    source_path = _resolve_path(top["source_arm"], path, "source_arm", src) if top["source_arm"] else None
+    source_arm = load_arm(source_path) if source_path else None
+    conds_raw = top["conditions"]
+    if not conds_raw:
+        raise ConfigError("conditions", conds_raw, "at least one condition", src)
+    conditions: dict[str, Condition] = {}
+    for name, body in conds_raw.items():
+        p = f"conditions.{name}"
+        c = check_mapping(p, body, CONDITION, src)
+        params = _check_model(p, c["model"], c["params"] or {}, target_arm, src)
+        transfer = None
+        if c["transfer"] is not None:
+            if source_arm is None:
+                raise ConfigError(f"{p}.transfer", c["transfer"], "a transfer needs the top-level key source_arm", src)
+            transfer = check_mapping(f"{p}.transfer", c["transfer"], TRANSFER, src)
+            if transfer["at"] >= top["samples"]:
+                raise ConfigError(f"{p}.transfer.at", transfer["at"], f"fewer than samples ({top['samples']})", src)
+            transfer["params"] = _check_mapping(f"{p}.transfer", transfer["method"], transfer["params"] or {}, src)
+            if transfer["corruption"] is not None:
+                transfer["corruption"] = check_mapping(f"{p}.transfer.corruption", transfer["corruption"], CORRUPTION, src)
+        conditions[str(name)] = Condition(str(name), c["model"], params, transfer, c["label"] or str(name))
+    source = check_mapping("source", top["source"], SOURCE, src)
+    if source_arm is not None:
+        _check_model("source", source["model"], source["params"] or {}, source_arm, src)
+        if source["store"]:
+            st = Path(source["store"])
+            if not st.is_absolute():
+                st = (path.parent / st) if (path.parent / st).exists() else (Path.cwd() / st)
+            if not st.is_file():
+                raise ConfigError("source.store", source["store"], "an existing SQLite sample store", src)
+            source["store"] = str(st.resolve())
+    return Experiment(
+        name=top["name"], description=top["description"], path=path, target_arm_path=target_path,
+        source_arm_path=source_path, target_arm=target_arm, source_arm=source_arm, samples=top["samples"],
+        eval_every=top["eval_every"], runs=top["runs"], seed=top["seed"], parallel=top["parallel"],
+        threshold_m=top["threshold_m"], grid=check_mapping("grid", top["grid"], GRID, src),
+        sim=check_mapping("sim", top["sim"], SIM, src), babbling=check_mapping("babbling", top["babbling"], BABBLING, src),
+        source=source, timeouts=check_mapping("timeouts", top["timeouts"], TIMEOUTS, src),
+        conditions=conditions, raw=data,
+    )
+
+
+def load_experiment(path: str | Path, **overrides) -> Experiment:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("config", str(path), "a path to an existing experiment YAML (see configs/experiments/)")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError("config", str(path), f"valid YAML ({str(e).splitlines()[0]})") from None
+    return experiment_from_dict(data, p.resolve(), overrides)

@@ -1,0 +1,350 @@
+"""The orchestrator: runs an experiment through the node graph, condition by condition and seed
+by seed, each run on a private ROS domain with every node in its own OS process.
+
+Phases of a run (the way a launch file plus a test script would drive them):
+  1. (transfer conditions) the source robot, pre-trained once per seed in its own phase,
+     is brought up from its saved sample store and publishes its latched database;
+  2. the target simulator, learner and evaluator (and the transfer node) start;
+  3. once the graph is up, the target learner is started (std_srvs/Trigger ~/start); it pauses
+     at every checkpoint for the evaluator and at T_guided for the transfer;
+  4. evaluations are collected from <target>/evaluation until the last sample count;
+  5. every process is stopped (SIGINT, SIGTERM, SIGKILL) whatever happened.
+A node that dies fails the run with the node's name and its last log lines.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import UInt64
+from std_srvs.srv import Trigger
+
+from kin_bringup.experiment import Condition, Experiment
+from kin_bringup.process import NodeDied, NodeProcess, start_node, stop_all
+from kin_common import qos
+from kin_common.domains import private_domain
+from kin_eval.grid import save_grid, test_grid
+from kin_eval.metrics import Evaluation
+from kin_eval.node import evaluation_from_status
+from kin_eval.results import RunCurve
+
+SOURCE_NS, TARGET_NS = "/source", "/target"
+
+
+class RunFailed(RuntimeError):
+    pass
+
+
+class Cancelled(RuntimeError):
+    pass
+
+
+@dataclass
+class RunSpec:
+    condition: Condition
+    run: int
+    seed: int
+
+    @property
+    def tag(self) -> str:
+        return f"{self.condition.name}_run{self.run:02d}"
+
+
+@dataclass
+class RunResult:
+    spec: RunSpec
+    curve: RunCurve
+    wall_time_s: float
+    store: Path
+    transfer_report: Path | None = None
+    error: str | None = None
+
+
+Progress = Callable[[RunSpec, int, float | None], None]  # spec, samples, reaching rate
+
+
+def node_env(domain_id: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def write_params(path: Path, params: dict) -> Path:
+    """A ROS 2 parameter file for one node ('/**' matches the node wherever it is remapped)."""
+    nested: dict = {}
+    for key, value in params.items():
+        d = nested
+        *head, last = key.split(".")
+        for h in head:
+            d = d.setdefault(h, {})
+        d[last] = value
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": nested}}, sort_keys=False))
+    return path
+
+
+class _Graph:
+    """This process's own node on the run's domain: starts the learner, collects evaluations."""
+
+    def __init__(self, domain_id: int, name: str):
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = Node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.evaluations: list[Evaluation] = []
+        self.checkpoints: dict[str, int] = {}
+
+    def watch_evaluations(self, ns: str) -> None:
+        self.node.create_subscription(DiagnosticStatus, f"{ns}/evaluation",
+                                      lambda m: self.evaluations.append(evaluation_from_status(m)), qos.EVENTS)
+
+    def watch_checkpoint(self, ns: str) -> None:
+        self.node.create_subscription(UInt64, f"{ns}/checkpoint",
+                                      lambda m: self.checkpoints.__setitem__(ns, int(m.data)), qos.LATCHED)
+
+    def spin_until(self, pred: Callable[[], bool], timeout: float, procs: list[NodeProcess],
+                   cancel: threading.Event, what: str, tick: Callable[[], None] | None = None) -> None:
+        deadline = time.monotonic() + timeout
+        last_check = 0.0
+        while not pred():
+            now = time.monotonic()
+            if cancel.is_set():
+                raise Cancelled("interrupted")
+            if now > deadline:
+                raise RunFailed(f"timed out after {timeout:.0f} s waiting for {what}")
+            if now - last_check > 0.25:
+                for p in procs:
+                    p.check()  # raises NodeDied with the node's last log lines
+                if tick is not None:
+                    tick()
+                last_check = now
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def call_trigger(self, service: str, procs, cancel, timeout: float) -> str:
+        client = self.node.create_client(Trigger, service)
+        self.spin_until(client.service_is_ready, timeout, procs, cancel, f"service {service}")
+        fut = client.call_async(Trigger.Request())
+        self.spin_until(fut.done, timeout, procs, cancel, f"a reply from {service}")
+        res = fut.result()
+        if not res.success:
+            raise RunFailed(f"{service}: {res.message}")
+        return res.message
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        if self.context.ok():
+            self.context.try_shutdown()
+
+
+class Orchestrator:
+    def __init__(self, exp: Experiment, out: Path, progress: Progress | None = None,
+                 log: Callable[[str], None] = print):
+        self.exp, self.out, self.progress, self.log = exp, Path(out), progress, log
+        self.cancel = threading.Event()
+        self.grid_file = self.out / "grid.csv"
+        self.logs = self.out / "logs"
+
+    # -- layout ------------------------------------------------------------------------------
+    def specs(self) -> list[RunSpec]:
+        # Seeds: run k of every condition shares seed base + k, so conditions differ only in
+        # what they compare (paired design), and the source store of that seed is shared.
+        return [RunSpec(c, k, self.exp.seed + k) for k in range(self.exp.runs) for c in self.exp.conditions.values()]
+
+    def source_store(self, seed: int) -> Path:
+        if self.exp.source.get("store"):
+            return Path(self.exp.source["store"])
+        return self.out / "source" / f"seed{seed}.db"
+
+    def prepare(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        save_grid(self.grid_file, test_grid(self.exp.target_arm, self.exp.grid["count"]), self.exp.target_arm.name)
+        (self.out / "samples").mkdir(exist_ok=True)
+        (self.out / "transfer").mkdir(exist_ok=True)
+
+    # -- node parameters ----------------------------------------------------------------------
+    def _sim_params(self, arm_path: Path, seed: int) -> dict:
+        s = self.exp.sim
+        return {"arm": str(arm_path), "mode": s["mode"], "noise_std": s["noise_std"], "max_steps": s["max_steps"], "seed": seed}
+
+    def _learner_params(self, arm_path: Path, model: str, params: dict, samples: int, seed: int, store: Path,
+                        run_id: str, eval_every: int, transfer_at: int) -> dict:
+        b, t = self.exp.babbling, self.exp.timeouts
+        out = {"arm": str(arm_path), "model": model, "samples": samples, "seed": seed, "store": str(store),
+               "run_id": run_id, "eval_every": eval_every, "transfer_at": transfer_at,
+               "transfer_timeout_s": t["transfer_s"], "reply_timeout_s": t["reply_s"],
+               "babbling.T": b["T"], "babbling.sigma": b["sigma"],
+               "babbling.sigma_delta_ratio": b["sigma_delta_ratio"], "babbling.p_home": b["p_home"]}
+        for k, v in params.items():
+            out[f"model.{k}"] = 0 if v is None else v
+        return out
+
+    # -- phases ---------------------------------------------------------------------------------
+    def pretrain_source(self, seed: int) -> Path:
+        """Babble the source robot to its sample budget once per seed (kept across conditions)."""
+        store = self.source_store(seed)
+        want = self.exp.source["samples"]
+        if store.exists() and _own_count(store, f"source_seed{seed}", "source") >= want:
+            return store
+        if self.exp.source.get("store"):
+            raise RunFailed(f"source.store {store} holds fewer than {want} own samples")
+        tag = f"source_seed{seed}"
+        with private_domain(start=seed % 90 + 1) as dom:
+            env, procs = node_env(dom), []
+            graph = _Graph(dom, f"orchestrator_{tag}")
+            try:
+                graph.watch_checkpoint(SOURCE_NS)
+                procs.append(self._start("sim", SOURCE_NS, tag, env, self._sim_params(self.exp.source_arm_path, seed)))
+                lp = self._learner_params(self.exp.source_arm_path, self.exp.source["model"], self.exp.source["params"] or {},
+                                          want, seed + 1_000_003, store, tag, 0, 0)
+                lp.update({"autostart": True, "checkpoint_timeout_s": 0.1})
+                procs.append(self._start("learner", SOURCE_NS, tag, env, lp))
+                graph.spin_until(lambda: graph.checkpoints.get(SOURCE_NS, -1) >= want, self.exp.timeouts["run_s"],
+                                 procs, self.cancel, f"the source to collect {want} samples")
+            finally:
+                stop_all(procs)
+                graph.close()
+        return store
+
+    def _start(self, kind: str, ns: str, tag: str, env: dict, params: dict) -> NodeProcess:
+        name = f"{tag}{ns.replace('/', '_')}_{kind}"
+        pfile = write_params(self.out / "params" / f"{name}.yaml", params)
+        return start_node(kind, env=env, log_dir=self.logs, name=name, namespace=ns, params_file=pfile)
+
+    def run_one(self, spec: RunSpec) -> RunResult:
+        exp, cond, t0 = self.exp, spec.condition, time.monotonic()
+        store = self.out / "samples" / f"{spec.tag}.db"
+        for suffix in ("", "-wal", "-shm"):  # a rerun into the same folder starts afresh
+            Path(f"{store}{suffix}").unlink(missing_ok=True)
+        report = self.out / "transfer" / f"{spec.tag}.json" if cond.uses_transfer else None
+        curve = RunCurve(condition=cond.name, run=spec.run, seed=spec.seed)
+        with private_domain(start=(spec.seed * 7 + spec.run) % 90 + 1) as dom:
+            env, procs = node_env(dom), []
+            graph = _Graph(dom, f"orchestrator_{spec.tag}")
+            try:
+                graph.watch_evaluations(TARGET_NS)
+                if cond.uses_transfer:
+                    src_store = self.source_store(spec.seed)
+                    tag = f"{spec.tag}"
+                    procs.append(self._start("sim", SOURCE_NS, tag, env, self._sim_params(exp.source_arm_path, spec.seed)))
+                    sp = self._learner_params(exp.source_arm_path, exp.source["model"], exp.source["params"] or {},
+                                              exp.source["samples"], spec.seed + 1_000_003, src_store,
+                                              f"source_seed{spec.seed}", 0, 0)
+                    procs.append(self._start("learner", SOURCE_NS, tag, env, sp))
+                procs.append(self._start("sim", TARGET_NS, spec.tag, env, self._sim_params(exp.target_arm_path, spec.seed)))
+                transfer = cond.transfer or {}
+                lp = self._learner_params(exp.target_arm_path, cond.model, cond.params, exp.samples, spec.seed, store,
+                                          spec.tag, exp.eval_every, transfer.get("at", 0))
+                procs.append(self._start("learner", TARGET_NS, spec.tag, env, lp))
+                procs.append(self._start("evaluator", TARGET_NS, spec.tag, env, {
+                    "arm": str(exp.target_arm_path), "grid_file": str(self.grid_file),
+                    "threshold_m": exp.threshold_m, "model_label": cond.model}))
+                if cond.uses_transfer:
+                    procs.append(self._start("transfer", "/", spec.tag, env, self._transfer_params(spec, report)))
+                startup = exp.timeouts["startup_s"]
+                # The graph is up when the evaluator listens to the learner's checkpoints and the
+                # learner listens to the simulator (and, with transfer, the transfer node is there).
+                n = graph.node
+                graph.spin_until(lambda: n.count_subscribers(f"{TARGET_NS}/checkpoint") >= 1
+                                 and n.count_subscribers(f"{TARGET_NS}/joint_command") >= 1
+                                 and (not cond.uses_transfer or n.count_publishers(f"{TARGET_NS}/transferred_samples") >= 1),
+                                 startup, procs, self.cancel, "the node graph to come up")
+                graph.call_trigger(f"{TARGET_NS}/learner/start", procs, self.cancel, startup)
+
+                def tick():
+                    if self.progress and graph.evaluations:
+                        last = graph.evaluations[-1]
+                        self.progress(spec, last.samples, last.reaching_rate)
+
+                graph.spin_until(lambda: any(e.samples >= exp.samples for e in graph.evaluations),
+                                 exp.timeouts["run_s"], procs, self.cancel,
+                                 f"the evaluation at {exp.samples} samples", tick)
+                tick()
+            except (NodeDied, RunFailed) as e:
+                curve.evaluations = list(graph.evaluations)
+                return RunResult(spec, curve, time.monotonic() - t0, store, report, error=str(e))
+            finally:
+                stop_all(procs)
+                graph.close()
+        curve.evaluations = sorted({e.samples: e for e in graph.evaluations}.values(), key=lambda e: e.samples)
+        return RunResult(spec, curve, time.monotonic() - t0, store, report)
+
+    def _transfer_params(self, spec: RunSpec, report: Path) -> dict:
+        t = spec.condition.transfer
+        out = {"source_ns": SOURCE_NS, "target_ns": TARGET_NS, "source_arm": str(self.exp.source_arm_path),
+               "target_arm": str(self.exp.target_arm_path), "method": t["method"], "at": t["at"],
+               "source_samples": t["source_samples"] or 0, "seed": spec.seed, "report": str(report),
+               "reply_timeout_s": self.exp.timeouts["reply_s"],
+               "oracle_threshold_m": t["oracle_threshold_m"] or 0.0, "mapping_params": yaml.safe_dump(t["params"] or {}).strip()}
+        c = t.get("corruption")
+        if c:
+            out.update({"corruption.fraction": c["fraction"], "corruption.kind": c["kind"], "corruption.size": c["size"]})
+        return out
+
+    # -- the whole experiment ------------------------------------------------------------------
+    def run(self, on_result: Callable[[RunResult], None] | None = None) -> list[RunResult]:
+        self.prepare()
+        results: list[RunResult] = []
+        specs = self.specs()
+        if self.exp.needs_source:
+            seeds = sorted({s.seed for s in specs if s.condition.uses_transfer})
+            self._pool(seeds, self.pretrain_source, lambda seed, _: None)
+        self._pool(specs, self.run_one, lambda spec, res: (results.append(res), on_result and on_result(res)))
+        return results
+
+    def _pool(self, items, fn, done) -> None:
+        with ThreadPoolExecutor(max_workers=self.exp.parallel) as pool:
+            todo = list(items)
+            running = {}
+            try:
+                while todo or running:
+                    while todo and len(running) < self.exp.parallel and not self.cancel.is_set():
+                        item = todo.pop(0)
+                        running[pool.submit(fn, item)] = item
+                    if not running:
+                        break
+                    finished, _ = wait(running, timeout=0.2, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        item = running.pop(f)
+                        try:
+                            done(item, f.result())
+                        except Cancelled:
+                            pass
+            except KeyboardInterrupt:
+                self.cancel.set()
+                for f in list(running):
+                    try:
+                        f.result()
+                    except Exception:
+                        pass
+                raise
+
+
+def _own_count(path: Path, run: str, robot: str) -> int:
+    from kin_learner.store import SampleStore
+
+    try:
+        with SampleStore(path, run=run, robot=robot) as s:
+            return int((s.load()["origin"] == 0).sum())
+    except Exception:
+        return 0
+
+
+__all__ = ["Orchestrator", "RunFailed", "RunResult", "RunSpec"]

@@ -1,0 +1,153 @@
+"""`kin run CONFIG`: a whole experiment through the node graph, then the results folder.
+
+Results folder (contract.md): summary.json, curves.csv, config.yaml (resolved), grid.csv,
+reaching_rate.png, mean_error.png, workspace.png (+ workspace.json, its data), samples/*.db
+(one SQLite store per run), transfer.json (+ transfer/*.json per run), logs/ (every node's log),
+params/ (every node's ROS parameter file), failures.json when runs failed.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from kin_bringup.experiment import Experiment, load_experiment
+from kin_bringup.orchestrator import Orchestrator, RunResult, RunSpec
+from kin_eval.plots import plot_results, save_workspace_data
+from kin_eval.results import TABLE_HEADERS, final_table, write_results
+
+
+def results_dir(exp: Experiment, out: str | None) -> Path:
+    return Path(out) if out else Path("results") / exp.name
+
+
+def _workspace(exp: Experiment, out: Path, results: list[RunResult], grid) -> None:
+    """workspace.png shows the last run of the first transfer condition (else the first)."""
+    from kin_learner.store import SampleStore
+
+    ok = [r for r in results if r.error is None and r.store.exists()]
+    if not ok:
+        return
+    pick = next((r for r in ok if r.spec.condition.uses_transfer), ok[0])
+    with SampleStore(pick.store, run=pick.spec.tag, robot="target") as s:
+        rows = s.load()
+    save_workspace_data(out, exp.target_arm, grid, rows["x"], rows["origin"], label=f"{pick.spec.condition.label}, run {pick.spec.run}")
+
+
+def _transfer_summary(out: Path, results: list[RunResult]) -> dict | None:
+    reports = []
+    for r in results:
+        if r.transfer_report is not None and r.transfer_report.exists():
+            rep = json.loads(r.transfer_report.read_text())
+            rep.pop("corrupted_indices", None)
+            if isinstance(rep.get("corruption"), dict):
+                rep["corruption"] = {k: v for k, v in rep["corruption"].items() if k != "corrupted_indices"}
+            reports.append({"condition": r.spec.condition.name, "run": r.spec.run, "seed": r.spec.seed, **rep})
+    if not reports:
+        return None
+    shares = [r["share_within_0_01_m"] for r in reports if r.get("share_within_0_01_m") is not None]
+    fits = [r["fit_time_s"] for r in reports if r.get("fit_time_s") is not None]
+    summary = {
+        "transfers": len(reports),
+        "abandoned": sum(1 for r in reports if r.get("status") == "abandoned"),
+        "share_within_0_01_m": {"mean": float(np.mean(shares)) if shares else None,
+                                "std": float(np.std(shares)) if shares else None},
+        "fit_time_s": {"mean": float(np.mean(fits)) if fits else None, "max": float(np.max(fits)) if fits else None},
+        "runs": reports,
+    }
+    (out / "transfer.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def run_experiment(config: str, *, runs: int | None = None, seed: int | None = None, out: str | None = None,
+                   samples: int | None = None, parallel: int | None = None, console: Console | None = None) -> int:
+    console = console or Console(stderr=False)
+    exp = load_experiment(config, runs=runs, seed=seed, samples=samples, parallel=parallel)
+    folder = results_dir(exp, out)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "config.yaml").write_text(yaml.safe_dump(exp.resolved(), sort_keys=False))
+    t0 = time.monotonic()
+    results: list[RunResult] = []
+    total = exp.runs * len(exp.conditions)
+    console.print(f"[bold]{exp.name}[/]: {len(exp.conditions)} conditions x {exp.runs} runs, {exp.samples} samples, "
+                  f"{exp.parallel} side by side -> {folder}")
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
+        overall = bar.add_task("all runs", total=total, rate="")
+        tasks: dict[str, int] = {}
+
+        def progress(spec: RunSpec, n: int, rate: float | None) -> None:
+            if spec.tag not in tasks:
+                tasks[spec.tag] = bar.add_task(f"{spec.condition.name} run {spec.run}", total=exp.samples, rate="")
+            bar.update(tasks[spec.tag], completed=n, rate="" if rate is None else f"rate {rate:.2f}")
+
+        def finished(res: RunResult) -> None:
+            results.append(res)
+            bar.advance(overall)
+            t = tasks.pop(res.spec.tag, None)
+            if t is not None:
+                bar.remove_task(t)
+            last = res.curve.evaluations[-1] if res.curve.evaluations else None
+            status = f"[red]FAILED[/] {res.error.splitlines()[0]}" if res.error else \
+                f"rate {last.reaching_rate:.2f}, error {last.mean_error_m * 1000:.1f} mm" if last else "no evaluation"
+            bar.console.print(f"  {res.spec.condition.name} run {res.spec.run} (seed {res.spec.seed}): {status} "
+                              f"[{res.wall_time_s:.1f} s]")
+
+        orch = Orchestrator(exp, folder, progress=progress, log=bar.console.print)
+        interrupted = False
+        try:
+            orch.run(on_result=finished)
+        except KeyboardInterrupt:
+            interrupted = True
+            bar.console.print("[yellow]interrupted: keeping the runs that finished[/]")
+    wall = time.monotonic() - t0
+    good = [r for r in results if r.error is None]
+    failed = [r for r in results if r.error is not None]
+    if failed:
+        (folder / "failures.json").write_text(json.dumps(
+            [{"condition": r.spec.condition.name, "run": r.spec.run, "seed": r.spec.seed, "error": r.error} for r in failed],
+            indent=2) + "\n")
+        for r in failed:
+            console.print(f"[red]run {r.spec.tag} failed[/]: {r.error}")
+    if not good:
+        console.print("[red]no run finished; nothing to summarise[/]")
+        return 130 if interrupted else 1
+    summary = write_results(folder, exp.name, [r.curve for r in good], wall, runs=exp.runs)
+    from kin_eval.grid import load_grid
+    _, grid = load_grid(folder / "grid.csv")
+    _workspace(exp, folder, good, grid)
+    tsum = _transfer_summary(folder, good)
+    plot_results(folder)
+    _print_table(console, summary, exp)
+    if tsum is not None:
+        share = tsum["share_within_0_01_m"]["mean"]
+        console.print(f"transfer: {tsum['transfers']} fits, mapped points within 0.01 m: "
+                      f"{'n/a' if share is None else f'{100 * share:.1f}%'}, mean fit time {tsum['fit_time_s']['mean'] or 0:.2f} s"
+                      f"{', ' + str(tsum['abandoned']) + ' abandoned' if tsum['abandoned'] else ''}")
+    console.print(f"wall time {wall:.1f} s; results in {folder}")
+    if interrupted:
+        return 130
+    return 1 if failed else 0
+
+
+def _print_table(console: Console, summary: dict, exp: Experiment) -> None:
+    table = Table(title=f"{exp.name}: final evaluation (mean ± std over runs)")
+    for col in TABLE_HEADERS:
+        table.add_column(col, justify="left" if col == "condition" else "right")
+    for row in final_table(summary):
+        table.add_row(*row.cells())
+    console.print(table)
