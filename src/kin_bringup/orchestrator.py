@@ -176,8 +176,8 @@ class Orchestrator:
     def prepare(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         save_grid(self.grid_file, test_grid(self.exp.target_arm, self.exp.grid["count"]), self.exp.target_arm.name)
-        (self.out / "samples").mkdir(exist_ok=True)
-        (self.out / "transfer").mkdir(exist_ok=True)
+        for sub in ("samples", "transfer", "source"):
+            (self.out / sub).mkdir(exist_ok=True)
 
     # -- node parameters ----------------------------------------------------------------------
     def _sim_params(self, arm_path: Path, seed: int) -> dict:
@@ -277,7 +277,7 @@ class Orchestrator:
                                  exp.timeouts["run_s"], procs, self.cancel,
                                  f"the evaluation at {exp.samples} samples", tick)
                 tick()
-            except (NodeDied, RunFailed) as e:
+            except (NodeDied, RunFailed, TimeoutError) as e:
                 curve.evaluations = list(graph.evaluations)
                 return RunResult(spec, curve, time.monotonic() - t0, store, report, error=str(e))
             finally:
@@ -303,13 +303,41 @@ class Orchestrator:
         self.prepare()
         results: list[RunResult] = []
         specs = self.specs()
+        source_errors: dict[int, str] = {}
+
+        def finish(res: RunResult) -> None:
+            results.append(res)
+            if on_result is not None:
+                on_result(res)
+
         if self.exp.needs_source:
             seeds = sorted({s.seed for s in specs if s.condition.uses_transfer})
-            self._pool(seeds, self.pretrain_source, lambda seed, _: None)
-        self._pool(specs, self.run_one, lambda spec, res: (results.append(res), on_result and on_result(res)))
+
+            def pretrained(seed, outcome):
+                if isinstance(outcome, BaseException):
+                    source_errors[seed] = f"source pre-training failed: {outcome}"
+            self._pool(seeds, self.pretrain_source, pretrained)
+        runnable = []
+        for spec in specs:
+            err = source_errors.get(spec.seed) if spec.condition.uses_transfer else None
+            if err:
+                finish(RunResult(spec, RunCurve(spec.condition.name, spec.run, spec.seed), 0.0,
+                                 self.out / "samples" / f"{spec.tag}.db", error=err))
+            else:
+                runnable.append(spec)
+
+        def ran(spec, outcome):
+            if isinstance(outcome, BaseException):  # a bug, not a node failure: keep going, say it
+                import traceback
+                tb = "".join(traceback.format_exception(outcome)).strip()
+                outcome = RunResult(spec, RunCurve(spec.condition.name, spec.run, spec.seed), 0.0,
+                                    self.out / "samples" / f"{spec.tag}.db", error=f"internal error: {outcome}\n{tb}")
+            finish(outcome)
+        self._pool(runnable, self.run_one, ran)
         return results
 
     def _pool(self, items, fn, done) -> None:
+        """fn(item) for every item, `parallel` at a time; done(item, result or exception)."""
         with ThreadPoolExecutor(max_workers=self.exp.parallel) as pool:
             todo = list(items)
             running = {}
@@ -323,17 +351,14 @@ class Orchestrator:
                     finished, _ = wait(running, timeout=0.2, return_when=FIRST_COMPLETED)
                     for f in finished:
                         item = running.pop(f)
-                        try:
-                            done(item, f.result())
-                        except Cancelled:
-                            pass
+                        exc = f.exception()
+                        if isinstance(exc, Cancelled):
+                            continue
+                        done(item, exc if exc is not None else f.result())
             except KeyboardInterrupt:
-                self.cancel.set()
+                self.cancel.set()  # workers see it within a spin and stop their processes
                 for f in list(running):
-                    try:
-                        f.result()
-                    except Exception:
-                        pass
+                    f.exception()
                 raise
 
 

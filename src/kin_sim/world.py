@@ -24,22 +24,26 @@ _LIBC = ctypes.CDLL(None)
 
 
 @contextmanager
-def _quiet_stdout():
-    """PyBullet's C code prints banners (argv[0]=...) on fd 1; keep them out of node output."""
+def _quiet_c_output():
+    """PyBullet's C code prints banners (build time on stderr, argv[0]= on stdout) straight to
+    the file descriptors; keep them out of node logs and `kin` output."""
     sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
         yield
     finally:
-        _LIBC.fflush(None)  # C stdio buffers the banner; flush it into /dev/null, not later
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
+        _LIBC.fflush(None)  # C stdio may buffer the banner; flush it into /dev/null, not later
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
 
 
-with _quiet_stdout():  # the import prints a build banner
+with _quiet_c_output():  # the import prints a build banner
     import pybullet
     from pybullet_utils.bullet_client import BulletClient
 
@@ -75,7 +79,7 @@ class ArmWorld:
         self.arm, self.mode, self.noise_std = arm, mode, float(noise_std)
         self.time_step, self.max_steps, self.settle_tol, self.max_force = time_step, max_steps, settle_tol, max_force
         self._rng = np.random.default_rng(seed)
-        with _quiet_stdout():
+        with _quiet_c_output():
             self._client = BulletClient(connection_mode=pybullet.DIRECT)
         c = self._client
         c.setTimeStep(time_step)

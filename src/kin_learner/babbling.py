@@ -1,0 +1,225 @@
+"""Online goal babbling (Rolf, Steil & Gienger 2011; thesis Algorithm 2; algorithms.md 2).
+
+`GoalBabbler` is a step-wise state machine so that a ROS node can send a command, wait for the
+simulator's reply asynchronously and feed it back:
+
+    cmd = babbler.next_command()          # idempotent until the reply is observed
+    ... execute cmd, wait for the reached position ...
+    babbler.observe(q_executed, x_reached) # adds the sample to the model, advances the state
+
+`run(execute, n_samples)` drives the same loop synchronously (analytic arm in tests/benches).
+
+The very first command is the home posture without noise; observing it seeds the model with
+(q_home, x_home) and gives the start position of the first movement. Then, per movement: draw a
+goal x* uniformly in the task box, walk T sub-targets x*_t = x_0 + (t/T)(x* - x_0) and command
+q_t = clip(inverse(x*_t) + A x*_t + b). The noise (A, b) takes one normalised Gaussian-walk step
+after every observation. With probability p_home a movement instead returns to q_home on a
+straight joint-space line, without noise.
+
+Determinism: all randomness comes from three generators spawned from `seed` (goals, noise,
+home decisions); the babbler's state changes only in observe(), so inverse queries made on the
+model by an evaluator between steps do not affect it (the models themselves are pure).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from kin_common.errors import ConfigError
+
+__all__ = ["GoalBabbler"]
+
+_HOME, _GOAL, _RETURN = "home", "goal", "return"  # kinds of movement
+
+
+def _number(name: str, value, low: float, low_open: bool = False) -> float:
+    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+    if not ok or not np.isfinite(value) or value < low or (low_open and value == low):
+        raise ConfigError(name, value, f"a number {'>' if low_open else '>='} {low}")
+    return float(value)
+
+
+class GoalBabbler:
+    """Goal babbling driver around a model with update(q, x) and inverse(x) (kin_learner.models).
+
+    Args:
+      model: the learner; observe() calls model.update(q, x).
+      home: (d,) start posture, inside the limits.
+      limits: (d, 2) joint limits; every command is clipped to them.
+      bounds: (m, 2) task box [[xmin, xmax], [ymin, ymax]] the goals are drawn from.
+      seed: int seed of all randomness.
+      n_subtargets: T, sub-targets per movement.
+      sigma: std of the exploration-noise entries (rad per m for A, rad for b).
+      sigma_delta_ratio: step of the noise walk relative to sigma.
+      p_home: probability that a movement returns home instead of heading to a goal.
+    """
+
+    def __init__(
+        self,
+        model,
+        home,
+        limits,
+        bounds,
+        seed: int = 0,
+        n_subtargets: int = 10,
+        sigma: float = 0.05,
+        sigma_delta_ratio: float = 0.1,
+        p_home: float = 0.0,
+    ):
+        lim = np.array(limits, dtype=float)
+        if lim.ndim != 2 or lim.shape[1] != 2 or np.any(lim[:, 0] > lim[:, 1]):
+            raise ConfigError("limits", np.asarray(limits).tolist(), "(d, 2) pairs [lo, hi] with lo <= hi")
+        d = lim.shape[0]
+        home = np.array(home, dtype=float).reshape(-1)
+        if home.shape != (d,) or np.any(home < lim[:, 0]) or np.any(home > lim[:, 1]):
+            raise ConfigError("home", home.tolist(), f"{d} angles inside the joint limits")
+        box = np.array(bounds, dtype=float)
+        if box.ndim != 2 or box.shape[1] != 2 or not np.all(np.isfinite(box)) or np.any(box[:, 0] > box[:, 1]):
+            raise ConfigError("bounds", np.asarray(bounds).tolist(), "(m, 2) finite pairs [lo, hi] with lo <= hi")
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ConfigError("seed", seed, "an int >= 0")
+        if isinstance(n_subtargets, bool) or not isinstance(n_subtargets, int | np.integer) or n_subtargets < 1:
+            raise ConfigError("n_subtargets", n_subtargets, "an int >= 1")
+        self.sigma = _number("sigma", sigma, 0.0)
+        self.sigma_delta_ratio = _number("sigma_delta_ratio", sigma_delta_ratio, 0.0)
+        self.p_home = _number("p_home", p_home, 0.0)
+        if self.p_home > 1:
+            raise ConfigError("p_home", p_home, "a probability in [0, 1]")
+        self.model = model
+        self.limits, self.home, self.bounds = lim, home, box
+        self.seed, self.n_subtargets = int(seed), int(n_subtargets)
+        self.dof, self.task_dim = d, box.shape[0]
+        goal_ss, noise_ss, home_ss = np.random.SeedSequence(self.seed).spawn(3)
+        self._goal_rng = np.random.default_rng(goal_ss)
+        self._noise_rng = np.random.default_rng(noise_ss)
+        self._home_rng = np.random.default_rng(home_ss)
+        # E(x) = A x + b, entries ~ N(0, sigma^2).
+        self.A = self._noise_rng.normal(0.0, self.sigma, (d, self.task_dim))
+        self.b = self._noise_rng.normal(0.0, self.sigma, d)
+        self.n_observed = 0
+        self.q_last: np.ndarray | None = None  # last executed command
+        self.x_last: np.ndarray | None = None  # last reached position
+        self._kind = _HOME  # current movement
+        self._start: np.ndarray | None = None  # x_0 of a goal movement, q_0 of a return
+        self.goal: np.ndarray | None = None  # x* of the current goal movement
+        self._step = 0  # sub-targets of the current movement already observed
+        self._pending: np.ndarray | None = None  # command handed out, not yet observed
+        self._pending_target: np.ndarray | None = None
+
+    @classmethod
+    def for_arm(cls, model, arm, bounds=None, **kwargs) -> GoalBabbler:
+        """Babbler for a kin_sim.Arm: its home and limits; bounds default to arm.task_bounds()."""
+        return cls(model, arm.home, arm.limits, arm.task_bounds() if bounds is None else bounds, **kwargs)
+
+    # -- the exploration noise ------------------------------------------------------------
+    def noise(self, x) -> np.ndarray:
+        """E(x) = A x + b at the current noise state (d,)."""
+        return self.A @ np.asarray(x, dtype=float) + self.b
+
+    def _walk_noise(self) -> None:
+        # Normalised Gaussian walk: e <- sqrt(s^2 / (s^2 + sd^2)) (e + sd N(0, 1)) keeps var s^2.
+        s2, sd = self.sigma**2, self.sigma_delta_ratio * self.sigma
+        if s2 == 0:
+            return
+        shrink = np.sqrt(s2 / (s2 + sd**2))
+        self.A = shrink * (self.A + sd * self._noise_rng.standard_normal(self.A.shape))
+        self.b = shrink * (self.b + sd * self._noise_rng.standard_normal(self.b.shape))
+
+    # -- the state machine ----------------------------------------------------------------
+    @property
+    def sub_target(self) -> np.ndarray | None:
+        """Task-space sub-target of the pending command (None for home/return steps)."""
+        return None if self._pending_target is None else self._pending_target.copy()
+
+    def next_command(self) -> np.ndarray:
+        """The next motor command (d,). Calling it again before observe() returns the same one."""
+        if self._pending is None:
+            self._pending, self._pending_target = self._plan()
+        return self._pending.copy()
+
+    def _plan(self) -> tuple[np.ndarray, np.ndarray | None]:
+        if self._kind == _HOME:
+            return self.home.copy(), None
+        if self._step >= self.n_subtargets:  # movement done: start the next one
+            self._step = 0
+            if self.p_home > 0 and self._home_rng.random() < self.p_home:
+                self._kind, self._start, self.goal = _RETURN, self.q_last.copy(), None
+            else:
+                self._kind, self._start = _GOAL, self.x_last.copy()
+                self.goal = self._goal_rng.uniform(self.bounds[:, 0], self.bounds[:, 1])
+        frac = (self._step + 1) / self.n_subtargets
+        if self._kind == _RETURN:
+            return self._start + frac * (self.home - self._start), None
+        target = self._start + frac * (self.goal - self._start)
+        q = self.model.inverse(target) + self.noise(target)
+        return np.clip(q, self.limits[:, 0], self.limits[:, 1]), target
+
+    def observe(self, q_executed, x_reached) -> int:
+        """Feed back the executed command and the reached position; returns the model index."""
+        if self._pending is None:
+            raise RuntimeError("observe() without a pending command: call next_command() first")
+        q = np.array(q_executed, dtype=float).reshape(-1)
+        x = np.array(x_reached, dtype=float).reshape(-1)
+        if q.shape != (self.dof,) or x.shape != (self.task_dim,):
+            raise ValueError(f"q_executed, x_reached: got shapes {q.shape}, {x.shape}; allowed: ({self.dof},), ({self.task_dim},)")
+        index = self.model.update(q, x)
+        self.q_last, self.x_last = q, x
+        self._pending = self._pending_target = None
+        self.n_observed += 1
+        if self._kind == _HOME:  # seeded; the first goal movement starts from here
+            self._kind, self._step = _GOAL, self.n_subtargets
+        else:
+            self._step += 1
+        self._walk_noise()
+        return index
+
+    def run(self, execute: Callable[[np.ndarray], np.ndarray], n_samples: int) -> None:
+        """Synchronously collect n_samples more samples, execute(q) -> reached x (the first
+        sample of a fresh babbler is the home posture)."""
+        for _ in range(int(n_samples)):
+            q = self.next_command()
+            self.observe(q, execute(q))
+
+    # -- resuming -----------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Exploration state as plain Python values (JSON-able); the model is not included."""
+
+        def arr(a):
+            return None if a is None else np.asarray(a).tolist()
+
+        return {
+            "seed": self.seed,
+            "rng": [g.bit_generator.state for g in (self._goal_rng, self._noise_rng, self._home_rng)],
+            "A": arr(self.A), "b": arr(self.b),
+            "n_observed": self.n_observed, "q_last": arr(self.q_last), "x_last": arr(self.x_last),
+            "kind": self._kind, "start": arr(self._start), "goal": arr(self.goal), "step": self._step,
+            "pending": arr(self._pending), "pending_target": arr(self._pending_target),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        def arr(a):
+            return None if a is None else np.array(a, dtype=float)
+
+        for g, s in zip((self._goal_rng, self._noise_rng, self._home_rng), state["rng"], strict=True):
+            g.bit_generator.state = s
+        self.seed = int(state["seed"])
+        self.A, self.b = arr(state["A"]), arr(state["b"])
+        self.n_observed = int(state["n_observed"])
+        self.q_last, self.x_last = arr(state["q_last"]), arr(state["x_last"])
+        self._kind, self._start, self.goal = state["kind"], arr(state["start"]), arr(state["goal"])
+        self._step = int(state["step"])
+        self._pending, self._pending_target = arr(state["pending"]), arr(state["pending_target"])
+
+    def resume_from(self, q_last, x_last, n_observed: int = 0) -> None:
+        """Continue after a restart whose model was restored from a store: the next movement
+        starts at the last stored sample instead of seeding the model with home again."""
+        q = np.array(q_last, dtype=float).reshape(-1)
+        x = np.array(x_last, dtype=float).reshape(-1)
+        if q.shape != (self.dof,) or x.shape != (self.task_dim,):
+            raise ValueError(f"q_last, x_last: got shapes {q.shape}, {x.shape}; allowed: ({self.dof},), ({self.task_dim},)")
+        self.q_last, self.x_last = q, x
+        self.n_observed = int(n_observed)
+        self._kind, self._step = _GOAL, self.n_subtargets  # the next command starts a new movement
+        self._pending = self._pending_target = None

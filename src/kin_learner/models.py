@@ -1,0 +1,548 @@
+"""Memory-based sensorimotor models: NN, WNN, NSWNN and a local-linear inverse model (LLM).
+
+Every model stores its samples in a `SampleDatabase` and answers forward (q -> x) and inverse
+(x -> q) queries from the neighbours it finds there (algorithms.md section 3). All models share
+one API (see `MemoryModel`); `make_model` builds one from a name and validated parameters, and
+`MODEL_PARAMS` describes the allowed parameters so that configs can be checked up front.
+
+Pure numpy; no global state. Predictions never contain NaN and inverse predictions are clipped
+to the joint limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from kin_common import origins
+from kin_common.errors import ConfigError
+from kin_learner.database import SampleDatabase
+
+__all__ = [
+    "MODEL_PARAMS",
+    "EmptyModelError",
+    "LocalLinearModel",
+    "MemoryModel",
+    "NNModel",
+    "NSWNNModel",
+    "Param",
+    "WNNModel",
+    "age_kernel",
+    "make_model",
+    "validate_params",
+]
+
+# Batched queries compute a dense (queries x candidates) distance matrix when it is at most this
+# many entries; beyond that they fall back to one database query per row (the database's own
+# index is then the faster path).
+_DENSE_MAX = 2_000_000
+
+
+class EmptyModelError(RuntimeError):
+    """A prediction was asked of a model that holds no samples (seed it with the home sample)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Parameter descriptions
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Param:
+    """One model parameter: its type, default and allowed range or choices."""
+
+    kind: type  # int, float or str
+    default: object
+    low: float | None = None  # inclusive unless low_open
+    high: float | None = None  # inclusive unless high_open
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple[str, ...] | None = None
+    nullable: bool = False  # None is allowed (and means "derive from dof", see doc)
+    doc: str = ""
+
+    def allowed(self) -> str:
+        if self.choices is not None:
+            out = "one of " + ", ".join(repr(c) for c in self.choices)
+        else:
+            lo = "-inf" if self.low is None else repr(self.low)
+            hi = "inf" if self.high is None else repr(self.high)
+            lb = "(" if self.low_open or self.low is None else "["
+            rb = ")" if self.high_open or self.high is None else "]"
+            out = f"{'an int' if self.kind is int else 'a number'} in {lb}{lo}, {hi}{rb}"
+        return out + (" or None" if self.nullable else "")
+
+    def validate(self, name: str, value: object) -> object:
+        if value is None and self.nullable:
+            return None
+        bad = ConfigError(name, value, self.allowed())
+        if self.kind is str:
+            if not isinstance(value, str) or value not in (self.choices or ()):
+                raise bad
+            return value
+        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+            raise bad
+        if self.kind is int:
+            if float(value) != int(value):
+                raise bad
+            value = int(value)
+        else:
+            value = float(value)
+            if not math.isfinite(value):
+                raise bad
+        if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
+            raise bad
+        if self.high is not None and (value > self.high or (self.high_open and value == self.high)):
+            raise bad
+        return value
+
+
+_K = Param(int, 3, low=1, doc="number of neighbours averaged")
+_INVERSE_MODES = ("motor_neighbourhood", "explauto", "direct")
+_INVERSE_MODE = Param(
+    str,
+    "motor_neighbourhood",
+    choices=_INVERSE_MODES,
+    doc="motor_neighbourhood: K motor neighbours of the nearest task-space hit (thesis 3.2.3); "
+    "explauto: like it, around the task-space neighbour whose motor neighbourhood has the "
+    "smallest std of |x_j - x*|; direct: K nearest in task space (breaks on redundant arms)",
+)
+
+MODEL_PARAMS: dict[str, dict[str, Param]] = {
+    "nn": {},
+    "wnn": {"k": _K, "inverse_mode": _INVERSE_MODE},
+    "nswnn": {
+        "k": _K,
+        "inverse_mode": _INVERSE_MODE,
+        "c": Param(float, 0.5, low=0.0, low_open=True, doc="age-kernel steepness"),
+        "l": Param(float, 0.5, low=0.0, low_open=True, doc="age at which the kernel reaches 0"),
+        "age": Param(
+            str,
+            "rank",
+            choices=("rank", "horizon"),
+            doc="rank: a = age rank / N (newest 1/N); horizon: a = own samples since insertion / H",
+        ),
+        "horizon": Param(int, 1000, low=1, doc="H of age='horizon', in own samples"),
+        "apply_to": Param(
+            str,
+            "all",
+            choices=("all", "transferred"),
+            doc="which samples age; with 'transferred' the others keep age weight 1",
+        ),
+    },
+    "llm": {
+        "k": Param(int, None, low=2, nullable=True, doc="motor neighbours per local fit; None: dof+2"),
+        "damping": Param(float, 0.03, low=0.0, doc="damped-least-squares lambda (m)"),
+        "iterations": Param(int, 3, low=1, high=20, doc="local fit + step rounds, re-centred each time"),
+        "max_step": Param(float, 0.3, low=0.0, low_open=True, doc="largest joint step per round (rad, 2-norm)"),
+    },
+}
+
+
+def validate_params(name: str, params: dict) -> dict:
+    """Defaults merged with `params`, every value checked; raises ConfigError (a ValueError)."""
+    if name not in MODEL_PARAMS:
+        raise ConfigError("model", name, "one of " + ", ".join(repr(n) for n in MODEL_PARAMS))
+    spec = MODEL_PARAMS[name]
+    for key in params:
+        if key not in spec:
+            allowed = ", ".join(spec) if spec else "no parameters"
+            raise ConfigError(f"{name}.{key}", params[key], f"a parameter of {name!r}: {allowed}")
+    return {key: p.validate(f"{name}.{key}", params.get(key, p.default)) for key, p in spec.items()}
+
+
+def age_kernel(a, c: float = 0.5, l: float = 0.5) -> np.ndarray:  # noqa: E741 (thesis symbol)
+    """K(a) = exp(c - c / (1 - a/l)^2) for 0 <= a < l, 0 for a >= l. K(0) = 1."""
+    return np.exp(_log_age_kernel(np.asarray(a, dtype=float), c, l))
+
+
+def _log_age_kernel(a: np.ndarray, c: float, l: float) -> np.ndarray:  # noqa: E741
+    # Kept in the log domain: K underflows to exactly 0 well before a reaches l (a/l = 0.97
+    # already gives exp(-555)), and a weighted mean of all-underflowed weights would be 0/0.
+    out = np.full(a.shape, -np.inf)
+    live = a < l
+    out[live] = c - c / (1.0 - a[live] / l) ** 2
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Shared machinery
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Candidates:
+    """Which samples a query may use: index >= min_index and (if given) mask[index]."""
+
+    min_index: int = 0
+    mask: np.ndarray | None = None  # bool over all samples
+
+    def indices(self, n: int) -> np.ndarray:
+        idx = np.arange(self.min_index, n, dtype=np.int64)
+        return idx if self.mask is None else idx[self.mask[idx]]
+
+    def accept(self):
+        if self.mask is None:
+            return None
+        mask = self.mask
+        return lambda idx: mask[idx]
+
+
+_ALL = _Candidates()
+
+
+def _weighted_mean(values: np.ndarray, dist: np.ndarray, log_age: np.ndarray | None) -> np.ndarray:
+    """Per row, the mean of values (n, k, D) weighted by age(j) / dist(j); (n, D).
+
+    A row with exact hits (dist == 0) returns the age-weighted mean of those hits only, which is
+    the limit of the weights as the distance goes to 0 (plain mean when there is no age).
+    Weights are normalised by their row maximum in the log domain, so they never all underflow.
+    """
+    log_age = np.zeros(dist.shape) if log_age is None else log_age
+    exact = dist == 0.0
+    with np.errstate(divide="ignore"):
+        log_w = log_age - np.log(dist)
+    hit_rows = exact.any(axis=1)
+    if hit_rows.any():
+        log_w[hit_rows] = np.where(exact[hit_rows], log_age[hit_rows], -np.inf)
+    log_w -= log_w.max(axis=1, keepdims=True)
+    w = np.exp(log_w)
+    return np.einsum("nk,nkd->nd", w, values) / w.sum(axis=1)[:, None]
+
+
+class MemoryModel:
+    """Base of all models: a sample database plus forward/inverse prediction.
+
+    API (same for every model):
+      update(q, x, origin=OWN) -> int            add one sample, returns its database index
+      update_batch(Q, X, origin=OWN) -> (n,) int add many (origin: scalar or (n,))
+      inverse(x) -> (dof,)   inverse_batch(X) -> (n, dof)   clipped to the joint limits
+      forward(q) -> (task_dim,)   forward_batch(Q) -> (n, task_dim)
+      len(model), model.database, model.params() -> dict for logging
+    """
+
+    name = "base"
+
+    def __init__(self, dof: int, limits, task_dim: int = 2, database: SampleDatabase | None = None, **params):
+        if isinstance(dof, bool) or not isinstance(dof, int | np.integer) or dof < 1:
+            raise ConfigError("dof", dof, "an int >= 1")
+        self.dof = int(dof)
+        lim = np.array(limits, dtype=float)
+        if lim.shape != (self.dof, 2) or not np.all(np.isfinite(lim)) or np.any(lim[:, 0] > lim[:, 1]):
+            raise ConfigError("limits", np.asarray(limits).tolist(), f"{self.dof} finite pairs [lo, hi] with lo <= hi")
+        lim.setflags(write=False)
+        self.limits = lim
+        if database is None:
+            database = SampleDatabase(self.dof, int(task_dim))
+        elif database.dof != self.dof or database.task_dim != task_dim:
+            raise ConfigError("database", f"dof={database.dof}, task_dim={database.task_dim}",
+                              f"a SampleDatabase with dof={self.dof}, task_dim={task_dim}")
+        self.task_dim = int(task_dim)
+        self.database = database
+        self._params = validate_params(self.name, params)
+
+    @classmethod
+    def for_arm(cls, arm, **params) -> MemoryModel:
+        """A model sized for a `kin_sim.Arm` (dof, its joint limits, planar task space)."""
+        return cls(arm.dof, arm.limits, task_dim=2, **params)
+
+    def params(self) -> dict:
+        return {"model": self.name, "dof": self.dof, "task_dim": self.task_dim, **self._params}
+
+    def __len__(self) -> int:
+        return len(self.database)
+
+    def __repr__(self) -> str:
+        kw = ", ".join(f"{k}={v!r}" for k, v in self._params.items())
+        return f"{type(self).__name__}(dof={self.dof}, n={len(self)}{', ' if kw else ''}{kw})"
+
+    # -- learning ---------------------------------------------------------------------------
+    def update(self, q, x, origin: int = origins.OWN) -> int:
+        return int(self.update_batch(np.asarray(q, float)[None], np.asarray(x, float)[None], origin)[0])
+
+    def update_batch(self, Q, X, origin=origins.OWN) -> np.ndarray:
+        org = np.asarray(origin)
+        if not np.all(np.isin(org, list(origins.NAMES))):
+            raise ConfigError("origin", org.tolist(), "values in " + ", ".join(f"{k} ({v})" for k, v in origins.NAMES.items()))
+        return self.database.add_batch(Q, X, org)
+
+    # -- prediction -------------------------------------------------------------------------
+    def inverse(self, x) -> np.ndarray:
+        return self.inverse_batch(self._rows(x, self.task_dim, "x", single=True))[0]
+
+    def inverse_batch(self, X) -> np.ndarray:
+        X = self._rows(X, self.task_dim, "X")
+        self._require_samples()
+        if X.shape[0] == 0:
+            return np.empty((0, self.dof))
+        return np.clip(self._inverse(X), self.limits[:, 0], self.limits[:, 1])
+
+    def forward(self, q) -> np.ndarray:
+        return self.forward_batch(self._rows(q, self.dof, "q", single=True))[0]
+
+    def forward_batch(self, Q) -> np.ndarray:
+        Q = self._rows(Q, self.dof, "Q")
+        self._require_samples()
+        if Q.shape[0] == 0:
+            return np.empty((0, self.task_dim))
+        return self._forward(Q)
+
+    def _inverse(self, X: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _forward(self, Q: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    # -- helpers ----------------------------------------------------------------------------
+    @staticmethod
+    def _rows(a, dim: int, name: str, single: bool = False) -> np.ndarray:
+        arr = np.asarray(a, dtype=float)
+        if single:
+            if arr.shape != (dim,):
+                raise ValueError(f"{name}: got shape {arr.shape}; allowed: ({dim},)")
+            arr = arr[None]
+        elif arr.ndim != 2 or arr.shape[1] != dim:
+            raise ValueError(f"{name}: got shape {arr.shape}; allowed: (n, {dim})")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name}: got non-finite values; allowed: finite numbers only")
+        return arr
+
+    def _require_samples(self) -> None:
+        if len(self.database) == 0:
+            raise EmptyModelError(f"{self.name}: the model holds no samples; add one (e.g. the home posture) first")
+
+    def _knn(self, space: str, P: np.ndarray, k: int, cand: _Candidates = _ALL):
+        """k nearest candidates of every row of P in 'x' or 'q' space: (dist, idx), each (n, k').
+
+        k' = min(k, number of candidates) is the same for every row. Order: ascending distance,
+        ties broken towards the older sample, exactly like SampleDatabase.nearest_*.
+        """
+        db = self.database
+        n_db = len(db)
+        pts = db.x if space == "x" else db.q
+        if P.shape[0] > 1 and P.shape[0] * (n_db - cand.min_index) <= _DENSE_MAX:
+            idx = cand.indices(n_db)
+            k = min(k, idx.size)
+            if k == 0:
+                return np.empty((P.shape[0], 0)), np.empty((P.shape[0], 0), dtype=np.int64)
+            d = np.linalg.norm(pts[idx][None, :, :] - P[:, None, :], axis=2)
+            order = np.argsort(d, axis=1, kind="stable")[:, :k]  # stable: older first on ties
+            return np.take_along_axis(d, order, axis=1), idx[order]
+        query = db.nearest_x if space == "x" else db.nearest_q
+        accept = cand.accept()
+        res = [query(p, k, min_index=cand.min_index, accept=accept) for p in P]
+        return np.stack([r[0] for r in res]), np.stack([r[1] for r in res])
+
+
+class NNModel(MemoryModel):
+    """Single nearest neighbour: inverse = q of the nearest x, forward = x of the nearest q."""
+
+    name = "nn"
+
+    def _inverse(self, X):
+        _, idx = self._knn("x", X, 1)
+        return self.database.q[idx[:, 0]]
+
+    def _forward(self, Q):
+        _, idx = self._knn("q", Q, 1)
+        return self.database.x[idx[:, 0]].copy()
+
+
+class WNNModel(MemoryModel):
+    """Weighted nearest neighbours, w_j = 1 / d_j, K neighbours (thesis 3.2.3).
+
+    Inverse of x* depends on `inverse_mode` (see MODEL_PARAMS); in every mode the weights are
+    1 / |x_j - x*| over the neighbours used. Forward of q*: K nearest q_j, weights 1 / |q_j - q*|.
+    Exact hits (distance 0) among the neighbours used: their plain mean.
+    """
+
+    name = "wnn"
+
+    # Hooks for NSWNN: which samples may be used and their log age weight (None: all weigh 1).
+    def _candidates(self) -> _Candidates:
+        return _ALL
+
+    def _log_age(self, idx: np.ndarray) -> np.ndarray | None:
+        return None
+
+    def _inverse(self, X):
+        db, k, cand = self.database, self._params["k"], self._candidates()
+        Q, Xs = db.q, db.x
+        mode = self._params["inverse_mode"]
+        if mode == "direct":
+            dist, idx = self._knn("x", X, k, cand)
+            return _weighted_mean(Q[idx], dist, self._log_age(idx))
+        if mode == "motor_neighbourhood":
+            _, near = self._knn("x", X, 1, cand)
+            _, idx = self._knn("q", Q[near[:, 0]], k, cand)
+        else:  # explauto: pick among the K task-space neighbours the most consistent neighbourhood
+            n = X.shape[0]
+            _, centres = self._knn("x", X, k, cand)  # (n, kc)
+            kc = centres.shape[1]
+            _, hood = self._knn("q", Q[centres.reshape(-1)], k, cand)  # (n*kc, kh)
+            hood = hood.reshape(n, kc, -1)
+            err = np.linalg.norm(Xs[hood] - X[:, None, None, :], axis=3)  # (n, kc, kh)
+            best = np.argmin(err.std(axis=2), axis=1)  # first (nearest) candidate on ties
+            idx = hood[np.arange(n), best]
+        dist = np.linalg.norm(Xs[idx] - X[:, None, :], axis=2)
+        return _weighted_mean(Q[idx], dist, self._log_age(idx))
+
+    def _forward(self, Q):
+        dist, idx = self._knn("q", Q, self._params["k"], self._candidates())
+        return _weighted_mean(self.database.x[idx], dist, self._log_age(idx))
+
+
+class NSWNNModel(WNNModel):
+    """Non-stationary WNN (thesis 3.2.4 with the algorithms.md decisions): w = K(a) / d.
+
+    Age a_i: 'rank' -> (N - i) / N for sample i of N (newest 1/N, oldest 1); 'horizon' ->
+    (own_count - added_at_i) / H, own samples since insertion. Only samples with a < l (K > 0)
+    are neighbours; a_i falls with i in both modes, so they are exactly those with
+    i >= min_index. apply_to='transferred': only TRANSFERRED samples age; OWN and
+    CORRESPONDENCE samples (measured on this robot) keep K = 1 and are always candidates.
+
+    Fallback: if no sample has K > 0 (with the defaults: fewer than 3 samples in 'rank' mode,
+    or only stale transferred samples), the prediction is plain WNN over all samples.
+    """
+
+    name = "nswnn"
+
+    def _ages(self, idx: np.ndarray) -> np.ndarray:
+        db = self.database
+        if self._params["age"] == "rank":
+            n = len(db)
+            return (n - idx) / n
+        return (db.own_count - db.added_at[idx]) / self._params["horizon"]
+
+    def _first_live_index(self) -> int:
+        """Smallest i with a_i < l (ages fall with i, so bisect on the exact predicate)."""
+        lo, hi, l = 0, len(self.database), self._params["l"]  # noqa: E741
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if self._ages(np.array([mid]))[0] < l:
+                hi = mid
+            else:
+                lo = mid + 1
+        return lo
+
+    def _candidates(self) -> _Candidates:
+        n = len(self.database)
+        first = self._first_live_index()
+        if self._params["apply_to"] == "all":
+            return _Candidates(min_index=first) if first < n else _ALL
+        ageless = self.database.origin != origins.TRANSFERRED
+        mask = ageless.copy()
+        mask[first:] = True
+        return _Candidates(mask=mask) if mask.any() else _ALL
+
+    def _log_age(self, idx: np.ndarray) -> np.ndarray | None:
+        log_k = _log_age_kernel(self._ages(idx), self._params["c"], self._params["l"])
+        if self._params["apply_to"] == "transferred":
+            log_k = np.where(self.database.origin[idx] == origins.TRANSFERRED, log_k, 0.0)
+        if not np.all(np.isfinite(log_k)):
+            return None  # fallback (no live sample): plain WNN weights over all samples
+        return log_k
+
+
+class LocalLinearModel(MemoryModel):
+    """Local-linear inverse model.
+
+    Inverse of x*: start at q_c = q of the nearest task-space sample; each round fit
+    x ~ b + J (q - q_c) to the K nearest motor neighbours of q_c (weighted least squares, Gaussian
+    weights with the neighbourhood radius as bandwidth), take the damped-least-squares step
+    dq = J^T (J J^T + lambda^2 I)^-1 (x* - b), shorten it to max_step, clip to the limits and
+    re-centre. Stops early when the step is negligible. With fewer than dof + 1 samples (no local
+    fit possible) it answers like NN. K defaults to dof + 2. Forward of q*: b of the local fit at q* (LWLR), or WNN
+    when too few samples.
+    """
+
+    name = "llm"
+
+    def __init__(self, dof, limits, task_dim=2, database=None, **params):
+        super().__init__(dof, limits, task_dim, database, **params)
+        # dof + 2: one more than a fit needs. On exact (noise-free) kinematics a tighter
+        # neighbourhood wins: the linearisation error grows with its radius squared (bench:
+        # 2*dof+2 gave 0.0063 m vs 0.0047 m on the two-link arm).
+        self._k = self._params["k"] or self.dof + 2
+
+    def params(self) -> dict:
+        return {**super().params(), "k_effective": self._k}
+
+    def _fit(self, q_c: np.ndarray):
+        """(b, J) of the local linear map around q_c, or None if too few samples."""
+        db = self.database
+        dist, idx = db.nearest_q(q_c, self._k)
+        if idx.size < self.dof + 1:
+            return None
+        h = dist[-1] if dist[-1] > 0 else 1.0
+        sw = np.exp(-0.25 * (dist / h) ** 2)  # sqrt of Gaussian weights exp(-(d/h)^2 / 2)
+        q_nb = db.q[idx]
+        # Centre on the weighted mean: the intercept column is then orthogonal to the slopes,
+        # so directions the neighbours do not span get J = 0 (min-norm) instead of leaking into
+        # the intercept, and b at q_c stays an extrapolation of the local mean.
+        q_mean = (sw**2) @ q_nb / (sw**2).sum()
+        design = np.hstack([np.ones((idx.size, 1)), q_nb - q_mean]) * sw[:, None]
+        coef, *_ = np.linalg.lstsq(design, db.x[idx] * sw[:, None], rcond=None)
+        J = coef[1:].T  # (m, d)
+        return coef[0] + J @ (q_c - q_mean), J  # b = prediction at q_c (m,)
+
+    def _inverse(self, X):
+        db, lo, hi = self.database, self.limits[:, 0], self.limits[:, 1]
+        lam2 = self._params["damping"] ** 2
+        max_step = self._params["max_step"]
+        out = np.empty((X.shape[0], self.dof))
+        _, near = self._knn("x", X, 1)
+        for row, (goal, i0) in enumerate(zip(X, near[:, 0], strict=True)):
+            q_c = db.q[i0].copy()
+            for _ in range(self._params["iterations"]):
+                fit = self._fit(q_c)
+                if fit is None:
+                    break
+                b, J = fit
+                dq = self._dls_step(J, goal - b, q_c, lam2)
+                norm = np.linalg.norm(dq)
+                if norm > max_step:
+                    dq *= max_step / norm
+                q_c = np.clip(q_c + dq, lo, hi)
+                if norm < 1e-6:  # converged: the remaining rounds would not move q
+                    break
+            out[row] = q_c
+        return out
+
+    def _dls_step(self, J, residual, q_c, lam2):
+        """Damped-least-squares step; joints at a limit that it would push outward are frozen
+        and the step recomputed, so the free joints take over (plain clipping would lose it)."""
+        lo, hi, eye = self.limits[:, 0], self.limits[:, 1], np.eye(self.task_dim)
+        free = np.ones(self.dof, dtype=bool)
+        for _ in range(self.dof):
+            Jf = J * free
+            dq = Jf.T @ np.linalg.solve(Jf @ Jf.T + lam2 * eye, residual)
+            blocked = free & (((q_c <= lo) & (dq < 0)) | ((q_c >= hi) & (dq > 0)))
+            if not blocked.any():
+                break
+            free &= ~blocked
+        return dq
+
+    def _forward(self, Q):
+        out = np.empty((Q.shape[0], self.task_dim))
+        for row, q in enumerate(Q):
+            fit = self._fit(q)
+            if fit is None:
+                dist, idx = self.database.nearest_q(q, self._k)
+                out[row] = _weighted_mean(self.database.x[idx][None], dist[None], None)[0]
+            else:
+                out[row] = fit[0]
+        return out
+
+
+_MODELS: dict[str, type[MemoryModel]] = {
+    "nn": NNModel,
+    "wnn": WNNModel,
+    "nswnn": NSWNNModel,
+    "llm": LocalLinearModel,
+}
+
+
+def make_model(name: str, dof: int, limits, task_dim: int = 2, database: SampleDatabase | None = None, **params) -> MemoryModel:
+    """Build model `name` (one of MODEL_PARAMS) for an arm with `dof` joints and `limits`."""
+    if name not in _MODELS:
+        raise ConfigError("model", name, "one of " + ", ".join(repr(n) for n in _MODELS))
+    return _MODELS[name](dof, limits, task_dim=task_dim, database=database, **params)

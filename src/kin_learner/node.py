@@ -1,0 +1,346 @@
+"""Learner node: goal babbling against the robot's simulator in lockstep, a memory-based model
+updated with every sample, durable storage, and inverse answers for the evaluator.
+
+Topics (relative to the robot namespace <r>):
+  joint_command / joint_states / end_effector   lockstep with the simulator (kin_common.lockstep)
+  pub samples              PointCloud2   new rows as they are added (batched)
+  pub database             PointCloud2   full snapshot, latched
+  pub checkpoint           std_msgs/UInt64  own-sample count at which babbling paused for an
+                                         evaluation (latched); babbling resumes after the next
+                                         inverse reply (or checkpoint_timeout_s)
+  sub transferred_samples  PointCloud2   a mapped batch to insert (latched; applied once)
+  sub inverse/request      PoseArray     goals; pub inverse/reply JointTrajectory, same stamp
+  services ~/start ~/pause std_srvs/Trigger
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseArray
+from rclpy.context import Context
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import UInt64
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from kin_common import origins, qos
+from kin_common.cloud import CloudError, SampleBatch, from_cloud, to_cloud
+from kin_common.diagnostics import Counters, DiagnosticsPublisher
+from kin_common.lockstep import LockstepClient
+from kin_common.params import declare
+from kin_common.runner import run_node
+from kin_learner.babbling import GoalBabbler
+from kin_learner.models import MODEL_PARAMS, make_model
+from kin_learner.store import SampleStore
+from kin_sim.arm import load_arm
+from kin_sim.node import frame_for
+
+# Babbling states.
+IDLE, BABBLING, CHECKPOINT, AWAIT_TRANSFER, PAUSED, DONE = "idle", "babbling", "checkpoint", "await_transfer", "paused", "done"
+
+
+class LearnerNode(Node):
+    def __init__(self, context: Context | None = None, name: str = "learner", namespace: str | None = None,
+                 **node_kwargs):
+        super().__init__(name, context=context, namespace=namespace, **node_kwargs)
+        self.arm = load_arm(declare(self, "arm", "configs/arms/two_link.yaml", "arm description YAML"))
+        model_name = declare(self, "model", "wnn", "sensorimotor model", choices=tuple(MODEL_PARAMS))
+        model_params = self._declare_model_params(model_name)
+        self.target_samples = declare(self, "samples", 1000, "own samples to collect (0: no limit)", lo=0, hi=10**9)
+        self.eval_every = declare(self, "eval_every", 0, "pause for an evaluation every N own samples (0: never)", lo=0, hi=10**9)
+        self.transfer_at = declare(self, "transfer_at", 0, "pause at N own samples until a transferred batch arrives (0: never)", lo=0, hi=10**9)
+        self.transfer_timeout = declare(self, "transfer_timeout_s", 300.0, "give up waiting for a transfer after (s)", lo=0.1, hi=1e6)
+        self.checkpoint_timeout = declare(self, "checkpoint_timeout_s", 60.0, "resume without an evaluation after (s)", lo=0.1, hi=1e6)
+        autostart = declare(self, "autostart", False, "start babbling at once (else wait for ~/start)")
+        seed = declare(self, "seed", 0, "seed of goal and noise generators", lo=0, hi=2**31 - 1)
+        n_sub = declare(self, "babbling.T", 10, "sub-targets per goal", lo=1, hi=10_000)
+        sigma = declare(self, "babbling.sigma", 0.05, "exploration noise std", lo=0.0, hi=10.0)
+        ratio = declare(self, "babbling.sigma_delta_ratio", 0.1, "noise walk step / sigma", lo=0.0, hi=10.0)
+        p_home = declare(self, "babbling.p_home", 0.0, "probability of a return home per movement", lo=0.0, hi=1.0)
+        reply_timeout = declare(self, "reply_timeout_s", 2.0, "simulator reply timeout (s)", lo=0.01, hi=600.0)
+        retries = declare(self, "retries", 2, "resends of a command before it counts as lost", lo=0, hi=1000)
+        store_path = declare(self, "store", "", "SQLite sample store ('' for none); reopened on restart")
+        run_id = declare(self, "run_id", "", "run label stored with every sample")
+        self.publish_every = declare(self, "samples_batch", 50, "own samples per samples message", lo=1, hi=10**6)
+        self.snapshot_every = declare(self, "snapshot_every", 0, "database snapshot every N own samples (0: at pauses only)", lo=0, hi=10**9)
+        period = declare(self, "diagnostics_period", 1.0, "seconds between /diagnostics", lo=0.05, hi=3600.0)
+
+        self.robot = self.get_namespace().strip("/") or "arm"
+        self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
+        self.model = make_model(model_name, self.arm.dof, self.arm.limits, **model_params)
+        self.model_name = model_name
+        self.counters = Counters("samples", "transferred_inserted", "transfer_batches", "rejected_transferred_rows",
+                                 "rejected_transfer_batches", "rejected_requests", "inverse_requests",
+                                 "checkpoint_timeouts", "transfer_timeouts", "sim_lost")
+        self.store = SampleStore(store_path, run=run_id, robot=self.robot) if store_path else None
+        restored = self._restore()
+        # A resumed learner gets a fresh exploration stream; the data and the model are what persist.
+        self.babbler = GoalBabbler.for_arm(self.model, self.arm, seed=seed + restored, n_subtargets=n_sub,
+                                           sigma=sigma, sigma_delta_ratio=ratio, p_home=p_home)
+        if restored:
+            self.babbler.resume_from(self.model.database.q[-1], self.model.database.x[-1], n_observed=restored)
+        self.transfer_applied = self._transfer_already_applied()
+
+        self.lock = LockstepClient(self, self.arm.dof, self.arm.joint_names, on_done=self._on_reply,
+                                   on_failed=self._on_lost, timeout_s=reply_timeout, retries=retries,
+                                   counters=self.counters)
+        self._samples_pub = self.create_publisher(PointCloud2, "samples", qos.SAMPLES)
+        self._db_pub = self.create_publisher(PointCloud2, "database", qos.LATCHED)
+        self._checkpoint_pub = self.create_publisher(UInt64, "checkpoint", qos.LATCHED)
+        self._reply_pub = self.create_publisher(JointTrajectory, "inverse/reply", qos.EVENTS)
+        self.create_subscription(PointCloud2, "transferred_samples", self._on_transferred, qos.LATCHED)
+        self.create_subscription(PoseArray, "inverse/request", self._on_request, qos.EVENTS)
+        self.create_service(Trigger, "~/start", self._srv_start)
+        self.create_service(Trigger, "~/pause", self._srv_pause)
+        self.diagnostics = DiagnosticsPublisher(self, self.counters, period, self._status)
+        self._unpublished_from = len(self.model.database)
+        self._pause_started = 0.0
+        self._in_flight = False
+        self.state = IDLE
+        self._watchdog = self.create_timer(0.2, self._check_pauses)
+        self._publish_snapshot()
+        if self.own_count and self._at_checkpoint():
+            self._checkpoint_pub.publish(UInt64(data=self.own_count))
+        self.get_logger().info(f"{model_name} learner for {self.arm.name}: {len(self.model)} samples"
+                               f"{' restored' if restored else ''}, target {self.target_samples}")
+        if autostart:
+            self.start()
+
+    # -- parameters ---------------------------------------------------------------------------
+    def _declare_model_params(self, model_name: str) -> dict:
+        out = {}
+        for key, spec in MODEL_PARAMS[model_name].items():
+            default = spec.default
+            if default is None:  # "derive from dof": ROS parameters cannot be None, 0 stands for it
+                default = 0
+            kw = {}
+            if spec.choices:
+                kw["choices"] = spec.choices
+            elif spec.low is not None or spec.high is not None:
+                lo = spec.low if spec.low is not None else -1e300
+                hi = spec.high if spec.high is not None else (10**9 if spec.kind is int else 1e300)
+                kw.update(lo=0 if spec.nullable else lo, hi=hi)
+            value = declare(self, f"model.{key}", spec.kind(default), spec.doc, **kw)
+            out[key] = None if (spec.nullable and value == 0) else value
+        return out
+
+    # -- persistence -------------------------------------------------------------------------
+    def _restore(self) -> int:
+        """Reload every committed sample of this run and robot; returns the own-sample count."""
+        if self.store is None:
+            return 0
+        rows = self.store.load()
+        if len(rows["idx"]) == 0:
+            return 0
+        self.model.update_batch(rows["q"], rows["x"], origin=rows["origin"])
+        return int(np.count_nonzero(rows["origin"] == origins.OWN))
+
+    def _transfer_already_applied(self) -> bool:
+        return bool(np.any(self.model.database.origin == origins.TRANSFERRED)) if len(self.model.database) else False
+
+    @property
+    def own_count(self) -> int:
+        return self.model.database.own_count
+
+    # -- babbling loop ---------------------------------------------------------------------------
+    def start(self) -> None:
+        if self.state in (IDLE, PAUSED):
+            self.state = BABBLING
+            self._next()
+
+    def _next(self) -> None:
+        """Send the next command unless something asks babbling to stop here."""
+        if self.state != BABBLING or self._in_flight:
+            return
+        if self.target_samples and self.own_count >= self.target_samples:
+            self._finish()
+            return
+        self._in_flight = True
+        self.lock.send(self.babbler.next_command())
+
+    def _on_reply(self, tag: int, q_cmd: np.ndarray, q_reached: np.ndarray, x: np.ndarray) -> None:
+        self._in_flight = False
+        added_at = self.own_count
+        index = self.babbler.observe(q_reached, x)
+        self.counters.inc("samples")
+        if self.store is not None:
+            self.store.append(index, q_reached, x, origins.OWN, added_at)
+        n = self.own_count
+        if n - self._unpublished_count_base() >= self.publish_every:
+            self._publish_new_rows()
+        if self.snapshot_every and n % self.snapshot_every == 0:
+            self._publish_snapshot()
+        if self.state != BABBLING:
+            return
+        if self._at_checkpoint():
+            self._enter_checkpoint()
+        elif self._at_transfer():
+            self._enter_transfer_wait()
+        else:
+            self._next()
+
+    def _unpublished_count_base(self) -> int:
+        db = self.model.database
+        return int(np.count_nonzero(db.origin[: self._unpublished_from] == origins.OWN))
+
+    def _at_checkpoint(self) -> bool:
+        n = self.own_count
+        return bool(self.eval_every and n % self.eval_every == 0) or bool(self.target_samples and n >= self.target_samples)
+
+    def _at_transfer(self) -> bool:
+        return bool(self.transfer_at) and self.own_count == self.transfer_at and not self.transfer_applied
+
+    def _enter_checkpoint(self) -> None:
+        self.state = CHECKPOINT
+        self._pause_started = time.monotonic()
+        self._publish_new_rows()
+        self._publish_snapshot()
+        self._checkpoint_pub.publish(UInt64(data=self.own_count))
+
+    def _enter_transfer_wait(self) -> None:
+        self.state = AWAIT_TRANSFER
+        self._pause_started = time.monotonic()
+        self._publish_new_rows()
+        self._publish_snapshot()
+        self.get_logger().info(f"paused at {self.own_count} samples for the transfer")
+
+    def _resume(self) -> None:
+        if self.state == CHECKPOINT and self._at_transfer():
+            self._enter_transfer_wait()
+            return
+        if self.target_samples and self.own_count >= self.target_samples:
+            self._finish()
+            return
+        self.state = BABBLING
+        self._next()
+
+    def _finish(self) -> None:
+        if self.state != DONE:
+            self.state = DONE
+            self._publish_new_rows()
+            self._publish_snapshot()
+            self.get_logger().info(f"done: {self.own_count} own samples, {len(self.model)} in all")
+
+    def _check_pauses(self) -> None:
+        waited = time.monotonic() - self._pause_started
+        if self.state == CHECKPOINT and waited > self.checkpoint_timeout:
+            self.counters.inc("checkpoint_timeouts")
+            self.get_logger().warn(f"no evaluation within {self.checkpoint_timeout:.0f} s at {self.own_count} samples; resuming")
+            self._resume()
+        elif self.state == AWAIT_TRANSFER and waited > self.transfer_timeout:
+            self.counters.inc("transfer_timeouts")
+            self.get_logger().warn(f"no transfer within {self.transfer_timeout:.0f} s; learning on alone")
+            self.transfer_applied = True  # do not wait again
+            self._resume()
+
+    def _on_lost(self, tag: int, q: np.ndarray) -> None:
+        # The simulator did not answer after the retries: report it, keep asking (it may restart).
+        self.counters.inc("sim_lost")
+        self.get_logger().warn("simulator not answering; will keep retrying", throttle_duration_sec=5.0)
+        self._in_flight = False
+        if self.state == BABBLING:
+            self._next()
+
+    # -- publication ---------------------------------------------------------------------------
+    def _batch(self, start: int = 0) -> SampleBatch:
+        db = self.model.database
+        return SampleBatch(q=db.q[start:], x=db.x[start:], index=np.arange(start, len(db)), origin=db.origin[start:])
+
+    def _publish_new_rows(self) -> None:
+        if self._unpublished_from < len(self.model.database):
+            self._samples_pub.publish(to_cloud(self._batch(self._unpublished_from), self.frame_id,
+                                               self.get_clock().now().to_msg()))
+            self._unpublished_from = len(self.model.database)
+
+    def _publish_snapshot(self) -> None:
+        self._db_pub.publish(to_cloud(self._batch(0), self.frame_id, self.get_clock().now().to_msg()))
+
+    # -- inputs ----------------------------------------------------------------------------------
+    def _on_transferred(self, msg: PointCloud2) -> None:
+        if self.transfer_applied:
+            return  # latched batches are re-delivered on reconnect; apply once
+        if msg.width * msg.height == 0:  # the transfer node's "abandoned" signal
+            self.get_logger().warn(f"transfer abandoned by the transfer node ({msg.header.frame_id})")
+            self.transfer_applied = True
+            if self.state == AWAIT_TRANSFER:
+                self._resume()
+            return
+        try:
+            batch = from_cloud(msg, dof=self.arm.dof)
+        except CloudError as e:
+            self.counters.inc("rejected_transfer_batches")
+            self.get_logger().warn(f"transferred batch rejected: {e}", throttle_duration_sec=1.0)
+            return
+        ok = np.all(np.isfinite(batch.q), axis=1) & np.all(np.isfinite(batch.x), axis=1)
+        self.counters.inc("rejected_transferred_rows", int(np.count_nonzero(~ok)))
+        q, x = batch.q[ok], batch.x[ok]
+        added_at = self.own_count
+        idx = self.model.update_batch(q, x, origin=origins.TRANSFERRED)
+        if self.store is not None and len(idx):
+            self.store.append_batch(idx, q, x, np.full(len(idx), origins.TRANSFERRED), np.full(len(idx), added_at))
+        self.transfer_applied = True
+        self.counters.inc("transferred_inserted", len(idx))
+        self.counters.inc("transfer_batches")
+        self.get_logger().info(f"inserted {len(idx)} transferred samples at {self.own_count} own samples")
+        self._publish_new_rows()
+        self._publish_snapshot()
+        if self.state == AWAIT_TRANSFER:
+            self._resume()
+
+    def _on_request(self, msg: PoseArray) -> None:
+        goals = np.array([[p.position.x, p.position.y] for p in msg.poses], dtype=float).reshape(-1, 2)
+        if goals.shape[0] == 0 or not np.all(np.isfinite(goals)):
+            self.counters.inc("rejected_requests")
+            self.get_logger().warn("inverse request with no goals or non-finite goals rejected", throttle_duration_sec=1.0)
+            return
+        self.counters.inc("inverse_requests")
+        if len(self.model) == 0:  # not seeded yet: the babbler's first answer is home too
+            q = np.tile(self.arm.home, (goals.shape[0], 1))
+        else:
+            q = self.model.inverse_batch(goals)
+        reply = JointTrajectory(joint_names=list(self.arm.joint_names),
+                                points=[JointTrajectoryPoint(positions=row.tolist()) for row in q])
+        reply.header.stamp = msg.header.stamp
+        reply.header.frame_id = str(self.own_count)  # the sample count the answers stand at
+        self._reply_pub.publish(reply)
+        if self.state == CHECKPOINT:
+            self._resume()
+
+    def _srv_start(self, request, response):
+        if self.state == DONE:
+            response.success, response.message = False, f"done at {self.own_count} samples"
+        else:
+            self.start()
+            response.success, response.message = True, f"{self.state} at {self.own_count} samples"
+        return response
+
+    def _srv_pause(self, request, response):
+        if self.state in (BABBLING, IDLE):
+            self.state = PAUSED
+        response.success, response.message = True, f"{self.state} at {self.own_count} samples"
+        return response
+
+    def _status(self):
+        level = DiagnosticStatus.WARN if self.counters["sim_lost"] else DiagnosticStatus.OK
+        return level, self.state, {"own_samples": self.own_count, "samples_total": len(self.model),
+                                   "model": self.model_name, "state": self.state}
+
+    def close(self) -> None:
+        if self.store is not None:
+            self.store.close()
+        db = self.model.database
+        if hasattr(db, "close"):
+            db.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(lambda ctx: LearnerNode(context=ctx), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+

@@ -1,0 +1,176 @@
+"""Goal babbling: seeding, sub-target paths, noise walk, clipping, determinism, resuming."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kin_common.errors import ConfigError
+from kin_learner.babbling import GoalBabbler
+from kin_learner.models import make_model
+from kin_sim import load_arm
+
+ROOT = Path(__file__).resolve().parents[1]
+ARM = load_arm(ROOT / "configs/arms/two_link.yaml")
+BOX = [[-0.5, 1.2], [-1.2, 1.2]]
+
+
+class Recorder:
+    """Stand-in model: records inverse queries and updates, answers a fixed command."""
+
+    def __init__(self, answer):
+        self.answer, self.queries, self.updates = np.asarray(answer, float), [], []
+
+    def inverse(self, x):
+        self.queries.append(np.array(x))
+        return self.answer.copy()
+
+    def update(self, q, x):
+        self.updates.append((np.array(q), np.array(x)))
+        return len(self.updates) - 1
+
+
+def babble(seed, n, interleave=False, **kw):
+    model = make_model("wnn", ARM.dof, ARM.limits)
+    b = GoalBabbler(model, ARM.home, ARM.limits, BOX, seed=seed, **kw)
+    probe = np.random.default_rng(99)
+    for _ in range(n):
+        q = b.next_command()
+        if interleave and len(model):  # an evaluator querying the model between steps
+            model.inverse_batch(probe.uniform(-1, 1, (5, 2)))
+            model.inverse(probe.uniform(-1, 1, 2))
+            assert np.array_equal(b.next_command(), q)
+        b.observe(q, ARM.fk(q))
+    return model, b
+
+
+def test_first_sample_is_home_and_seeds_the_model():
+    model, b = babble(0, 1)
+    assert b.sub_target is None
+    assert np.array_equal(model.database.q[0], ARM.home)
+    assert np.allclose(model.database.x[0], ARM.fk(ARM.home))
+
+
+def test_deterministic_for_a_seed_and_unaffected_by_evaluator_queries():
+    a, _ = babble(3, 150)
+    b, _ = babble(3, 150, interleave=True)
+    c, _ = babble(4, 150)
+    assert np.array_equal(a.database.q, b.database.q)
+    assert not np.allclose(a.database.q, c.database.q)
+
+
+def test_subtargets_interpolate_from_the_movement_start_to_the_goal():
+    rec = Recorder([0.1, 0.2])
+    T = 4
+    b = GoalBabbler(rec, ARM.home, ARM.limits, BOX, seed=1, n_subtargets=T)
+    reached = np.random.default_rng(0).uniform(-1, 1, (2 * T + 1, 2))
+    for x in reached:
+        b.observe(b.next_command(), x)
+    goals = [q for q in rec.queries]
+    # movement 1 starts at the home sample's reached position, movement 2 at the last reached
+    for m, start in enumerate([reached[0], reached[T]]):
+        path = np.array(goals[m * T:(m + 1) * T])
+        goal = path[-1]
+        assert np.all((goal >= np.array(BOX)[:, 0]) & (goal <= np.array(BOX)[:, 1]))
+        expected = start + np.arange(1, T + 1)[:, None] / T * (goal - start)
+        assert np.allclose(path, expected)
+
+
+def test_command_is_inverse_plus_linear_noise_and_is_clipped():
+    rec = Recorder([0.1, 0.2])
+    b = GoalBabbler(rec, ARM.home, ARM.limits, BOX, seed=2)
+    b.observe(b.next_command(), ARM.fk(ARM.home))
+    A, bias = b.A.copy(), b.b.copy()
+    q = b.next_command()
+    assert np.allclose(q, [0.1, 0.2] + A @ b.sub_target + bias)
+    assert np.allclose(b.noise(b.sub_target), A @ b.sub_target + bias)
+    rec.answer = np.array([9.0, -9.0])  # far outside the limits
+    b.observe(q, ARM.fk(q))
+    assert np.array_equal(b.next_command(), ARM.limits[:, [1, 0]].diagonal())
+
+
+def test_noise_variance_stays_sigma_squared_over_a_long_walk():
+    d, sigma = 60, 0.05
+    b = GoalBabbler(Recorder(np.zeros(d)), np.zeros(d), [[-1, 1]] * d, BOX, seed=5, sigma=sigma)
+    pooled = []
+    for step in range(4000):
+        b.observe(b.next_command(), [0.0, 0.0])
+        if step % 400 == 399:
+            pooled.append(np.concatenate([b.A.ravel(), b.b]).var())
+    # 180 entries: the variance estimate is good to ~ +-11% (1 sd); an unnormalised walk would
+    # have grown it to 1 + 4000 * 0.1^2 = 41 times sigma^2.
+    ratio = np.array(pooled) / sigma**2
+    assert np.all((ratio > 0.6) & (ratio < 1.5)) and 0.8 < ratio.mean() < 1.25
+
+
+def test_next_command_is_idempotent_and_observe_needs_a_command():
+    b = GoalBabbler(Recorder([0.0, 0.0]), ARM.home, ARM.limits, BOX, seed=0)
+    with pytest.raises(RuntimeError, match="next_command"):
+        b.observe(ARM.home, [1.0, 0.0])
+    q1 = b.next_command()
+    q1[0] = 42.0  # the caller's copy
+    assert np.array_equal(b.next_command(), ARM.home)
+
+
+def test_p_home_one_returns_home_without_noise():
+    model = make_model("nn", ARM.dof, ARM.limits)
+    b = GoalBabbler(model, ARM.home, ARM.limits, BOX, seed=0, p_home=1.0)
+    b.run(ARM.fk, 25)
+    assert np.allclose(model.database.q, ARM.home) and b.sub_target is None
+    assert b.n_observed == 25 and len(model) == 25
+
+
+def test_state_dict_round_trip_resumes_identically():
+    model, b = babble(7, 37)  # mid-movement
+    state = json.loads(json.dumps(b.state_dict()))
+    twin_model = make_model("wnn", ARM.dof, ARM.limits)
+    twin_model.update_batch(model.database.q, model.database.x)
+    twin = GoalBabbler(twin_model, ARM.home, ARM.limits, BOX, seed=0)
+    twin.load_state_dict(state)
+    b.run(ARM.fk, 30)
+    twin.run(ARM.fk, 30)
+    assert np.array_equal(model.database.q, twin_model.database.q)
+
+
+def test_for_arm_defaults_and_validation():
+    b = GoalBabbler.for_arm(Recorder([0.0, 0.0]), ARM)
+    assert np.allclose(b.bounds, ARM.task_bounds()) and np.array_equal(b.home, ARM.home)
+    with pytest.raises(ConfigError, match="sigma: got -1"):
+        GoalBabbler.for_arm(Recorder([0.0, 0.0]), ARM, sigma=-1)
+    with pytest.raises(ConfigError, match="p_home"):
+        GoalBabbler.for_arm(Recorder([0.0, 0.0]), ARM, p_home=1.5)
+    with pytest.raises(ConfigError, match="n_subtargets"):
+        GoalBabbler.for_arm(Recorder([0.0, 0.0]), ARM, n_subtargets=0)
+    with pytest.raises(ConfigError, match="home"):
+        GoalBabbler(Recorder([0.0, 0.0]), [3.0, 0.0], ARM.limits, BOX)
+
+
+def test_llm_babbling_learns_the_two_link_arm():
+    model = make_model("llm", ARM.dof, ARM.limits)
+    GoalBabbler.for_arm(model, ARM, seed=0).run(ARM.fk, 600)
+    goals = ARM.fk(ARM.sample_q(np.random.default_rng(0), 200))
+    err = np.linalg.norm(ARM.fk(model.inverse_batch(goals)) - goals, axis=1)
+    assert np.median(err) < 0.01
+
+
+def test_resume_from_starts_a_new_movement_at_the_last_sample():
+    from kin_learner.models import make_model
+    from kin_sim.arm import load_arm
+
+    arm = load_arm("configs/arms/two_link.yaml")
+    model = make_model("wnn", arm.dof, arm.limits)
+    first = GoalBabbler.for_arm(model, arm, seed=1)
+    first.run(arm.fk, 50)
+    resumed = GoalBabbler.for_arm(model, arm, seed=2)
+    resumed.resume_from(model.database.q[-1], model.database.x[-1], n_observed=50)
+    q = resumed.next_command()
+    assert not np.allclose(q, arm.home)  # not the seeding home command again
+    assert resumed.sub_target is not None
+    # the first sub-target lies on the line from the last reached position towards the goal
+    expected = model.database.x[-1] + (resumed.goal - model.database.x[-1]) / resumed.n_subtargets
+    assert np.allclose(resumed.sub_target, expected)
+    resumed.observe(q, arm.fk(q))
+    assert len(model) == 51 and resumed.n_observed == 51

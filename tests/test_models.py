@@ -1,0 +1,301 @@
+"""Models: hand-computed arithmetic, degenerate cases, validation and hull/limit properties."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from kin_common import origins
+from kin_common.errors import ConfigError
+from kin_learner.models import (
+    MODEL_PARAMS,
+    EmptyModelError,
+    LocalLinearModel,
+    NSWNNModel,
+    WNNModel,
+    age_kernel,
+    make_model,
+)
+from kin_sim import load_arm
+
+ROOT = Path(__file__).resolve().parents[1]
+WIDE = [[-20.0, 20.0]]  # 1-dof limits that never clip the hand-made cases
+
+
+def model_1d(name, Q, X, **params):
+    """A 1-dof, 1-d task model holding samples (Q[i], X[i]) in that order."""
+    m = make_model(name, 1, WIDE, task_dim=1, **params)
+    m.update_batch(np.reshape(Q, (-1, 1)), np.reshape(X, (-1, 1)))
+    return m
+
+
+# -- WNN arithmetic ---------------------------------------------------------------------------
+def test_wnn_forward_inverse_distance_weights():
+    m = model_1d("wnn", [0, 1, 3], [0, 10, 30])
+    # distances 0.5, 0.5, 2.5 -> weights 2, 2, 0.4
+    assert m.forward([0.5])[0] == pytest.approx((2 * 0 + 2 * 10 + 0.4 * 30) / 4.4)
+
+
+def test_wnn_forward_exact_hit_returns_the_point_and_mean_of_several():
+    assert model_1d("wnn", [0, 1, 3], [0, 10, 30]).forward([1.0])[0] == 10.0
+    assert model_1d("wnn", [0, 1, 1, 3], [0, 10, 20, 30]).forward([1.0])[0] == 15.0
+
+
+# Samples (q, x): two branches, q ~ 1 and q ~ 10-11.5, both with x near 0.96.
+BRANCH_Q = [0, 1, 2, 10, 11, 11.5]
+BRANCH_X = [0, 1, 4, 0.9, 0.97, 3]
+
+
+def test_wnn_inverse_motor_neighbourhood_of_nearest_hit():
+    m = model_1d("wnn", BRANCH_Q, BRANCH_X, k=2)
+    # nearest x to 0.96 is idx4 (q=11); its 2 motor neighbours: idx4, idx5 (q=11.5, x=3)
+    w4, w5 = 1 / 0.01, 1 / 2.04
+    assert m.inverse([0.96])[0] == pytest.approx((w4 * 11 + w5 * 11.5) / (w4 + w5))
+
+
+def test_wnn_inverse_direct_averages_across_branches():
+    m = model_1d("wnn", BRANCH_Q, BRANCH_X, k=2, inverse_mode="direct")
+    # 2 nearest in x: idx4 (q=11, d=.01), idx1 (q=1, d=.04): a mean of two branches
+    w4, w1 = 1 / 0.01, 1 / 0.04
+    assert m.inverse([0.96])[0] == pytest.approx((w4 * 11 + w1 * 1) / (w4 + w1))
+
+
+def test_wnn_inverse_explauto_picks_most_consistent_neighbourhood():
+    m = model_1d("wnn", BRANCH_Q, BRANCH_X, k=2, inverse_mode="explauto")
+    # candidates idx4 (hood errors .01, 2.04: std 1.015) and idx1 (hood idx1, idx0 - the older
+    # of the tied q=0 / q=2 - errors .04, .96: std .46) -> idx1's neighbourhood wins
+    w1, w0 = 1 / 0.04, 1 / 0.96
+    assert m.inverse([0.96])[0] == pytest.approx((w1 * 1 + w0 * 0) / (w1 + w0))
+
+
+def test_inverse_exact_hits_mean():
+    m = model_1d("wnn", [1.0, 1.2, 5.0], [1.0, 1.0, 2.0], k=3)
+    assert m.inverse([1.0])[0] == pytest.approx(1.1)
+
+
+def test_nn_inverse_and_forward_ties_take_the_older_sample():
+    m = model_1d("nn", [0, 2, 4], [0, 2, 4])
+    assert m.inverse([1.0])[0] == 0.0  # tie between x=0 and x=2
+    assert m.forward([3.0])[0] == 2.0
+    assert m.inverse([3.9])[0] == 4.0
+
+
+# -- NSWNN --------------------------------------------------------------------------------
+def test_age_kernel_values():
+    assert age_kernel(0.0) == 1.0
+    assert age_kernel(0.25) == pytest.approx(math.exp(0.5 - 0.5 * 4))  # a = l/2
+    assert age_kernel(0.5) == 0.0 and age_kernel(0.9) == 0.0
+    assert np.all(np.diff(age_kernel(np.linspace(0, 0.4, 50))) < 0)  # (underflows near l)
+    assert age_kernel(0.1, c=1.0, l=0.2) == pytest.approx(math.exp(1 - 4))
+
+
+def _age_case(**params):
+    # 10 samples: rank ages (10-i)/10, live (a < 0.5) are i = 6..9. idx0 sits exactly at the
+    # query with x=99 (dead: must be ignored); idx6 (a=.4) and idx9 (a=.1) are equidistant.
+    Q = [0, 100, 101, 102, 103, 104, -1, 15, 18, 1]
+    X = [99, 0, 0, 0, 0, 0, 0, 5, 6, 1]
+    return model_1d("nswnn", Q, X, k=2, **params)
+
+
+def test_nswnn_newer_point_weighs_more_and_dead_points_are_ignored():
+    pred = _age_case().forward([0.0])[0]
+    k_new, k_old = age_kernel(0.1), age_kernel(0.4)
+    assert pred == pytest.approx(k_new / (k_new + k_old))  # w = K(a)/d with equal d
+    assert pred > 0.5  # the thesis's 1/(d K) would give k_old / (k_new + k_old) < 0.5
+    assert model_1d("wnn", [0, 1], [99, 1]).forward([0.0])[0] == 99  # WNN takes the exact hit
+
+
+def test_nswnn_inverse_uses_only_live_samples():
+    m = _age_case()
+    # WNN would answer q=0 (x=99 hit); NSWNN's nearest live x to 99 is idx8 (x=6, q=18, a=.2),
+    # whose other motor neighbour is idx7 (q=15, x=5, a=.3)
+    w8, w7 = age_kernel(0.2) / 93, age_kernel(0.3) / 94
+    assert m.inverse([99.0])[0] == pytest.approx((w8 * 18 + w7 * 15) / (w8 + w7))
+
+
+def test_nswnn_horizon_forgets_transferred_after_h_own_samples():
+    m = make_model("nswnn", 1, WIDE, task_dim=1, k=1, age="horizon", horizon=4, apply_to="transferred")
+    m.update([0.0], [5.0], origin=origins.TRANSFERRED)  # age (own_count - 0) / 4
+    m.update([3.0], [7.0])
+    assert m.forward([0.1])[0] == 5.0  # transferred age 1/4 < l: alive
+    m.update([100.0], [0.0])
+    assert m.forward([0.1])[0] == 7.0  # age 2/4 = l: forgotten
+    assert m.database.own_count == 2
+
+
+def test_nswnn_apply_to_transferred_keeps_own_samples_ageless():
+    # rank mode: idx0 is the oldest (a = 1), but OWN, so it keeps weight 1 and stays a neighbour
+    m = model_1d("nswnn", [0, 5, 6], [1, 2, 3], k=1, apply_to="transferred")
+    assert m.forward([0.0])[0] == 1.0
+    assert model_1d("nswnn", [0, 5, 6], [1, 2, 3], k=1).forward([0.0])[0] == 3.0  # apply_to=all
+
+
+@pytest.mark.parametrize("age", ["rank", "horizon"])
+def test_nswnn_fallback_when_no_sample_is_alive(age):
+    one = model_1d("nswnn", [2.0], [3.0], age=age, horizon=1)  # rank a = 1 >= l: dead
+    assert one.inverse([0.0])[0] == 2.0 and one.forward([0.0])[0] == 3.0
+    two = model_1d("nswnn", [0.0, 1.0], [0.0, 10.0], age=age, horizon=1)  # both dead
+    assert two.forward([0.5])[0] == pytest.approx(5.0)  # plain WNN over all samples
+
+
+def test_nswnn_kernel_underflow_is_not_nan():
+    # a/l = 0.999 for idx0 of 1000 live-ish points: K underflows to 0.0 in linear domain
+    m = make_model("nswnn", 1, WIDE, task_dim=1, k=2, age="horizon", horizon=10**6)
+    m.update_batch(np.array([[0.0], [1.0]]), np.array([[0.0], [1.0]]), origin=origins.TRANSFERRED)
+    m.update_batch(np.full((499_000, 1), 15.0), np.full((499_000, 1), 15.0))
+    assert age_kernel((m.database.own_count - 0) / 10**6) == 0.0
+    assert m.forward([0.5])[0] == pytest.approx(0.5)
+
+
+# -- LLM ------------------------------------------------------------------------------------
+def test_llm_inverts_a_linear_map_exactly():
+    rng = np.random.default_rng(0)
+    A = np.array([[1.0, 0.5, -0.2], [0.3, -1.0, 0.4]])
+    Q = rng.uniform(-1, 1, (40, 3))
+    m = make_model("llm", 3, [[-2, 2]] * 3, damping=0.0)
+    m.update_batch(Q, Q @ A.T + 0.1)
+    goal = np.array([0.3, -0.2])
+    assert np.abs(A @ m.inverse(goal) + 0.1 - goal).max() < 1e-9
+    assert m.forward(np.array([0.1, 0.2, 0.3])) == pytest.approx(A @ [0.1, 0.2, 0.3] + 0.1)
+
+
+def test_llm_frees_the_other_joint_when_one_hits_its_limit():
+    # x = 2 q0 + q1 on [0, 1]^2, data only for q1 <= 0.5; x* = 2.9 needs q0 at its limit and
+    # q1 = 0.9. From the nearest sample (1, 0.5) the min-norm step pushes q0 outward; plain
+    # clipping would give q1 a fifth of each step (residual 0.4 * 0.8^3 after 3 rounds).
+    Q = np.stack(np.meshgrid(np.linspace(0, 1, 5), np.linspace(0, 0.5, 3)), -1).reshape(-1, 2)
+    m = make_model("llm", 2, [[0, 1], [0, 1]], task_dim=1, damping=0.0, iterations=3, max_step=5.0)
+    m.update_batch(Q, Q @ [[2.0], [1.0]])
+    q = m.inverse([2.9])
+    assert q == pytest.approx([1.0, 0.9], abs=1e-9)
+
+
+def test_llm_degenerate_databases_answer_like_nn():
+    m = make_model("llm", 2, [[-1, 1], [-1, 1]])
+    m.update([0.2, 0.3], [1.0, 1.0])
+    assert m.inverse([0.0, 0.0]).tolist() == [0.2, 0.3]
+    m.update([0.2, 0.3], [1.0, 1.0])
+    m.update([0.2, 0.3], [1.0, 1.0])  # 3 identical samples: a fit exists but J = 0
+    assert m.inverse([5.0, 5.0]) == pytest.approx([0.2, 0.3], abs=1e-9)
+    assert m.forward([0.0, 0.0]) == pytest.approx([1.0, 1.0], abs=1e-9)  # not a leaked intercept
+
+
+def test_llm_accurate_on_the_thesis_two_link_arm():
+    arm = load_arm(ROOT / "configs/arms/two_link.yaml")
+    rng = np.random.default_rng(1)
+    q = arm.sample_q(rng, 1000)
+    m = LocalLinearModel.for_arm(arm)
+    m.update_batch(q, arm.fk(q))
+    goals = arm.fk(arm.sample_q(rng, 100))
+    err = np.linalg.norm(arm.fk(m.inverse_batch(goals)) - goals, axis=1)
+    assert err.mean() < 0.005 and np.mean(err < 0.01) > 0.9
+
+
+# -- API, validation, degenerate inputs -----------------------------------------------------
+def test_unknown_model_and_param_errors_list_the_allowed_values():
+    with pytest.raises(ConfigError, match="model: got 'knn'; allowed: one of 'nn', 'wnn', 'nswnn', 'llm'"):
+        make_model("knn", 2, [[0, 1]] * 2)
+    with pytest.raises(ValueError, match=r"wnn.K: got 3; allowed: a parameter of 'wnn': k, inverse_mode"):
+        make_model("wnn", 2, [[0, 1]] * 2, K=3)
+    with pytest.raises(ValueError, match=r"wnn.k: got 0; allowed: an int in \[1, inf\)"):
+        make_model("wnn", 2, [[0, 1]] * 2, k=0)
+    with pytest.raises(ValueError, match="nswnn.age: got 'old'; allowed: one of 'rank', 'horizon'"):
+        make_model("nswnn", 2, [[0, 1]] * 2, age="old")
+    with pytest.raises(ValueError, match=r"nswnn.l: got 0.0; allowed: a number in \(0.0, inf\)"):
+        make_model("nswnn", 2, [[0, 1]] * 2, l=0.0)
+    with pytest.raises(ValueError, match="limits"):
+        make_model("nn", 2, [[0, 1]])
+    with pytest.raises(ValueError, match="origin"):
+        make_model("nn", 1, WIDE).update([0.0], [0.0, 0.0], origin=7)
+
+
+def test_model_params_defaults_and_params_dict():
+    for name, spec in MODEL_PARAMS.items():
+        m = make_model(name, 2, [[0, 1]] * 2)
+        expected = {"model": name, "dof": 2, "task_dim": 2, **{k: p.default for k, p in spec.items()}}
+        if name == "llm":
+            expected["k_effective"] = 4  # dof + 2
+        assert m.params() == expected
+    assert WNNModel.for_arm(load_arm(ROOT / "configs/arms/two_link.yaml")).params()["k"] == 3
+
+
+@pytest.mark.parametrize("name", list(MODEL_PARAMS))
+def test_empty_model_and_bad_shapes(name):
+    m = make_model(name, 2, [[0, 1]] * 2)
+    with pytest.raises(EmptyModelError):
+        m.inverse([0.0, 0.0])
+    m.update([0.5, 0.5], [1.0, 1.0])
+    with pytest.raises(ValueError, match="shape"):
+        m.inverse([0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="non-finite"):
+        m.forward([np.nan, 0.0])
+    assert m.inverse_batch(np.empty((0, 2))).shape == (0, 2)
+    assert len(m) == 1 and m.inverse([3.0, -3.0]).tolist() == [0.5, 0.5]  # one sample: it
+
+
+@pytest.mark.parametrize("name", list(MODEL_PARAMS))
+def test_transferred_points_outside_limits_are_clipped(name):
+    m = make_model(name, 2, [[0, 1]] * 2)
+    m.update_batch([[1.5, -0.5]] * 4, [[1.0, 1.0]] * 4, origin=origins.TRANSFERRED)
+    assert m.inverse([1.0, 1.0]).tolist() == [1.0, 0.0]
+
+
+MODES = [("nn", {}), ("llm", {})] + [
+    (n, {"inverse_mode": mode}) for n in ("wnn", "nswnn") for mode in ("motor_neighbourhood", "explauto", "direct")
+] + [("nswnn", {"age": "horizon", "horizon": 50, "apply_to": "transferred"})]
+
+
+@pytest.mark.parametrize(("name", "params"), MODES)
+def test_batch_paths_match_single_queries(name, params):
+    rng = np.random.default_rng(3)
+    m = make_model(name, 3, [[-1, 1]] * 3, **params)
+    q = rng.uniform(-1, 1, (120, 3))
+    m.update_batch(q, np.c_[np.cos(q.sum(1)), np.sin(q[:, 0])], origin=rng.integers(0, 3, 120))
+    X, Q = rng.uniform(-1, 1, (15, 2)), rng.uniform(-1, 1, (15, 3))
+    assert np.allclose(m.inverse_batch(X), [m.inverse(x) for x in X], rtol=0, atol=1e-12)
+    assert np.allclose(m.forward_batch(Q), [m.forward(p) for p in Q], rtol=0, atol=1e-12)
+
+
+# -- properties -------------------------------------------------------------------------------
+coords = st.integers(-4, 4).map(lambda v: v / 4)  # coarse values: duplicates and ties happen
+samples = st.lists(st.tuples(coords, coords, coords, coords), min_size=1, max_size=25)
+
+
+def _hood(model, x):
+    """Indices of the samples a motor-neighbourhood inverse of x averages (test oracle)."""
+    cand = model._candidates() if isinstance(model, NSWNNModel) else None
+    kw = {} if cand is None else {"min_index": cand.min_index, "accept": cand.accept()}
+    db, k = model.database, model.params()["k"]
+    near = db.nearest_x(x, 1, **kw)[1][0]
+    return db.nearest_q(db.q[near], k, **kw)[1]
+
+
+@settings(max_examples=60, deadline=None)
+@given(rows=samples, goal=st.tuples(coords, coords), name=st.sampled_from(["wnn", "nswnn"]), k=st.integers(1, 4))
+def test_prediction_lies_in_the_hull_of_the_neighbours_used(rows, goal, name, k):
+    data = np.array(rows)
+    m = make_model(name, 2, [[-1, 1]] * 2, k=k)
+    m.update_batch(data[:, :2], data[:, 2:])
+    q = m.inverse(np.array(goal))
+    used = m.database.q[_hood(m, np.array(goal))]
+    assert np.all(q >= used.min(0) - 1e-12) and np.all(q <= used.max(0) + 1e-12)
+    x = m.forward(np.array(goal))
+    assert np.all(np.isfinite(x)) and np.all(x >= data[:, 2:].min(0) - 1e-12) and np.all(x <= data[:, 2:].max(0) + 1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(rows=samples, goal=st.tuples(coords, coords), mode=st.sampled_from(MODES), scale=st.sampled_from([1.0, 3.0]))
+def test_predictions_are_finite_and_inside_the_joint_limits(rows, goal, mode, scale):
+    name, params = mode
+    data = np.array(rows) * scale  # scale 3: samples (e.g. transferred) beyond the limits
+    m = make_model(name, 2, [[-0.5, 1.0], [-1.0, 0.25]], **params)
+    m.update_batch(data[:, :2], data[:, 2:], origin=np.arange(len(data)) % 2)
+    q = m.inverse_batch(np.array([goal, (9.0, -9.0)]))
+    assert np.all(np.isfinite(q))
+    assert np.all(q >= [-0.5, -1.0]) and np.all(q <= [1.0, 0.25])
+    assert np.all(np.isfinite(m.forward_batch(np.array([goal]))))
