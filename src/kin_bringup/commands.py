@@ -94,7 +94,7 @@ def _learn(args) -> int:
     run_id = f"learn_{arm.name}_{args.model}"
     lp = {"arm": str(arm_path), "model": args.model, "samples": args.samples, "seed": args.seed,
           "store": str(store), "run_id": run_id, "autostart": True, "eval_every": 0,
-          "checkpoint_timeout_s": 0.1, "babbling.sigma": args.sigma,
+          "babbling.sigma": args.sigma,
           "babbling.sigma_delta_ratio": args.sigma_delta_ratio}
     lp.update({f"model.{k}": v for k, v in params.items()})
     import rclpy

@@ -35,6 +35,7 @@ from kin_bringup.experiment import Condition, Experiment
 from kin_bringup.process import NodeDied, NodeProcess, start_node, stop_all
 from kin_common import qos
 from kin_common.domains import private_domain
+from kin_common.errors import KinError
 from kin_eval.grid import save_grid, test_grid
 from kin_eval.metrics import Evaluation
 from kin_eval.node import evaluation_from_status
@@ -154,10 +155,100 @@ class _Graph:
             self.context.try_shutdown()
 
 
+class _InProcessNode:
+    """A node of an InProcessGroup, with the NodeProcess methods the orchestrator uses."""
+
+    def __init__(self, group: InProcessGroup, name: str):
+        self.group, self.name = group, name
+
+    def check(self) -> None:
+        if self.group.error is not None:
+            raise NodeDied(self.name, None, self.group.error)
+
+    def tail(self, lines: int = 15) -> str:
+        return self.group.error or ""
+
+
+class InProcessGroup:
+    """The nodes of one run in this process: one Context, one executor spinning in a thread.
+    Same phases and parameters as the process launcher; for tests and debugging."""
+
+    def __init__(self, domain_id: int):
+        from kin_eval.node import EvaluatorNode
+        from kin_learner.node import LearnerNode
+        from kin_sim.node import SimulatorNode
+        from kin_transfer.node import TransferNode
+
+        self.classes = {"sim": SimulatorNode, "learner": LearnerNode, "transfer": TransferNode, "evaluator": EvaluatorNode}
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes: list[Node] = []
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        import traceback
+        try:
+            while not self._stop.is_set() and self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except Exception as e:  # a node callback raised: the run fails with it
+            self.error = "".join(traceback.format_exception(e)).strip()
+
+    def start(self, kind: str, ns: str, name: str, params: dict) -> _InProcessNode:
+        from rclpy.parameter import Parameter
+
+        node = self.classes[kind](context=self.context, namespace=ns,
+                                  parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return _InProcessNode(self, name)
+
+    def shutdown(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+        for n in reversed(self.nodes):
+            close = getattr(n, "close", None)
+            if callable(close):
+                close()
+            self.executor.remove_node(n)
+            n.destroy_node()
+        self.executor.shutdown()
+        if self.context.ok():
+            self.context.try_shutdown()
+
+
+class _Launcher:
+    """Starts a run's nodes as OS processes (the default) or in this process (in_process)."""
+
+    def __init__(self, orch: Orchestrator, domain_id: int):
+        self.orch, self.env = orch, node_env(domain_id)
+        self.group = InProcessGroup(domain_id) if orch.in_process else None
+        self.handles: list = []
+
+    def start(self, kind: str, ns: str, tag: str, params: dict):
+        name = f"{tag}{ns.replace('/', '_')}_{kind}"
+        pfile = write_params(self.orch.out / "params" / f"{name}.yaml", params)
+        if self.group is not None:
+            h = self.group.start(kind, ns, name, params)
+        else:
+            h = start_node(kind, env=self.env, log_dir=self.orch.logs, name=name, namespace=ns, params_file=pfile)
+        self.handles.append(h)
+        return h
+
+    def stop(self) -> None:
+        stop_all([h for h in self.handles if isinstance(h, NodeProcess)])
+        if self.group is not None:
+            self.group.shutdown()
+
+
 class Orchestrator:
     def __init__(self, exp: Experiment, out: Path, progress: Progress | None = None,
-                 log: Callable[[str], None] = print):
+                 log: Callable[[str], None] = print, in_process: bool = False):
         self.exp, self.out, self.progress, self.log = exp, Path(out), progress, log
+        self.in_process = in_process
         self.cancel = threading.Event()
         self.grid_file = self.out / "grid.csv"
         self.logs = self.out / "logs"
@@ -207,26 +298,21 @@ class Orchestrator:
             raise RunFailed(f"source.store {store} holds fewer than {want} own samples")
         tag = f"source_seed{seed}"
         with private_domain(start=seed % 90 + 1) as dom:
-            env, procs = node_env(dom), []
             graph = _Graph(dom, f"orchestrator_{tag}")
+            nodes = _Launcher(self, dom)
             try:
                 graph.watch_checkpoint(SOURCE_NS)
-                procs.append(self._start("sim", SOURCE_NS, tag, env, self._sim_params(self.exp.source_arm_path, seed)))
+                nodes.start("sim", SOURCE_NS, tag, self._sim_params(self.exp.source_arm_path, seed))
                 lp = self._learner_params(self.exp.source_arm_path, self.exp.source["model"], self.exp.source["params"] or {},
                                           want, seed + 1_000_003, store, tag, 0, 0)
-                lp.update({"autostart": True, "checkpoint_timeout_s": 0.1})
-                procs.append(self._start("learner", SOURCE_NS, tag, env, lp))
+                lp["autostart"] = True
+                nodes.start("learner", SOURCE_NS, tag, lp)
                 graph.spin_until(lambda: graph.checkpoints.get(SOURCE_NS, -1) >= want, self.exp.timeouts["run_s"],
-                                 procs, self.cancel, f"the source to collect {want} samples")
+                                 nodes.handles, self.cancel, f"the source to collect {want} samples")
             finally:
-                stop_all(procs)
+                nodes.stop()
                 graph.close()
         return store
-
-    def _start(self, kind: str, ns: str, tag: str, env: dict, params: dict) -> NodeProcess:
-        name = f"{tag}{ns.replace('/', '_')}_{kind}"
-        pfile = write_params(self.out / "params" / f"{name}.yaml", params)
-        return start_node(kind, env=env, log_dir=self.logs, name=name, namespace=ns, params_file=pfile)
 
     def run_one(self, spec: RunSpec) -> RunResult:
         exp, cond, t0 = self.exp, spec.condition, time.monotonic()
@@ -236,28 +322,29 @@ class Orchestrator:
         report = self.out / "transfer" / f"{spec.tag}.json" if cond.uses_transfer else None
         curve = RunCurve(condition=cond.name, run=spec.run, seed=spec.seed)
         with private_domain(start=(spec.seed * 7 + spec.run) % 90 + 1) as dom:
-            env, procs = node_env(dom), []
             graph = _Graph(dom, f"orchestrator_{spec.tag}")
+            nodes = _Launcher(self, dom)
+            procs = nodes.handles
             try:
                 graph.watch_evaluations(TARGET_NS)
                 if cond.uses_transfer:
                     src_store = self.source_store(spec.seed)
-                    tag = f"{spec.tag}"
-                    procs.append(self._start("sim", SOURCE_NS, tag, env, self._sim_params(exp.source_arm_path, spec.seed)))
+                    tag = spec.tag
+                    nodes.start("sim", SOURCE_NS, tag, self._sim_params(exp.source_arm_path, spec.seed))
                     sp = self._learner_params(exp.source_arm_path, exp.source["model"], exp.source["params"] or {},
                                               exp.source["samples"], spec.seed + 1_000_003, src_store,
                                               f"source_seed{spec.seed}", 0, 0)
-                    procs.append(self._start("learner", SOURCE_NS, tag, env, sp))
-                procs.append(self._start("sim", TARGET_NS, spec.tag, env, self._sim_params(exp.target_arm_path, spec.seed)))
+                    nodes.start("learner", SOURCE_NS, tag, sp)
+                nodes.start("sim", TARGET_NS, spec.tag, self._sim_params(exp.target_arm_path, spec.seed))
                 transfer = cond.transfer or {}
                 lp = self._learner_params(exp.target_arm_path, cond.model, cond.params, exp.samples, spec.seed, store,
                                           spec.tag, exp.eval_every, transfer.get("at", 0))
-                procs.append(self._start("learner", TARGET_NS, spec.tag, env, lp))
-                procs.append(self._start("evaluator", TARGET_NS, spec.tag, env, {
+                nodes.start("learner", TARGET_NS, spec.tag, lp)
+                nodes.start("evaluator", TARGET_NS, spec.tag, {
                     "arm": str(exp.target_arm_path), "grid_file": str(self.grid_file),
-                    "threshold_m": exp.threshold_m, "model_label": cond.model}))
+                    "threshold_m": exp.threshold_m, "model_label": cond.model})
                 if cond.uses_transfer:
-                    procs.append(self._start("transfer", "/", spec.tag, env, self._transfer_params(spec, report)))
+                    nodes.start("transfer", "/", spec.tag, self._transfer_params(spec, report))
                 startup = exp.timeouts["startup_s"]
                 # The graph is up when the evaluator listens to the learner's checkpoints and the
                 # learner listens to the simulator (and, with transfer, the transfer node is there).
@@ -277,11 +364,11 @@ class Orchestrator:
                                  exp.timeouts["run_s"], procs, self.cancel,
                                  f"the evaluation at {exp.samples} samples", tick)
                 tick()
-            except (NodeDied, RunFailed, TimeoutError) as e:
+            except (NodeDied, RunFailed, KinError) as e:
                 curve.evaluations = list(graph.evaluations)
                 return RunResult(spec, curve, time.monotonic() - t0, store, report, error=str(e))
             finally:
-                stop_all(procs)
+                nodes.stop()
                 graph.close()
         curve.evaluations = sorted({e.samples: e for e in graph.evaluations}.values(), key=lambda e: e.samples)
         return RunResult(spec, curve, time.monotonic() - t0, store, report)
@@ -300,6 +387,9 @@ class Orchestrator:
 
     # -- the whole experiment ------------------------------------------------------------------
     def run(self, on_result: Callable[[RunResult], None] | None = None) -> list[RunResult]:
+        # This process's own nodes must see the node processes: widen OFF (the CI default) to LOCALHOST.
+        if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF").upper() in ("", "OFF"):
+            os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         self.prepare()
         results: list[RunResult] = []
         specs = self.specs()

@@ -1,31 +1,43 @@
 """Sensorimotor database: (q, x) samples with insertion index, origin and the sample count at
 which each was added, plus k-nearest-neighbour search in motor space (q) and task space (x).
 
-REFERENCE IMPLEMENTATION (brute force). The public API below is the contract the models use;
-the internals are to be replaced by an incremental index that stays fast as the database grows.
+`SampleDatabase` answers queries with an incremental index (kin_learner.index.ForestIndex: a
+brute-force buffer of the newest samples plus a few cKDTrees over older index ranges, merged in a
+background thread), so queries stay fast and inserts never pause for a full rebuild.
+`BruteForceDatabase` is the reference implementation with the same API (the test oracle and the
+benchmark baseline). Both return exactly the same results: distances ascending, ties broken
+towards the older (smaller) index, fewer than k when fewer samples qualify.
+
+Threading: one writer thread adds and queries; the background builder only builds trees. Call
+wait_idle() to let pending merges finish (tests, benchmarks) and close() when done (later merges
+then run synchronously); the builder thread only exists while it has work.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
 
 from kin_common import origins
+from kin_learner.index import Builder, ForestIndex, check_k, check_min_index, distances, topk
 
 Accept = Callable[[np.ndarray], np.ndarray]  # indices (int64) -> bool mask of the same shape
 
 
-class SampleDatabase:
-    """Growable store of samples. Index i is the i-th inserted sample (0-based, never reused)."""
+class _Samples:
+    """Growable sample arrays (amortised doubling) and the database API except the search."""
 
     def __init__(self, dof: int, task_dim: int = 2, capacity: int = 1024):
-        if not isinstance(dof, int) or dof < 1:
+        if isinstance(dof, bool) or not isinstance(dof, int) or dof < 1:
             raise ValueError(f"dof: got {dof!r}; allowed: an int >= 1")
-        if not isinstance(task_dim, int) or task_dim < 1:
+        if isinstance(task_dim, bool) or not isinstance(task_dim, int) or task_dim < 1:
             raise ValueError(f"task_dim: got {task_dim!r}; allowed: an int >= 1")
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 0:
+            raise ValueError(f"capacity: got {capacity!r}; allowed: an int >= 0")
         self.dof, self.task_dim = dof, task_dim
-        cap = max(16, int(capacity))
+        cap = max(16, capacity)
         self._q = np.empty((cap, dof))
         self._x = np.empty((cap, task_dim))
         self._origin = np.empty(cap, dtype=np.int8)
@@ -75,11 +87,15 @@ class SampleDatabase:
         self._reserve(self._n + m)
         s = slice(self._n, self._n + m)
         self._q[s], self._x[s], self._origin[s] = q, x, org
-        own_before = self._own + np.concatenate([[0], np.cumsum(org == origins.OWN)[:-1]])
-        self._added_at[s] = own_before
-        self._own += int(np.count_nonzero(org == origins.OWN))
+        is_own = org == origins.OWN
+        self._added_at[s] = self._own + np.cumsum(is_own) - is_own  # own count before each one
+        self._own += int(np.count_nonzero(is_own))
         self._n += m
+        self._appended()
         return np.arange(s.start, s.stop, dtype=np.int64)
+
+    def _appended(self) -> None:
+        """Hook: rows [old n, n) were just written."""
 
     def _reserve(self, need: int) -> None:
         cap = self._q.shape[0]
@@ -97,22 +113,142 @@ class SampleDatabase:
         """k nearest samples to task-space point x: (distances, indices), ascending.
 
         Only samples with index >= min_index and (if given) accept(index) True are considered;
-        fewer than k are returned when fewer qualify (possibly none).
+        fewer than k are returned when fewer qualify (possibly none). accept must be elementwise:
+        mask[j] may depend only on indices[j] (it is called on candidate subsets).
         """
-        return self._nearest(self.x, np.asarray(x, float).reshape(self.task_dim), k, min_index, accept)
+        return self._nearest("x", self._point(x, self.task_dim, "x"), check_k(k),
+                             check_min_index(min_index), accept)
 
     def nearest_q(self, q, k: int, min_index: int = 0, accept: Accept | None = None):
         """k nearest samples to motor-space point q: (distances, indices), ascending."""
-        return self._nearest(self.q, np.asarray(q, float).reshape(self.dof), k, min_index, accept)
+        return self._nearest("q", self._point(q, self.dof, "q"), check_k(k),
+                             check_min_index(min_index), accept)
 
-    def _nearest(self, pts, p, k, min_index, accept):
-        idx = np.arange(max(0, min_index), self._n, dtype=np.int64)
+    def nearest_x_batch(self, X, k: int, min_index: int = 0):
+        """nearest_x for each row of X (n, task_dim): (n, k) distances and int64 indices,
+        padded with inf and -1 where fewer than k samples qualify."""
+        return self._nearest_batch("x", self._points(X, self.task_dim, "X"), check_k(k),
+                                   check_min_index(min_index))
+
+    def nearest_q_batch(self, Q, k: int, min_index: int = 0):
+        """nearest_q for each row of Q (n, dof); see nearest_x_batch."""
+        return self._nearest_batch("q", self._points(Q, self.dof, "Q"), check_k(k),
+                                   check_min_index(min_index))
+
+    @staticmethod
+    def _point(p, dim: int, name: str) -> np.ndarray:
+        if type(p) is not np.ndarray or p.dtype != np.float64 or p.shape != (dim,):
+            p = np.asarray(p, dtype=float).reshape(dim)
+        # p @ p is finite for finite p (a cheap test), except on overflow: then check exactly
+        if not math.isfinite(p @ p) and not np.isfinite(p).all():
+            raise ValueError(f"{name}: got {p!r}; allowed: finite numbers only")
+        return p
+
+    @staticmethod
+    def _points(P, dim: int, name: str) -> np.ndarray:
+        P = np.ascontiguousarray(P, dtype=float).reshape(-1, dim)
+        if not np.all(np.isfinite(P)):
+            raise ValueError(f"{name}: got non-finite values; allowed: finite numbers only")
+        return P
+
+    def _nearest(self, space, p, k, min_index, accept):
+        raise NotImplementedError
+
+    def _nearest_batch(self, space, P, k, min_index):
+        D = np.full((P.shape[0], k), np.inf)
+        ix = np.full((P.shape[0], k), -1, dtype=np.int64)
+        for r, p in enumerate(P):
+            d, i = self._nearest(space, p, k, min_index, None)
+            D[r, : d.size], ix[r, : d.size] = d, i
+        return D, ix
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Block until background index work is done; True unless the timeout expired."""
+        return True
+
+    def close(self) -> None:
+        """Stop background work (the database stays usable; merges then run synchronously)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- persistence --------------------------------------------------------------------------
+    @classmethod
+    def from_store(cls, store, run: str | None = None, robot: str | None = None, **kwargs):
+        """A database holding every sample of (run, robot) in `store` (a kin_learner.store
+        SampleStore; defaults: the store's own run/robot), in insertion order.
+
+        Raises ValueError if the stored indices are not 0..n-1 or the stored added_at values
+        disagree with the origin sequence (the database recomputes them)."""
+        s = store.load(run, robot)
+        n = s["idx"].size
+        if n and not np.array_equal(s["idx"], np.arange(n)):
+            first = int(np.flatnonzero(s["idx"] != np.arange(n))[0])
+            raise ValueError(f"store: index {first} is missing; allowed: contiguous indices 0..n-1")
+        dof = s["q"].shape[1] if n else kwargs.pop("dof")
+        task_dim = s["x"].shape[1] if n else kwargs.pop("task_dim", 2)
+        kwargs.pop("dof", None)
+        kwargs.pop("task_dim", None)
+        db = cls(dof, task_dim, max(1024, n), **kwargs)
+        if n:
+            db.add_batch(s["q"], s["x"], s["origin"])
+            if not np.array_equal(db.added_at, s["added_at"]):
+                db.close()
+                raise ValueError("store: added_at disagrees with the origin sequence; allowed: "
+                                 "own-sample counts as recorded by SampleDatabase")
+        return db
+
+
+class BruteForceDatabase(_Samples):
+    """Reference implementation: a full scan per query (exact; the test oracle and bench baseline)."""
+
+    def _nearest(self, space, p, k, min_index, accept):
+        pts = self.x if space == "x" else self.q
+        idx = np.arange(min_index, self._n, dtype=np.int64)
         if accept is not None and idx.size:
-            idx = idx[accept(idx)]
+            idx = idx[np.asarray(accept(idx), dtype=bool)]
         if idx.size == 0 or k <= 0:
             return np.empty(0), np.empty(0, dtype=np.int64)
-        d = np.linalg.norm(pts[idx] - p, axis=1)
-        k = min(k, idx.size)
-        part = np.argpartition(d, k - 1)[:k] if k < idx.size else np.arange(idx.size)
-        order = part[np.lexsort((idx[part], d[part]))]  # ties: older sample first
-        return d[order], idx[order]
+        return topk(distances(pts[idx], p), idx, k)
+
+
+class SampleDatabase(_Samples):
+    """Growable store of samples. Index i is the i-th inserted sample (0-based, never reused).
+
+    Keyword-only tuning (defaults are what the benchmark measured): background=False builds
+    index trees synchronously on the writer's thread (deterministic, for tests); buffer_size is
+    how many newest samples are scanned by brute force before a merge; fanout bounds how much
+    bigger an older tree may be than what is merged into it (fewer trees vs. more rebuilding).
+    """
+
+    def __init__(self, dof: int, task_dim: int = 2, capacity: int = 1024, *,
+                 background: bool = True, buffer_size: int = 256, fanout: int = 8):
+        super().__init__(dof, task_dim, capacity)
+        self._builder = Builder(background)
+        self._xi = ForestIndex(task_dim, self._builder, buffer_size=buffer_size, fanout=fanout)
+        self._qi = ForestIndex(dof, self._builder, buffer_size=buffer_size, fanout=fanout)
+
+    def _appended(self) -> None:
+        self._xi.sync(self._x, self._n)
+        self._qi.sync(self._q, self._n)
+
+    def _nearest(self, space, p, k, min_index, accept):
+        return (self._xi if space == "x" else self._qi).query(p, k, min_index, accept)
+
+    def _nearest_batch(self, space, P, k, min_index):
+        return (self._xi if space == "x" else self._qi).query_batch(P, k, min_index)
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        return self._builder.wait_idle(timeout)
+
+    def close(self) -> None:
+        self._builder.close()
+
+    @property
+    def index_layout(self) -> dict[str, list[tuple[int, int]]]:
+        """Tree index ranges, oldest first, then the buffer range, per space (diagnostics)."""
+        return {"x": self._xi.layout, "q": self._qi.layout}

@@ -188,8 +188,11 @@ class LearnerNode(Node):
         return int(np.count_nonzero(db.origin[: self._unpublished_from] == origins.OWN))
 
     def _at_checkpoint(self) -> bool:
+        """An evaluation point: every eval_every own samples, and the last sample."""
         n = self.own_count
-        return bool(self.eval_every and n % self.eval_every == 0) or bool(self.target_samples and n >= self.target_samples)
+        if not self.eval_every or n == 0:
+            return False
+        return n % self.eval_every == 0 or bool(self.target_samples and n >= self.target_samples)
 
     def _at_transfer(self) -> bool:
         return bool(self.transfer_at) and self.own_count == self.transfer_at and not self.transfer_applied
@@ -223,6 +226,8 @@ class LearnerNode(Node):
             self.state = DONE
             self._publish_new_rows()
             self._publish_snapshot()
+            if not self._at_checkpoint():  # without evaluations the count still says "done"
+                self._checkpoint_pub.publish(UInt64(data=self.own_count))
             self.get_logger().info(f"done: {self.own_count} own samples, {len(self.model)} in all")
 
     def _check_pauses(self) -> None:

@@ -10,7 +10,6 @@ Topics (relative, so `-r __ns:=/target` puts them under the robot's namespace):
 
 from __future__ import annotations
 
-
 import numpy as np
 from geometry_msgs.msg import PointStamped
 from rclpy.context import Context

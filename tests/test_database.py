@@ -1,0 +1,282 @@
+"""SampleDatabase (forest index) must return exactly what BruteForceDatabase (the oracle) returns."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from kin_common import origins
+from kin_learner.database import BruteForceDatabase, SampleDatabase
+from kin_learner.index import distances
+
+
+def _pair(dof=3, task_dim=2, **kw):
+    kw.setdefault("background", False)
+    return SampleDatabase(dof, task_dim, **kw), BruteForceDatabase(dof, task_dim)
+
+
+def _same(a, b):
+    np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_array_equal(a[0], b[0])  # bit-identical distances
+    assert a[1].dtype == np.int64
+
+
+def _check_all(db, ref, rng, n_queries=20, accept_mod=None, scale=1.0):
+    n = len(db)
+    for _ in range(n_queries):
+        k = int(rng.integers(0, 8))
+        m = int(rng.integers(-2, n + 3))
+        acc = None
+        if accept_mod is not None:
+            acc = lambda idx, r=accept_mod: idx % r == 1  # noqa: E731
+        px = rng.random(db.task_dim) * scale
+        pq = rng.random(db.dof) * scale
+        _same(db.nearest_x(px, k, m, acc), ref.nearest_x(px, k, m, acc))
+        _same(db.nearest_q(pq, k, m, acc), ref.nearest_q(pq, k, m, acc))
+
+
+# -- API and edge cases ------------------------------------------------------------------------
+def test_empty_and_k_edge_cases():
+    db, ref = _pair()
+    for d in (db, ref):
+        for res in (d.nearest_x([0, 0], 3), d.nearest_q([0, 0, 0], 0)):
+            assert res[0].shape == (0,) and res[1].shape == (0,) and res[1].dtype == np.int64
+    db.add([0, 0, 0], [1, 1])
+    ref.add([0, 0, 0], [1, 1])
+    _same(db.nearest_x([0, 0], 5), ref.nearest_x([0, 0], 5))  # k > n
+    assert db.nearest_x([0, 0], 5, min_index=1)[1].size == 0  # min_index beyond n
+    assert db.nearest_x([0, 0], 5, min_index=10**9)[1].size == 0
+    assert db.nearest_x([0, 0], 2, accept=lambda i: np.zeros(i.shape, bool))[1].size == 0
+    D, ix = db.nearest_x_batch([[0, 0], [1, 1]], 3)
+    assert D.shape == (2, 3) and ix[0].tolist() == [0, -1, -1] and np.isinf(D[:, 1:]).all()
+
+
+@pytest.mark.parametrize("bad, msg", [(-1, "k: got -1; allowed: an int >= 0"), (1.5, "k: got 1.5"), (True, "k: got True")])
+def test_k_validation(bad, msg):
+    db = SampleDatabase(3)
+    with pytest.raises(ValueError, match=msg.replace("(", r"\(")):
+        db.nearest_x([0, 0], bad)
+
+
+def test_other_validation():
+    db = SampleDatabase(3)
+    with pytest.raises(ValueError, match="dof: got 0"):
+        SampleDatabase(0)
+    with pytest.raises(ValueError, match="min_index: got 1.0"):
+        db.nearest_q([0, 0, 0], 1, min_index=1.0)
+    with pytest.raises(ValueError, match="x: got"):
+        db.nearest_x([np.nan, 0], 1)
+    with pytest.raises(ValueError, match="non-finite"):
+        db.add([0, 0, np.inf], [0, 0])
+    with pytest.raises(ValueError):
+        db.nearest_x([0, 0, 0], 1)  # wrong dimension
+
+
+def test_views_origin_and_added_at():
+    db = SampleDatabase(2, 2, capacity=0)
+    org = [origins.OWN, origins.TRANSFERRED, origins.OWN, origins.CORRESPONDENCE, origins.OWN]
+    ids = db.add_batch(np.arange(10.0).reshape(5, 2), np.ones((5, 2)), org)
+    assert ids.tolist() == [0, 1, 2, 3, 4] and db.add([9, 9], [9, 9]) == 5
+    assert db.own_count == 4 and db.added_at.tolist() == [0, 1, 1, 2, 2, 3]
+    assert db.origin.tolist() == org + [origins.OWN] and db.q.shape == (6, 2)
+
+
+def test_growth_is_amortised_doubling():
+    db = SampleDatabase(3, capacity=16, background=False)
+    caps = set()
+    for i in range(5000):
+        db.add([i, 0, 0], [i, 0])
+        caps.add(db._q.shape[0])
+    assert sorted(caps) == [16 * 2**j for j in range(len(caps))] and max(caps) < 2 * 5000
+
+
+# -- exactness against the oracle -------------------------------------------------------------------
+@pytest.mark.parametrize("background", [False, True])
+def test_matches_oracle_while_growing(background):
+    rng = np.random.default_rng(1)
+    db, ref = _pair(background=background, buffer_size=32, fanout=4)
+    for step in range(60):
+        m = int(rng.integers(1, 80))
+        q, x = rng.random((m, 3)), rng.random((m, 2))
+        org = rng.integers(0, 3, m)
+        db.add_batch(q, x, org)
+        ref.add_batch(q, x, org)
+        _check_all(db, ref, rng, n_queries=4, accept_mod=3 if step % 5 == 0 else None)
+    db.wait_idle()
+    assert len(db.index_layout["x"]) >= 2  # several trees + buffer were exercised
+    _check_all(db, ref, rng, n_queries=30)
+    db.close()
+
+
+def test_duplicates_and_ties_older_first():
+    rng = np.random.default_rng(2)
+    db, ref = _pair(buffer_size=16)
+    grid = rng.integers(0, 3, (3000, 3)).astype(float)  # 27 distinct points, ~110 copies each
+    db.add_batch(grid, grid[:, :2])
+    ref.add_batch(grid, grid[:, :2])
+    for p in ([1, 1, 1], [0.5, 0.5, 0.5], [1.0, 0.5, 2.0]):
+        for k in (1, 3, 50, 200):
+            for m in (0, 7, 1500, 2995):
+                _same(db.nearest_q(p, k, m), ref.nearest_q(p, k, m))
+                _same(db.nearest_x(p[:2], k, m), ref.nearest_x(p[:2], k, m))
+    d, i = db.nearest_q([1, 1, 1], 5)
+    assert (d == 0).all() and (np.diff(i) > 0).all()  # exact hits, oldest first
+    _check_all(db, ref, rng, n_queries=40, scale=2.0)
+
+
+def test_accept_fallbacks():
+    rng = np.random.default_rng(3)
+    db, ref = _pair(buffer_size=64)
+    q = rng.random((5000, 3))
+    db.add_batch(q, q[:, :2])
+    ref.add_batch(q, q[:, :2])
+    rare = lambda idx: idx % 997 == 5  # noqa: E731  (forces over-query, then brute force)
+    none = lambda idx: np.zeros(idx.shape, dtype=bool)  # noqa: E731
+    old = lambda idx: idx < 100  # noqa: E731
+    for acc in (rare, none, old):
+        for k in (1, 3, 10):
+            for m in (0, 50, 4000):
+                p = rng.random(3)
+                _same(db.nearest_q(p, k, m, acc), ref.nearest_q(p, k, m, acc))
+                _same(db.nearest_x(p[:2], k, m, acc), ref.nearest_x(p[:2], k, m, acc))
+
+
+def test_batch_queries_match_single():
+    rng = np.random.default_rng(4)
+    db, ref = _pair(buffer_size=32)
+    q = np.round(rng.random((4000, 3)), 1)  # many ties
+    db.add_batch(q, q[:, 1:])
+    ref.add_batch(q, q[:, 1:])
+    X, Q = rng.random((60, 2)), rng.random((60, 3))
+    for k in (1, 3, 7):
+        for m in (0, 10, 3990, 5000):
+            for a, b in ((db.nearest_x_batch(X, k, m), ref.nearest_x_batch(X, k, m)),
+                         (db.nearest_q_batch(Q, k, m), ref.nearest_q_batch(Q, k, m))):
+                np.testing.assert_array_equal(a[1], b[1])
+                np.testing.assert_array_equal(a[0], b[0])
+
+
+def test_far_queries_and_radius_prediction_misses():
+    rng = np.random.default_rng(5)
+    db, ref = _pair(buffer_size=64)
+    q = rng.random((3000, 3))
+    db.add_batch(q, q[:, :2] * 1e-3)  # a tiny dense cloud, queried from near and far
+    ref.add_batch(q, q[:, :2] * 1e-3)
+    for scale in (1e-3, 1.0, 1e3, 1e-3, 1e6, 1e-3):
+        for _ in range(10):
+            p = rng.random(2) * scale
+            _same(db.nearest_x(p, 3), ref.nearest_x(p, 3))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n=st.integers(0, 700),
+    dof=st.integers(1, 9),
+    levels=st.integers(1, 6),
+    buffer_size=st.sampled_from([1, 4, 16, 64]),
+    fanout=st.integers(1, 8),
+    seed=st.integers(0, 2**31 - 1),
+    k=st.integers(0, 12),
+    min_index=st.integers(-3, 750),
+    accept_mod=st.sampled_from([None, 2, 7, 1000]),
+)
+def test_property_matches_oracle(n, dof, levels, buffer_size, fanout, seed, k, min_index, accept_mod):
+    """Random sizes, dimensions, coarse grids (duplicates and exact ties), tree layouts."""
+    rng = np.random.default_rng(seed)
+    q = rng.integers(0, levels, (n, dof)).astype(float) / levels
+    db, ref = _pair(dof, 2, buffer_size=buffer_size, fanout=fanout)
+    done = 0
+    while done < n:  # batches of random sizes
+        m = int(rng.integers(1, 50))
+        db.add_batch(q[done : done + m], q[done : done + m, :1].repeat(2, 1) + q[done : done + m, -1:])
+        ref.add_batch(q[done : done + m], q[done : done + m, :1].repeat(2, 1) + q[done : done + m, -1:])
+        done += m
+    acc = None if accept_mod is None else (lambda idx: idx % accept_mod == 0)
+    for _ in range(3):
+        pq = rng.integers(0, levels, dof) / levels if rng.random() < 0.5 else rng.random(dof)
+        px = rng.random(2) * 2
+        _same(db.nearest_q(pq, k, min_index, acc), ref.nearest_q(pq, k, min_index, acc))
+        _same(db.nearest_x(px, k, min_index, acc), ref.nearest_x(px, k, min_index, acc))
+    P = rng.random((5, dof))
+    a, b = db.nearest_q_batch(P, k, min_index), ref.nearest_q_batch(P, k, min_index)
+    np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_array_equal(a[0], b[0])
+
+
+def test_distance_formula_matches_numpy_norm():
+    rng = np.random.default_rng(6)
+    for d in range(1, 8):
+        pts, p = rng.normal(size=(100, d)), rng.normal(size=d)
+        np.testing.assert_array_equal(distances(pts, p), np.linalg.norm(pts - p, axis=1))
+
+
+# -- background builder ----------------------------------------------------------------------------
+def test_background_merges_and_wait_idle_leave_no_threads():
+    rng = np.random.default_rng(7)
+    db = SampleDatabase(3, buffer_size=128)
+    ref = BruteForceDatabase(3)
+    for _ in range(40):
+        q = rng.random((500, 3))
+        db.add_batch(q, q[:, :2])
+        ref.add_batch(q, q[:, :2])
+        p = rng.random(3)
+        _same(db.nearest_q(p, 3), ref.nearest_q(p, 3))  # while merges are in flight
+    assert db.wait_idle(timeout=30)
+    assert not [t for t in threading.enumerate() if t.name == "kin-index-builder"]
+    layout = db.index_layout["q"]
+    assert layout[-1][1] == len(db) and layout[-1][1] - layout[-1][0] < 128
+    assert [r[0] for r in layout[1:]] == [r[1] for r in layout[:-1]]  # contiguous ranges
+    db.close()
+    db.add_batch(rng.random((300, 3)), rng.random((300, 2)))  # after close: merges run inline
+    assert not [t for t in threading.enumerate() if t.name == "kin-index-builder"]
+    with SampleDatabase(2) as db2:
+        db2.add([0, 0], [0, 0])
+
+
+def test_queries_from_another_thread_while_writing():
+    rng = np.random.default_rng(8)
+    db = SampleDatabase(3, buffer_size=64)
+    q = rng.random((20000, 3))
+    errors = []
+
+    def reader():
+        try:
+            for _ in range(300):
+                n = len(db)
+                if n:
+                    d, i = db.nearest_q(rng.random(3), 3)
+                    assert (i < len(db)).all() and (np.diff(d) >= 0).all()
+        except Exception as e:  # pragma: no cover - reported below
+            errors.append(e)
+
+    t = threading.Thread(target=reader)
+    t.start()
+    for s in range(0, 20000, 100):
+        db.add_batch(q[s : s + 100], q[s : s + 100, :2])
+    t.join()
+    db.wait_idle()
+    assert not errors
+
+
+# -- restore from the durable store -------------------------------------------------------------------
+def test_from_store_round_trip(tmp_path):
+    from kin_learner.store import SampleStore
+
+    rng = np.random.default_rng(9)
+    db = SampleDatabase(3, background=False)
+    db.add_batch(rng.random((300, 3)), rng.random((300, 2)), rng.integers(0, 3, 300))
+    with SampleStore(tmp_path / "s.db", run="r", robot="a") as store:
+        assert store.extend_from(db) == 300 and store.extend_from(db) == 0
+        back = SampleDatabase.from_store(store)
+    for name in ("q", "x", "origin", "added_at"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(db, name))
+    assert back.own_count == db.own_count
+    _same(back.nearest_x([0.5, 0.5], 3), db.nearest_x([0.5, 0.5], 3))
+    with SampleStore(tmp_path / "s.db", run="other") as store:
+        empty = SampleDatabase.from_store(store, dof=3)
+    assert len(empty) == 0 and empty.dof == 3
+    back.close()

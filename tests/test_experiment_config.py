@@ -1,0 +1,123 @@
+"""Bad configs are rejected before anything starts, with the key, the value and what is allowed."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from kin_bringup.experiment import experiment_from_dict, load_experiment
+from kin_common.errors import ConfigError
+
+SHIPPED = sorted(Path("configs/experiments").glob("*.yaml"))
+GOOD = {
+    "name": "t", "target_arm": "configs/arms/three_link_target.yaml",
+    "source_arm": "configs/arms/three_link_source.yaml", "samples": 300,
+    "conditions": {"a": {"model": "wnn"}, "b": {"model": "nswnn", "transfer": {"at": 100}}},
+}
+
+
+def with_(path, value):
+    """GOOD with one nested key replaced (value None deletes it)."""
+    import copy
+    d = copy.deepcopy(GOOD)
+    *head, last = path.split(".")
+    node = d
+    for h in head:
+        node = node.setdefault(h, {})
+    if value is None:
+        node.pop(last, None)
+    else:
+        node[last] = value
+    return d
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_experiments_load(path):
+    exp = load_experiment(path)
+    assert exp.conditions and exp.samples > 0
+
+
+def test_good_config_fills_defaults():
+    exp = experiment_from_dict(GOOD, Path("x.yaml").resolve())
+    assert exp.eval_every == 100 and exp.runs == 10 and exp.babbling["sigma"] == 0.05
+    assert exp.conditions["b"].transfer["method"] == "lpa" and exp.needs_source
+
+
+BAD = [
+    ("unknown top key", with_("colour", "red"), "colour"),
+    ("missing name", with_("name", None), "name"),
+    ("name not a string", with_("name", 3), "name"),
+    ("missing samples", with_("samples", None), "samples"),
+    ("samples zero", with_("samples", 0), "samples"),
+    ("samples negative", with_("samples", -5), "samples"),
+    ("samples a string", with_("samples", "many"), "samples"),
+    ("samples a float", with_("samples", 1.5), "samples"),
+    ("samples a bool", with_("samples", True), "samples"),
+    ("runs zero", with_("runs", 0), "runs"),
+    ("seed negative", with_("seed", -1), "seed"),
+    ("parallel too many", with_("parallel", 99), "parallel"),
+    ("eval_every zero", with_("eval_every", 0), "eval_every"),
+    ("threshold zero", with_("threshold_m", 0.0), "threshold_m"),
+    ("missing target arm file", with_("target_arm", "configs/arms/nope.yaml"), "target_arm"),
+    ("missing source arm file", with_("source_arm", "nope.yaml"), "source_arm"),
+    ("transfer without source arm", with_("source_arm", None), "conditions.b.transfer"),
+    ("no conditions", with_("conditions", {}), "conditions"),
+    ("conditions a list", with_("conditions", ["wnn"]), "conditions"),
+    ("unknown model", with_("conditions.a.model", "knn"), "conditions.a.model"),
+    ("missing model", with_("conditions.a", {"params": {}}), "conditions.a.model"),
+    ("unknown condition key", with_("conditions.a.colour", 1), "conditions.a.colour"),
+    ("unknown model param", with_("conditions.a.params", {"K": 3}), "conditions.a.params"),
+    ("model param out of range", with_("conditions.a.params", {"k": 0}), "conditions.a.params"),
+    ("nswnn bad age", with_("conditions.b.params", {"age": "old"}), "conditions.b.params"),
+    ("transfer method", with_("conditions.b.transfer.method", "icp"), "conditions.b.transfer.method"),
+    ("transfer at beyond samples", with_("conditions.b.transfer.at", 300), "conditions.b.transfer.at"),
+    ("transfer at zero", with_("conditions.b.transfer.at", 0), "conditions.b.transfer.at"),
+    ("unknown mapping param", with_("conditions.b.transfer.params", {"cmin": 1}), "conditions.b.transfer.params"),
+    ("mapping param out of range", with_("conditions.b.transfer.params", {"c_min": -1.0}), "conditions.b.transfer.params"),
+    ("corruption fraction > 1", with_("conditions.b.transfer.corruption", {"fraction": 1.5}), "conditions.b.transfer.corruption.fraction"),
+    ("corruption kind", with_("conditions.b.transfer.corruption", {"fraction": 0.1, "kind": "flip"}), "conditions.b.transfer.corruption.kind"),
+    ("corruption missing fraction", with_("conditions.b.transfer.corruption", {"kind": "swap"}), "conditions.b.transfer.corruption.fraction"),
+    ("oracle threshold negative", with_("conditions.b.transfer.oracle_threshold_m", -0.1), "conditions.b.transfer.oracle_threshold_m"),
+    ("sim mode", with_("sim", {"mode": "warp"}), "sim.mode"),
+    ("sim noise negative", with_("sim", {"noise_std": -1.0}), "sim.noise_std"),
+    ("babbling unknown key", with_("babbling", {"sigmaa": 0.1}), "babbling.sigmaa"),
+    ("babbling T zero", with_("babbling", {"T": 0}), "babbling.T"),
+    ("babbling p_home > 1", with_("babbling", {"p_home": 2.0}), "babbling.p_home"),
+    ("grid count tiny", with_("grid", {"count": 1}), "grid.count"),
+    ("source model", with_("source", {"model": "gp"}), "source.model"),
+    ("source store missing", with_("source", {"store": "nope.db"}), "source.store"),
+    ("timeouts unknown", with_("timeouts", {"forever": 1}), "timeouts.forever"),
+    ("root not a mapping", ["a", "b"], "<root>"),
+]
+
+
+@pytest.mark.parametrize("what,data,key", BAD, ids=[b[0] for b in BAD])
+def test_bad_config_names_key_value_and_allowed(what, data, key):
+    with pytest.raises(ConfigError) as e:
+        experiment_from_dict(data, Path("bad.yaml").resolve())
+    assert e.value.key == key, str(e.value)
+    assert "allowed:" in str(e.value) and "got" in str(e.value)
+
+
+def test_there_are_at_least_30_malformed_inputs():
+    assert len(BAD) >= 30
+
+
+@pytest.mark.parametrize("data", [with_("samples", 0), with_("conditions.a.model", "knn"), "{ not yaml: ["],
+                         ids=["range", "model", "yaml"])
+def test_kin_run_rejects_bad_config_in_one_line_exit_2(tmp_path, data):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(data if isinstance(data, str) else yaml.safe_dump(data))
+    r = subprocess.run([sys.executable, "-m", "kin_bringup.cli", "run", str(cfg)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("kin: error:") and "allowed" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+
+
+def test_command_line_overrides_are_checked():
+    with pytest.raises(ConfigError) as e:
+        load_experiment("configs/experiments/two_link.yaml", runs=0)
+    assert e.value.key == "runs"

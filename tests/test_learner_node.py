@@ -1,0 +1,130 @@
+"""In-process graph: simulator + learner + evaluator (and a test client) in one Context."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import Pose, PoseArray
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import PointCloud2
+from trajectory_msgs.msg import JointTrajectory
+
+from kin_common import origins, qos
+from kin_common.cloud import SampleBatch, from_cloud, to_cloud
+from kin_eval.node import EvaluatorNode, evaluation_from_status
+from kin_learner.babbling import GoalBabbler
+from kin_learner.models import make_model
+from kin_learner.node import LearnerNode
+from kin_learner.store import SampleStore
+from kin_sim.arm import load_arm
+from kin_sim.node import SimulatorNode
+
+pytestmark = pytest.mark.ros
+ARM = str(Path("configs/arms/two_link.yaml").resolve())
+
+
+def params(**kw):
+    return [Parameter(k, value=v) for k, v in kw.items()]
+
+
+def graph(ros, tmp_path, evaluator=True, **learner):
+    ros.add(SimulatorNode(context=ros.context, namespace="/arm", parameter_overrides=params(arm=ARM)))
+    lp = dict(arm=ARM, model="wnn", samples=300, eval_every=100, store=str(tmp_path / "s.db"), run_id="t", seed=3)
+    lp.update(learner)
+    learner_node = ros.add(LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=params(**lp)))
+    ev = ros.add(EvaluatorNode(context=ros.context, namespace="/arm",
+                               parameter_overrides=params(arm=ARM, model_label="wnn"))) if evaluator else None
+    return learner_node, ev
+
+
+def test_babbling_through_the_graph_equals_babbling_against_analytic_kinematics(ros, tmp_path):
+    learner, _ = graph(ros, tmp_path, samples=300, autostart=True)
+    evals = []
+    client = ros.node("client")
+    client.create_subscription(DiagnosticStatus, "/arm/evaluation", lambda m: evals.append(evaluation_from_status(m)), qos.EVENTS)
+    assert ros.spin_until(lambda: len(evals) == 3, timeout=60)
+    assert [e.samples for e in evals] == [100, 200, 300]  # evaluations at exact sample counts
+    assert learner.state == "done" and learner.own_count == 300
+    # The same seed babbling synchronously against the analytic arm gives the same database:
+    # the graph (lockstep, evaluation pauses) changes nothing in what is learnt.
+    arm = load_arm(ARM)
+    ref = make_model("wnn", arm.dof, arm.limits)
+    GoalBabbler.for_arm(ref, arm, seed=3, sigma=0.05, sigma_delta_ratio=0.1).run(arm.fk, 300)
+    assert np.allclose(learner.model.database.q, ref.database.q, atol=1e-6)
+    assert np.allclose(learner.model.database.x, ref.database.x, atol=1e-6)
+    with SampleStore(tmp_path / "s.db", run="t", robot="arm") as s:
+        rows = s.load()
+    assert len(rows["idx"]) == 300 and rows["idx"].tolist() == list(range(300))
+    assert np.array_equal(rows["q"], learner.model.database.q)
+
+
+def test_inverse_request_reply_and_bad_requests(ros, tmp_path):
+    learner, _ = graph(ros, tmp_path, evaluator=False, samples=50, eval_every=0, autostart=True)
+    assert ros.spin_until(lambda: learner.state == "done", timeout=30)
+    replies = []
+    client = ros.node("client")
+    client.create_subscription(JointTrajectory, "/arm/inverse/reply", replies.append, qos.EVENTS)
+    pub = client.create_publisher(PoseArray, "/arm/inverse/request", qos.EVENTS)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    goals = np.array([[0.8, 0.3], [0.5, -0.6]])
+    req = PoseArray(poses=[Pose() for _ in goals])
+    for p, g in zip(req.poses, goals, strict=True):
+        p.position.x, p.position.y = g
+    req.header.stamp.sec, req.header.stamp.nanosec = 42, 7
+    pub.publish(req)
+    bad = PoseArray(poses=[Pose()])
+    bad.poses[0].position.x = float("nan")
+    pub.publish(bad)
+    pub.publish(PoseArray())
+    assert ros.spin_until(lambda: learner.counters["rejected_requests"] == 2 and replies, timeout=10)
+    r = replies[0]
+    assert (r.header.stamp.sec, r.header.stamp.nanosec) == (42, 7) and r.header.frame_id == "50"
+    q = np.array([p.positions for p in r.points])
+    assert np.allclose(q, learner.model.inverse_batch(goals))
+    assert len(replies) == 1
+
+
+def test_transferred_batch_inserted_once_and_bad_rows_rejected(ros, tmp_path):
+    learner, _ = graph(ros, tmp_path, evaluator=False, samples=40, eval_every=0, transfer_at=20,
+                       autostart=True, transfer_timeout_s=30.0)
+    assert ros.spin_until(lambda: learner.state == "await_transfer", timeout=30)
+    assert learner.own_count == 20
+    client = ros.node("client")
+    pub = client.create_publisher(PointCloud2, "/arm/transferred_samples", qos.LATCHED)
+    arm = load_arm(ARM)
+    q = arm.sample_q(np.random.default_rng(0), 10)
+    x = arm.fk(q)
+    x[3] = np.nan  # a corrupt row: rejected and counted, the rest inserted
+    pub.publish(to_cloud(SampleBatch(q, x, np.arange(10), np.full(10, origins.TRANSFERRED))))
+    assert ros.spin_until(lambda: learner.state == "done", timeout=30)
+    db = learner.model.database
+    assert np.count_nonzero(db.origin == origins.TRANSFERRED) == 9
+    assert learner.counters["rejected_transferred_rows"] == 1 and learner.own_count == 40
+    # the latched batch again (a reconnect): not inserted twice
+    pub.publish(to_cloud(SampleBatch(q, arm.fk(q), np.arange(10), np.full(10, origins.TRANSFERRED))))
+    ros.spin_for(0.3)
+    assert np.count_nonzero(db.origin == origins.TRANSFERRED) == 9
+    with SampleStore(tmp_path / "s.db", run="t", robot="arm") as s:
+        rows = s.load()
+    assert np.count_nonzero(rows["origin"] == origins.TRANSFERRED) == 9 and len(rows["idx"]) == 49
+    # the latched snapshot holds everything
+    snaps = []
+    client.create_subscription(PointCloud2, "/arm/database", snaps.append, qos.LATCHED)
+    assert ros.spin_until(lambda: snaps, timeout=5)
+    assert len(from_cloud(snaps[-1], dof=2)) == 49
+
+
+def test_transfer_wait_times_out_and_learning_goes_on(ros, tmp_path):
+    learner, _ = graph(ros, tmp_path, evaluator=False, samples=30, eval_every=0, transfer_at=10,
+                       autostart=True, transfer_timeout_s=0.3)
+    assert ros.spin_until(lambda: learner.state == "done", timeout=30)
+    assert learner.counters["transfer_timeouts"] == 1 and learner.own_count == 30
+
+
+def test_bad_model_parameter_is_a_config_error(ros, tmp_path):
+    from rclpy.exceptions import InvalidParameterValueException
+
+    from kin_common.errors import ConfigError
+    with pytest.raises((ConfigError, InvalidParameterValueException)):
+        LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=params(arm=ARM, model="knn"))

@@ -1,0 +1,82 @@
+"""Durability: a learner killed with SIGKILL and restarted on the same store resumes with every
+committed sample, none twice, and answers as the model rebuilt from those samples does."""
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Pose, PoseArray
+from std_msgs.msg import UInt64
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from kin_bringup.orchestrator import write_params
+from kin_bringup.process import start_node
+from kin_common import qos
+from kin_learner.models import make_model
+from kin_learner.store import SampleStore
+from kin_sim.arm import load_arm
+
+pytestmark = [pytest.mark.ros, pytest.mark.multiprocess]
+ARM = str(Path("configs/arms/three_link_target.yaml").resolve())
+
+
+def stored(path):
+    with SampleStore(path, run="r", robot="arm") as s:
+        return s.load()
+
+
+def test_sigkill_and_restart_loses_nothing(graph_env, ros, tmp_path):
+    db = tmp_path / "store.db"
+    lp = {"arm": ARM, "model": "wnn", "samples": 600, "store": str(db), "run_id": "r", "seed": 4}
+    sim = start_node("sim", env=graph_env, log_dir=tmp_path, namespace="/arm", params={"arm": ARM})
+    procs = [sim]
+    try:
+        first = start_node("learner", env=graph_env, log_dir=tmp_path, name="learner1", namespace="/arm",
+                           params_file=write_params(tmp_path / "l1.yaml", dict(lp, autostart=True)))
+        procs.append(first)
+        deadline = time.monotonic() + 60
+        while not (db.exists() and len(stored(db)["idx"]) >= 250):
+            assert time.monotonic() < deadline and first.alive(), first.tail()
+            ros.spin_for(0.05)  # keeps this test's graph serviced while the learner babbles
+        first.kill()  # SIGKILL in the middle of babbling
+        rows = stored(db)
+        n1 = len(rows["idx"])
+        assert 250 <= n1 < 600
+        assert rows["idx"].tolist() == list(range(n1))  # every committed sample, in order, once
+
+        second = start_node("learner", env=graph_env, log_dir=tmp_path, name="learner2", namespace="/arm",
+                            params_file=write_params(tmp_path / "l2.yaml", dict(lp, autostart=False)))
+        procs.append(second)
+        client = ros.node("client")
+        replies, checkpoints = [], []
+        client.create_subscription(JointTrajectory, "/arm/inverse/reply", replies.append, qos.EVENTS)
+        client.create_subscription(UInt64, "/arm/checkpoint", lambda m: checkpoints.append(m.data), qos.LATCHED)
+        pub = client.create_publisher(PoseArray, "/arm/inverse/request", qos.EVENTS)
+        assert ros.spin_until(lambda: pub.get_subscription_count() > 0, timeout=30), second.tail()
+        arm = load_arm(ARM)
+        goals = np.array([[0.9, 0.2], [0.3, 0.8], [0.6, -0.5]])
+        req = PoseArray(poses=[Pose() for _ in goals])
+        for p, g in zip(req.poses, goals, strict=True):
+            p.position.x, p.position.y = g
+        pub.publish(req)
+        assert ros.spin_until(lambda: replies, timeout=10), second.tail()
+        assert replies[0].header.frame_id == str(n1)  # resumed at the same sample count
+        ref = make_model("wnn", arm.dof, arm.limits)
+        ref.update_batch(rows["q"], rows["x"], origin=rows["origin"])
+        answered = np.array([p.positions for p in replies[0].points])
+        assert np.allclose(answered, ref.inverse_batch(goals), atol=1e-12)  # the same model answers
+
+        start = client.create_client(Trigger, "/arm/learner/start")
+        assert ros.spin_until(start.service_is_ready, timeout=10)
+        fut = start.call_async(Trigger.Request())
+        assert ros.spin_until(fut.done, timeout=10) and fut.result().success
+        assert ros.spin_until(lambda: 600 in checkpoints, timeout=60), second.tail()
+        final = stored(db)
+        assert final["idx"].tolist() == list(range(600))  # none lost, none twice
+        assert np.array_equal(final["q"][:n1], rows["q"])
+        print(f"\nSIGKILL after {n1} samples: {n1} of {n1} committed samples kept, 0 duplicated; run completed at 600")
+    finally:
+        for p in procs:
+            p.stop()

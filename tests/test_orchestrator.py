@@ -1,0 +1,87 @@
+"""Tiny experiments end to end: one with every node in this process, one through processes."""
+
+import csv
+import json
+import os
+
+import pytest
+import yaml
+
+from kin_bringup.experiment import experiment_from_dict
+from kin_bringup.orchestrator import Orchestrator
+from kin_bringup.run import run_experiment
+from kin_eval.results import load_summary
+
+pytestmark = [pytest.mark.ros, pytest.mark.multiprocess]
+
+TINY = {
+    "name": "tiny",
+    "target_arm": "configs/arms/makondo_target.yaml",
+    "source_arm": "configs/arms/makondo_source.yaml",
+    "samples": 200, "eval_every": 100, "runs": 1, "seed": 5, "parallel": 2,
+    "grid": {"count": 25},
+    "babbling": {"sigma": 0.2, "sigma_delta_ratio": 1.0},
+    "source": {"samples": 300},
+    "timeouts": {"startup_s": 60.0, "run_s": 120.0},
+    "conditions": {
+        "scratch": {"model": "wnn"},
+        "lpa": {"model": "nswnn", "transfer": {"method": "lpa", "at": 60,
+                                               "corruption": {"fraction": 0.2, "kind": "swap"}}},
+    },
+}
+
+
+def test_tiny_experiment_in_process(graph_env, tmp_path):
+    exp = experiment_from_dict(TINY, (tmp_path / "tiny.yaml").resolve())
+    results = Orchestrator(exp, tmp_path / "out", in_process=True).run()
+    assert sorted(r.spec.condition.name for r in results) == ["lpa", "scratch"]
+    for r in results:
+        assert r.error is None, r.error
+        assert [e.samples for e in r.curve.evaluations] == [100, 200]
+        assert 0.0 <= r.curve.evaluations[-1].reaching_rate <= 1.0
+    rep = json.loads((tmp_path / "out" / "transfer" / "lpa_run00.json").read_text())
+    assert rep["status"] == "done" and rep["pairs"] == 60 and rep["mapped_points"] == 300
+    assert rep["corruption"]["corrupted_points"] == 60 and len(rep["corruption"]["corrupted_indices"]) == 60
+
+
+def test_kin_run_through_processes_writes_the_results_folder(graph_env, tmp_path):
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(dict(TINY, runs=2)))
+    out = tmp_path / "res"
+    code = run_experiment(str(cfg), out=str(out))
+    assert code == 0
+    for f in ("summary.json", "curves.csv", "config.yaml", "grid.csv", "reaching_rate.png", "mean_error.png",
+              "workspace.png", "transfer.json"):
+        assert (out / f).is_file(), f
+    s = load_summary(out)
+    assert s["experiment"] == "tiny" and s["runs"] == 2 and s["threshold_m"] == 0.01
+    for name in ("scratch", "lpa"):
+        c = s["conditions"][name]
+        assert c["samples"] == [100, 200]
+        assert len(c["reaching_rate"]["per_run"]) == 2 and len(c["mean_error_m"]["mean"]) == 2
+    rows = list(csv.DictReader((out / "curves.csv").open()))
+    assert len(rows) == 2 * 2 * 2  # conditions x runs x evaluation points
+    stores = sorted(p.name for p in (out / "samples").glob("*.db"))
+    assert stores == ["lpa_run00.db", "lpa_run01.db", "scratch_run00.db", "scratch_run01.db"]
+    t = json.loads((out / "transfer.json").read_text())
+    assert t["transfers"] == 2 and 0 < t["share_within_0_01_m"]["mean"] <= 1
+    # every node's log and parameter file is kept; no node process is left behind
+    assert len(list((out / "logs").glob("*.log"))) >= 2 * (3 + 3) and len(list((out / "params").glob("*.yaml"))) >= 12
+    me = os.getpid()
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                with open(f"/proc/{pid}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except OSError:
+                continue
+            assert ppid != me or int(pid) == me, f"leftover child process {pid}"
+
+
+def test_a_node_that_dies_fails_its_run_with_its_name_and_log(graph_env, tmp_path):
+    bad = dict(TINY, conditions={"broken": {"model": "wnn"}}, sim={"max_steps": 1})
+    exp = experiment_from_dict(bad, (tmp_path / "b.yaml").resolve())
+    exp.target_arm_path = tmp_path / "missing_arm.yaml"  # passes validation, then the nodes cannot load it
+    results = Orchestrator(exp, tmp_path / "out").run()
+    (r,) = results
+    assert r.error is not None and "sim" in r.error and "missing_arm.yaml" in r.error, r.error

@@ -1,0 +1,84 @@
+"""In-process graph of a source robot, a target robot and the transfer node."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+
+from kin_common import origins, qos
+from kin_learner.node import LearnerNode
+from kin_sim.node import SimulatorNode
+from kin_transfer.node import TransferNode
+
+pytestmark = pytest.mark.ros
+SRC = str(Path("configs/arms/makondo_source.yaml").resolve())
+TGT = str(Path("configs/arms/makondo_target.yaml").resolve())
+
+
+def P(**kw):
+    return [Parameter(k, value=v) for k, v in kw.items()]
+
+
+def robots(ros, tmp_path, source_samples=400, at=60, with_source_sim=True):
+    if with_source_sim:
+        ros.add(SimulatorNode(context=ros.context, namespace="/source", parameter_overrides=P(arm=SRC)))
+    src = ros.add(LearnerNode(context=ros.context, namespace="/source", parameter_overrides=P(
+        arm=SRC, model="wnn", samples=source_samples, autostart=True, seed=1, **{"babbling.sigma": 0.2})))
+    ros.add(SimulatorNode(context=ros.context, namespace="/target", parameter_overrides=P(arm=TGT)))
+    tgt = ros.add(LearnerNode(context=ros.context, namespace="/target", parameter_overrides=P(
+        arm=TGT, model="wnn", samples=at + 40, transfer_at=at, seed=2, transfer_timeout_s=60.0,
+        store=str(tmp_path / "t.db"), run_id="r")))
+    return src, tgt
+
+
+def test_lpa_transfer_through_the_graph(ros, tmp_path):
+    src, tgt = robots(ros, tmp_path)
+    assert ros.spin_until(lambda: src.state == "done", timeout=60)
+    source_before = src.model.database.q.copy()
+    report = tmp_path / "transfer.json"
+    tr = ros.add(TransferNode(context=ros.context, parameter_overrides=P(
+        source_arm=SRC, target_arm=TGT, at=60, report=str(report), method="lpa")))
+    tgt.start()
+    assert ros.spin_until(lambda: tgt.state == "done", timeout=90), (tr.state, tr.reason, tgt.state)
+    db = tgt.model.database
+    transferred = np.count_nonzero(db.origin == origins.TRANSFERRED)
+    assert tr.state == "done" and transferred == 400
+    assert tgt.own_count == 100
+    # the transferred points were inserted after the first 60 own samples
+    assert np.all(db.added_at[db.origin == origins.TRANSFERRED] == 60)
+    rep = json.loads(report.read_text())
+    assert rep["method"] == "lpa" and rep["pairs"] == 60 and rep["mapped_points"] == 400
+    # 60 guided pairs from early babbling cover little of the workspace; still a good share maps well
+    assert rep["share_within_0_01_m"] > 0.3 and rep["errors"]["median"] < 0.02
+    # replaying the commands on the source robot did not alter the source database
+    assert np.array_equal(src.model.database.q, source_before) and len(src.model) == 400
+
+
+def test_source_without_simulator_abandons_and_target_learns_on(ros, tmp_path):
+    src, tgt = robots(ros, tmp_path, source_samples=1, with_source_sim=False)
+    statuses = []
+    ros.node("client").create_subscription(DiagnosticArray, "/diagnostics", statuses.append, qos.EVENTS)
+    tr = ros.add(TransferNode(context=ros.context, parameter_overrides=P(
+        source_arm=SRC, target_arm=TGT, at=60, reply_timeout_s=0.2, diagnostics_period=0.2)))
+    tgt.start()
+    assert ros.spin_until(lambda: tgt.state == "done", timeout=60), (tr.state, tgt.state)
+    assert tr.state == "abandoned"
+    assert np.count_nonzero(tgt.model.database.origin == origins.TRANSFERRED) == 0  # nothing half-inserted
+    assert tgt.own_count == 100 and tgt.counters["transfer_timeouts"] == 0  # told, not timed out
+
+    def reported():
+        return any(st.level == b"\x02" and "abandoned" in st.message for a in statuses for st in a.status)
+    assert ros.spin_until(reported, timeout=5)
+
+
+def test_bad_mapping_params_are_config_errors(ros):
+    from kin_common.errors import ConfigError
+    with pytest.raises(ConfigError, match="c_min"):
+        TransferNode(context=ros.context, parameter_overrides=P(
+            source_arm=SRC, target_arm=TGT, mapping_params="{c_min: -1}"))
+    with pytest.raises(ConfigError, match="mapping_params"):
+        TransferNode(context=ros.context, parameter_overrides=P(
+            source_arm=SRC, target_arm=TGT, mapping_params="[1, 2]"))
