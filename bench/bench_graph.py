@@ -366,6 +366,7 @@ def main(argv: list[str] | None = None) -> int:
     from kin_common.domains import claim_domain
     # SIGTERM -> KeyboardInterrupt, so a killed bench still stops its nodes and frees the domain.
     signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # also when started with SIGINT ignored (`cmd &`)
     claim = claim_domain(int(os.environ.get("KIN_BENCH_DOMAIN", "60")))
     workdir = Path(tempfile.mkdtemp(prefix="kin-bench-graph-"))
     bench = None

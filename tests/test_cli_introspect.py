@@ -264,3 +264,24 @@ def test_render_is_yaml_for_nested_and_sequence_fields():
     doc = yaml.safe_load(render(da))
     assert doc["status"][0]["level"] == 1 and doc["status"][0]["message"] == "3: rejected"
     assert doc["status"][0]["values"] == [{"key": "mode", "value": "true"}]  # stays a string
+
+
+def test_choose_qos_is_compatible_with_every_publisher():
+    from rclpy.qos import DurabilityPolicy as D
+    from rclpy.qos import QoSProfile
+    from rclpy.qos import ReliabilityPolicy as R
+
+    from kin_bringup.introspect import choose_qos
+
+    def pub(r, d):
+        return QoSProfile(depth=1, reliability=r, durability=d)
+
+    latched = pub(R.RELIABLE, D.TRANSIENT_LOCAL)
+    q = choose_qos([latched], depth=10)
+    assert (q.reliability, q.durability, q.depth) == (R.RELIABLE, D.TRANSIENT_LOCAL, 10)
+    q = choose_qos([latched, pub(R.BEST_EFFORT, D.VOLATILE)], depth=10)
+    assert (q.reliability, q.durability) == (R.BEST_EFFORT, D.VOLATILE)  # the weakest publisher decides
+    q = choose_qos([], depth=5)
+    assert (q.reliability, q.durability) == (R.RELIABLE, D.VOLATILE)
+    q = choose_qos([latched], depth=5, reliability="best_effort", transient_local=False)
+    assert (q.reliability, q.durability) == (R.BEST_EFFORT, D.VOLATILE)

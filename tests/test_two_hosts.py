@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +35,18 @@ def hosts():
     assert h.a.netns not in listed and h.b.netns not in listed
 
 
+def _wait_in_netns(proc: netns.HostProcess, name: str, timeout: float) -> bool:
+    """Poll (with a deadline) until `ip netns exec` has moved the process into `name`."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.alive():
+        ident = subprocess.run(["ip", "netns", "identify", str(proc.pid)], capture_output=True,
+                               text=True, timeout=10).stdout.split()
+        if ident == [name]:
+            return True
+        time.sleep(0.02)  # polling kernel state with a deadline, not synchronising on a sleep
+    return False
+
+
 def _run_pair(hosts, mode: str, base_env: dict, log_dir: Path, discover_timeout: float) -> dict:
     """Simulator (and, for discovery_server, the server) on A; probe client on B. Returns the
     probe's JSON plus the simulator's exit code and the veth counters' deltas."""
@@ -50,9 +63,8 @@ def _run_pair(hosts, mode: str, base_env: dict, log_dir: Path, discover_timeout:
                                   ros_args(namespace="/source", params={"arm": ARM}),
                                   env_a, log_dir, "source_sim")
         procs.append(sim)
-        ident = subprocess.run(["ip", "netns", "identify", str(sim.pid)], capture_output=True,
-                               text=True, timeout=10).stdout.split()
-        assert ident == [hosts.a.netns], f"simulator pid {sim.pid} not in {hosts.a.netns}: {ident}"
+        assert _wait_in_netns(sim, hosts.a.netns, timeout=10.0), \
+            f"simulator pid {sim.pid} never entered {hosts.a.netns}:\n{sim.tail()}"
         probe = subprocess.run(
             [*hosts.exec_prefix("b"), sys.executable, "-m", "kin_bringup.netns", "probe",
              "--prefix", "/source", "--arm", ARM, "--count", str(COUNT),
@@ -92,7 +104,8 @@ def test_lockstep_round_trips_across_the_veth(hosts, graph_env, tmp_path, mode):
     assert r["sim_exit"] == 0, r["sim_log"]  # SIGINT is a clean shutdown
     print(f"\n[two-hosts {mode}] {hosts.b.netns}({hosts.b.address}) -> {hosts.a.netns}({hosts.a.address}): "
           f"discovery {r['discovery_s']:.2f} s, {COUNT} lockstep round trips in {r['elapsed_s'] * 1e3:.1f} ms "
-          f"= {r['rate_hz']:.0f} Hz (one in flight); veth a tx/rx packets "
+          f"= {r['rate_hz']:.0f} Hz (one in flight; rtt median {r['rtt_ms_median']:.2f} ms, "
+          f"max {r['rtt_ms_max']:.1f} ms); veth a tx/rx packets "
           f"{r['link']['a']['tx_packets']}/{r['link']['a']['rx_packets']}")
 
 

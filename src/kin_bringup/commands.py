@@ -105,7 +105,8 @@ def _learn(args) -> int:
 
     from kin_common import qos
 
-    with private_domain() as dom:
+    with private_domain() as claim:
+        dom = claim.domain_id
         env = node_env(dom)
         procs = []
         ctx = Context()
@@ -118,9 +119,9 @@ def _learn(args) -> int:
         t0 = time.monotonic()
         try:
             procs.append(start_node("sim", env=env, log_dir=logs, name="arm_sim", namespace="/arm",
-                                    params={"arm": str(arm_path), "seed": args.seed}))
+                                    params={"arm": str(arm_path), "seed": args.seed}, keep_fds=(claim.fd,)))
             procs.append(start_node("learner", env=env, log_dir=logs, name="arm_learner", namespace="/arm",
-                                    params_file=write_params(logs / "arm_learner.yaml", lp)))
+                                    params_file=write_params(logs / "arm_learner.yaml", lp), keep_fds=(claim.fd,)))
             while not (got and got[-1] >= args.samples):
                 for p in procs:
                     try:

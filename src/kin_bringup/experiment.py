@@ -35,7 +35,15 @@ TOP = {
     "babbling": Field(dict, None, nullable=True),
     "source": Field(dict, None, nullable=True),
     "timeouts": Field(dict, None, nullable=True),
+    "on_node_death": Field(str, "fail", choices=("fail", "restart"), help="a dead node fails the run, or is restarted"),
+    "max_restarts": Field(int, 3, lo=0, hi=100, help="restarts per run with on_node_death: restart"),
+    "faults": Field(list, None, nullable=True, help="fault injection: nodes the orchestrator kills (SIGKILL)"),
     "conditions": Field(dict),
+}
+FAULT = {
+    "kill": Field(str, choices=("sim", "learner", "evaluator", "transfer")),
+    "robot": Field(str, "target", choices=("target", "source")),
+    "at_samples": Field(int, lo=1, hi=10_000_000, help="kill once an evaluation at or past this count is in"),
 }
 GRID = {"count": Field(int, 100, lo=4, hi=10_000)}
 SIM = {
@@ -115,6 +123,9 @@ class Experiment:
     babbling: dict
     source: dict
     timeouts: dict
+    on_node_death: str = "fail"
+    max_restarts: int = 3
+    faults: list = field(default_factory=list)
     conditions: dict[str, Condition] = field(default_factory=dict)
     raw: dict = field(default_factory=dict)
 
@@ -128,7 +139,7 @@ class Experiment:
         out["target_arm"] = str(self.target_arm_path)
         out["source_arm"] = str(self.source_arm_path) if self.source_arm_path else None
         for key in ("samples", "eval_every", "runs", "seed", "parallel", "threshold_m", "grid", "sim",
-                    "babbling", "source", "timeouts"):
+                    "babbling", "source", "timeouts", "on_node_death", "max_restarts", "faults"):
             out[key] = getattr(self, key)
         out["conditions"] = {n: {"model": c.model, "params": c.params, "transfer": c.transfer, "label": c.label}
                              for n, c in self.conditions.items()}
@@ -206,7 +217,11 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
             if not st.is_file():
                 raise ConfigError("source.store", source["store"], "an existing SQLite sample store", src)
             source["store"] = str(st.resolve())
+    faults = []
+    for i, f in enumerate(top["faults"] or []):
+        faults.append(check_mapping(f"faults[{i}]", f, FAULT, src))
     return Experiment(
+        on_node_death=top["on_node_death"], max_restarts=top["max_restarts"], faults=faults,
         name=top["name"], description=top["description"], path=path, target_arm_path=target_path,
         source_arm_path=source_path, target_arm=target_arm, source_arm=source_arm, samples=top["samples"],
         eval_every=top["eval_every"], runs=top["runs"], seed=top["seed"], parallel=top["parallel"],

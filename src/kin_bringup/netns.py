@@ -235,7 +235,10 @@ class TwoHosts:
 
 
 def cleanup_stale() -> list[str]:
-    """Delete kin-a-<pid>/kin-b-<pid> namespaces left by runs whose process no longer exists."""
+    """Delete kin-a-<pid>/kin-b-<pid> namespaces left by runs whose process no longer exists.
+
+    Not called automatically: a run in another PID namespace (container) sharing this network
+    stack would look dead from here. Run it by hand (`python -m kin_bringup.netns cleanup`)."""
     removed = []
     r = _ip("netns", "list", check=False)
     for line in r.stdout.splitlines():
@@ -262,7 +265,6 @@ def two_hosts(tag: str | None = None) -> Iterator[TwoHosts]:
     ok, reason = available()
     if not ok:
         raise NetnsError(reason)
-    cleanup_stale()
     hosts = TwoHosts(tag).up()
     try:
         yield hosts
@@ -395,7 +397,15 @@ def probe(prefix: str, arm_path: str, count: int, discover_timeout: float,
                               on_failed=lambda tag, q: failed.append(tag),
                               timeout_s=reply_timeout, retries=2)
         t0 = time.monotonic()
-        out["discovered"] = spin_until(lock.ready, discover_timeout)
+        p = prefix.rstrip("/")
+
+        def matched() -> bool:
+            # command subscription matched, and the reply topics' publishers discovered (else
+            # the first round trip also pays for the rest of endpoint discovery)
+            return lock.ready() and all(node.count_publishers(f"{p}/{t}") > 0
+                                        for t in ("joint_states", "end_effector"))
+
+        out["discovered"] = spin_until(matched, discover_timeout)
         out["discovery_s"] = time.monotonic() - t0
         if not out["discovered"]:
             return out
@@ -415,7 +425,10 @@ def probe(prefix: str, arm_path: str, count: int, discover_timeout: float,
                 out["failed"].append([float(v) for v in q])
         out["elapsed_s"] = time.monotonic() - t1
         if out["replies"]:
+            rtts = sorted(r["rtt_ms"] for r in out["replies"])
             out["rate_hz"] = len(out["replies"]) / out["elapsed_s"]
+            out["rtt_ms_median"] = rtts[len(rtts) // 2]
+            out["rtt_ms_max"] = rtts[-1]
         out["counters"] = lock.counters.as_dict()
         return out
     finally:
@@ -429,6 +442,7 @@ def probe(prefix: str, arm_path: str, count: int, discover_timeout: float,
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m kin_bringup.netns", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("cleanup", help="delete kin-a-<pid>/kin-b-<pid> left by dead runs")
     for c in ("up", "down", "commands"):
         s = sub.add_parser(c, help=f"{c} the namespaces kin-a / kin-b (or kin-a-TAG / kin-b-TAG)")
         s.add_argument("--tag", default="", help="name suffix (default: none -> kin-a, kin-b)")
@@ -443,6 +457,10 @@ def main(argv: list[str] | None = None) -> int:
     if a.cmd == "probe":
         print(json.dumps(probe(a.prefix, a.arm, a.count, a.discover_timeout, a.reply_timeout, a.seed)),
               flush=True)
+        return 0
+    if a.cmd == "cleanup":
+        for name in cleanup_stale():
+            print(f"deleted {name}")
         return 0
     hosts = TwoHosts(a.tag)
     if a.cmd == "commands":

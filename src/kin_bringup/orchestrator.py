@@ -19,7 +19,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import rclpy
@@ -71,6 +71,7 @@ class RunResult:
     store: Path
     transfer_report: Path | None = None
     error: str | None = None
+    restarts: list[str] = field(default_factory=list)
 
 
 Progress = Callable[[RunSpec, int, float | None], None]  # spec, samples, reaching rate
@@ -121,7 +122,9 @@ class _Graph:
                                       lambda m: self.checkpoints.__setitem__(ns, int(m.data)), qos.LATCHED)
 
     def spin_until(self, pred: Callable[[], bool], timeout: float, procs: list[NodeProcess],
-                   cancel: threading.Event, what: str, tick: Callable[[], None] | None = None) -> None:
+                   cancel: threading.Event, what: str, tick: Callable[[], None] | None = None,
+                   on_death: Callable[[object, NodeDied], bool] | None = None) -> None:
+        """Spin until pred(); a node that died raises NodeDied unless on_death handled it."""
         deadline = time.monotonic() + timeout
         last_check = 0.0
         while not pred():
@@ -131,8 +134,12 @@ class _Graph:
             if now > deadline:
                 raise RunFailed(f"timed out after {timeout:.0f} s waiting for {what}")
             if now - last_check > 0.25:
-                for p in procs:
-                    p.check()  # raises NodeDied with the node's last log lines
+                for p in list(procs):
+                    try:
+                        p.check()  # raises NodeDied with the node's last log lines
+                    except NodeDied as e:
+                        if on_death is None or not on_death(p, e):
+                            raise
                 if tick is not None:
                     tick()
                 last_check = now
@@ -223,10 +230,28 @@ class InProcessGroup:
 class _Launcher:
     """Starts a run's nodes as OS processes (the default) or in this process (in_process)."""
 
-    def __init__(self, orch: Orchestrator, domain_id: int):
-        self.orch, self.env = orch, node_env(domain_id)
-        self.group = InProcessGroup(domain_id) if orch.in_process else None
+    def __init__(self, orch: Orchestrator, claim):
+        self.orch, self.claim, self.env = orch, claim, node_env(claim.domain_id)
+        self.group = InProcessGroup(claim.domain_id) if orch.in_process else None
         self.handles: list = []
+        self.specs: dict[int, tuple[str, str, str, dict]] = {}  # id(handle) -> how it was started
+        self.restarts: list[str] = []
+
+    def find(self, kind: str, ns: str):
+        for h in self.handles:
+            k, n, _, _ = self.specs[id(h)]
+            if (k, n) == (kind, ns):
+                return h
+        return None
+
+    def restart(self, handle, **param_changes):
+        """Start a dead node again with its parameters (a learner reloads its store)."""
+        kind, ns, tag, params = self.specs.pop(id(handle))
+        self.handles.remove(handle)
+        if isinstance(handle, NodeProcess):
+            handle.stop(grace=0.5)  # reaps it
+        self.restarts.append(f"{ns}/{kind}")
+        return self.start(kind, ns, tag, dict(params, **param_changes))
 
     def start(self, kind: str, ns: str, tag: str, params: dict):
         name = f"{tag}{ns.replace('/', '_')}_{kind}"
@@ -234,8 +259,10 @@ class _Launcher:
         if self.group is not None:
             h = self.group.start(kind, ns, name, params)
         else:
-            h = start_node(kind, env=self.env, log_dir=self.orch.logs, name=name, namespace=ns, params_file=pfile)
+            h = start_node(kind, env=self.env, log_dir=self.orch.logs, name=name, namespace=ns, params_file=pfile,
+                           keep_fds=(self.claim.fd,))
         self.handles.append(h)
+        self.specs[id(h)] = (kind, ns, tag, params)
         return h
 
     def stop(self) -> None:
@@ -297,9 +324,9 @@ class Orchestrator:
         if self.exp.source.get("store"):
             raise RunFailed(f"source.store {store} holds fewer than {want} own samples")
         tag = f"source_seed{seed}"
-        with private_domain(start=seed % 90 + 1) as dom:
-            graph = _Graph(dom, f"orchestrator_{tag}")
-            nodes = _Launcher(self, dom)
+        with private_domain(start=seed % 90 + 1) as claim:
+            graph = _Graph(claim.domain_id, f"orchestrator_{tag}")
+            nodes = _Launcher(self, claim)
             try:
                 graph.watch_checkpoint(SOURCE_NS)
                 nodes.start("sim", SOURCE_NS, tag, self._sim_params(self.exp.source_arm_path, seed))
@@ -321,9 +348,9 @@ class Orchestrator:
             Path(f"{store}{suffix}").unlink(missing_ok=True)
         report = self.out / "transfer" / f"{spec.tag}.json" if cond.uses_transfer else None
         curve = RunCurve(condition=cond.name, run=spec.run, seed=spec.seed)
-        with private_domain(start=(spec.seed * 7 + spec.run) % 90 + 1) as dom:
-            graph = _Graph(dom, f"orchestrator_{spec.tag}")
-            nodes = _Launcher(self, dom)
+        with private_domain(start=(spec.seed * 7 + spec.run) % 90 + 1) as claim:
+            graph = _Graph(claim.domain_id, f"orchestrator_{spec.tag}")
+            nodes = _Launcher(self, claim)
             procs = nodes.handles
             try:
                 graph.watch_evaluations(TARGET_NS)
@@ -355,14 +382,34 @@ class Orchestrator:
                                  startup, procs, self.cancel, "the node graph to come up")
                 graph.call_trigger(f"{TARGET_NS}/learner/start", procs, self.cancel, startup)
 
+                pending_faults = list(exp.faults)
+
                 def tick():
-                    if self.progress and graph.evaluations:
-                        last = graph.evaluations[-1]
+                    if not graph.evaluations:
+                        return
+                    last = graph.evaluations[-1]
+                    if self.progress:
                         self.progress(spec, last.samples, last.reaching_rate)
+                    for f in list(pending_faults):  # fault injection: SIGKILL a node mid-run
+                        ns = TARGET_NS if f["robot"] == "target" else SOURCE_NS
+                        h = nodes.find(f["kill"], ns if f["kill"] != "transfer" else "/")
+                        if last.samples >= f["at_samples"] and isinstance(h, NodeProcess):
+                            pending_faults.remove(f)
+                            self.log(f"  {spec.tag}: fault injection: SIGKILL {ns}/{f['kill']} at {last.samples} samples")
+                            h.kill()
+
+                def on_death(handle, err: NodeDied) -> bool:
+                    if exp.on_node_death != "restart" or len(nodes.restarts) >= exp.max_restarts:
+                        return False
+                    kind = nodes.specs[id(handle)][0]
+                    self.log(f"  {spec.tag}: {err.name} died (code {err.returncode}); restarting it")
+                    # A restarted learner was already started once: it goes on by itself.
+                    nodes.restart(handle, **({"autostart": True} if kind == "learner" else {}))
+                    return True
 
                 graph.spin_until(lambda: any(e.samples >= exp.samples for e in graph.evaluations),
                                  exp.timeouts["run_s"], procs, self.cancel,
-                                 f"the evaluation at {exp.samples} samples", tick)
+                                 f"the evaluation at {exp.samples} samples", tick, on_death)
                 tick()
             except (NodeDied, RunFailed, KinError) as e:
                 curve.evaluations = list(graph.evaluations)
@@ -371,7 +418,7 @@ class Orchestrator:
                 nodes.stop()
                 graph.close()
         curve.evaluations = sorted({e.samples: e for e in graph.evaluations}.values(), key=lambda e: e.samples)
-        return RunResult(spec, curve, time.monotonic() - t0, store, report)
+        return RunResult(spec, curve, time.monotonic() - t0, store, report, restarts=list(nodes.restarts))
 
     def _transfer_params(self, spec: RunSpec, report: Path) -> dict:
         t = spec.condition.transfer

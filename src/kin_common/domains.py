@@ -2,7 +2,10 @@
 machine, parallel runs of one experiment, parallel test processes).
 
 A claim is an exclusive flock on a per-domain file, so it is released by the kernel even when
-the claiming process is killed: a crashed run never leaves a domain taken.
+the claiming process is killed: a crashed run never leaves a domain taken. Node processes
+started for the run inherit the locked descriptor (`fd`, see kin_bringup.process), so the
+domain also stays taken while any of them is alive: a node left over from a crashed run can
+never talk into a new run.
 """
 
 from __future__ import annotations
@@ -22,9 +25,14 @@ class DomainClaim:
     def __init__(self, domain_id: int, fd: int):
         self.domain_id, self._fd = domain_id, fd
 
+    @property
+    def fd(self) -> int:
+        """The locked descriptor; pass it to child processes (Popen pass_fds) to share the claim."""
+        return self._fd
+
     def release(self) -> None:
+        # Close, never LOCK_UN: unlocking would also free the lock that children still hold.
         if self._fd >= 0:
-            fcntl.flock(self._fd, fcntl.LOCK_UN)
             os.close(self._fd)
             self._fd = -1
 
@@ -48,8 +56,9 @@ def claim_domain(start: int | None = None) -> DomainClaim:
 
 @contextmanager
 def private_domain(start: int | None = None):
+    """Claim a domain for a block; yields the DomainClaim (its domain_id and fd)."""
     claim = claim_domain(start)
     try:
-        yield claim.domain_id
+        yield claim
     finally:
         claim.release()

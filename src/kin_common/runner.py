@@ -3,6 +3,7 @@ SIGINT/SIGTERM, and user errors (bad parameters, missing files) as one line with
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable
 
@@ -19,6 +20,20 @@ from rclpy.node import Node
 from kin_common.errors import KinError
 
 EXIT_USAGE = 2
+EXECUTORS = ("events", "single_threaded")
+
+
+def make_executor(context: Context, kind: str | None = None):
+    """The executor for a node process. The EventsExecutor (rclpy.experimental) costs about a
+    third of the SingleThreadedExecutor's CPU per message, which is most of a lockstep loop's
+    time; KIN_EXECUTOR=single_threaded falls back to the standard one."""
+    kind = kind or os.environ.get("KIN_EXECUTOR", "events")
+    if kind not in EXECUTORS:
+        raise KinError(f"KIN_EXECUTOR: got {kind!r}; allowed: {', '.join(EXECUTORS)}")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
 
 
 def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None) -> int:
@@ -30,12 +45,14 @@ def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None
     except Exception as e:  # malformed --ros-args are reported by rcl as RCLError
         print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return EXIT_USAGE
-    node = None
-    executor = SingleThreadedExecutor(context=context)
+    node = executor = None
     try:
+        executor = make_executor(context)
         node = make_node(context)
         executor.add_node(node)
-        executor.spin()
+        # spin_once in a loop, not spin(): rclpy 7.1.6's EventsExecutor.spin() can miss callbacks.
+        while context.ok():
+            executor.spin_once(timeout_sec=0.2)
         return 0
     except (KinError, ParameterException, InvalidParameterValueException, InvalidParameterTypeException) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -46,7 +63,8 @@ def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None
         close = getattr(node, "close", None)
         if callable(close):
             close()
-        executor.shutdown()
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         if context.ok():

@@ -81,9 +81,11 @@ class EvaluatorNode(Node):
         self.get_logger().info(f"{len(self.goals)} test goals for {self.arm.name}")
 
     def _on_checkpoint(self, msg: UInt64) -> None:
+        # Every checkpoint gets a request, even one already evaluated: a learner restarted at an
+        # evaluation point waits for it. Only new sample counts are published as evaluations.
         n = int(msg.data)
-        if n in self._done_counts or n in self._queue or (self._pending and self._pending[1] == n):
-            return  # latched re-delivery, or already being evaluated
+        if n in self._queue or (self._pending and self._pending[1] == n):
+            return
         self._queue.append(n)
         self._send_next()
 
@@ -113,8 +115,11 @@ class EvaluatorNode(Node):
             self.get_logger().warn(f"inverse reply of shape {q.shape} rejected (expected {(len(self.goals), self.arm.dof)})",
                                    throttle_duration_sec=1.0)
             return
-        samples = self._pending[1]
+        samples = int(msg.header.frame_id) if msg.header.frame_id.isdigit() else self._pending[1]
         self._pending = None
+        if samples in self._done_counts:  # a repeat for a restarted learner: answered, not re-published
+            self._send_next()
+            return
         reached = np.full((len(self.goals), 2), np.nan)
         for i, qi in enumerate(q):
             if np.all(np.isfinite(qi)):  # a non-finite answer counts as a goal not reached

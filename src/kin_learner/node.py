@@ -149,8 +149,17 @@ class LearnerNode(Node):
     # -- babbling loop ---------------------------------------------------------------------------
     def start(self) -> None:
         if self.state in (IDLE, PAUSED):
+            if self.state == IDLE and self.own_count and self._at_checkpoint() and not self._finished():
+                # Restored at an evaluation point (killed while paused there): the evaluation may
+                # not have happened, so pause for it again; the evaluator answers repeats cheaply.
+                self.state = BABBLING
+                self._enter_checkpoint()
+                return
             self.state = BABBLING
             self._next()
+
+    def _finished(self) -> bool:
+        return bool(self.target_samples) and self.own_count >= self.target_samples
 
     def _next(self) -> None:
         """Send the next command unless something asks babbling to stop here."""
@@ -167,6 +176,11 @@ class LearnerNode(Node):
         added_at = self.own_count
         index = self.babbler.observe(q_reached, x)
         self.counters.inc("samples")
+        # Keep the simulator busy while this sample is stored and published (unless babbling
+        # must stop here): the next command only needs the model, which is already updated.
+        pipelined = self.state == BABBLING and not (self._at_checkpoint() or self._at_transfer() or self._finished())
+        if pipelined:
+            self._next()
         if self.store is not None:
             self.store.append(index, q_reached, x, origins.OWN, added_at)
         n = self.own_count
@@ -174,7 +188,7 @@ class LearnerNode(Node):
             self._publish_new_rows()
         if self.snapshot_every and n % self.snapshot_every == 0:
             self._publish_snapshot()
-        if self.state != BABBLING:
+        if self.state != BABBLING or pipelined:
             return
         if self._at_checkpoint():
             self._enter_checkpoint()

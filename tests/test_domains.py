@@ -1,0 +1,30 @@
+"""Private ROS domains: two runs never share one, and a leftover node keeps its domain taken."""
+
+import subprocess
+import sys
+
+from kin_common.domains import claim_domain, private_domain
+
+
+def test_two_claims_get_different_domains():
+    with private_domain(start=40) as a, private_domain(start=40) as b:
+        assert a.domain_id != b.domain_id
+    with private_domain(start=40) as c:  # both released: the first free one again
+        assert c.domain_id == a.domain_id
+
+
+def test_a_child_holding_the_claim_keeps_the_domain_taken_after_the_parent_lets_go():
+    claim = claim_domain(start=50)
+    dom = claim.domain_id
+    child = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.read()"], stdin=subprocess.PIPE,
+                             pass_fds=(claim.fd,))
+    try:
+        claim.release()  # the orchestrator is gone (or crashed); its node process lives on
+        other = claim_domain(start=dom)
+        assert other.domain_id != dom  # a new run cannot land on the leftover node's domain
+        other.release()
+    finally:
+        child.communicate(b"", timeout=10)  # the leftover node ends
+    again = claim_domain(start=dom)
+    assert again.domain_id == dom
+    again.release()
