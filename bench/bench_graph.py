@@ -301,7 +301,7 @@ class Bench:
             return None
         skip = min(100, m // 10)  # first samples include the learner's first-command/discovery wait
         wall = walls[-1] - walls[skip]
-        lat = [b - a for a, b in zip(walls[skip:], walls[skip + 1:])]
+        lat = [b - a for a, b in zip(walls[skip:-1], walls[skip + 1:], strict=True)]
         done = m - 1 - skip
         n_cpu = max(1, ck - count_at_cpu0)
         cpu_per = {k: v / n_cpu for k, v in c.items()}

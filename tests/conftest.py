@@ -11,6 +11,8 @@ import pytest
 
 os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="kin-roslog-"))
 os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE",
+                      os.path.join(os.path.dirname(__file__), "..", "src", "kin_common", "data", "fastdds_profile.xml"))
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")
 

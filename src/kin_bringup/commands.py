@@ -96,7 +96,7 @@ def _learn(args) -> int:
           "store": str(store), "run_id": run_id, "autostart": True, "eval_every": 0,
           "babbling.sigma": args.sigma,
           "babbling.sigma_delta_ratio": args.sigma_delta_ratio}
-    lp.update({f"model.{k}": v for k, v in params.items()})
+    lp.update({f"{args.model}.{k}": v for k, v in params.items()})
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor

@@ -33,7 +33,7 @@ from std_srvs.srv import Trigger
 
 from kin_bringup.experiment import Condition, Experiment
 from kin_bringup.process import NodeDied, NodeProcess, start_node, stop_all
-from kin_common import qos
+from kin_common import dds, qos
 from kin_common.domains import private_domain
 from kin_common.errors import KinError
 from kin_eval.grid import save_grid, test_grid
@@ -82,9 +82,8 @@ def node_env(domain_id: int) -> dict[str, str]:
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)
-    env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
     env["PYTHONUNBUFFERED"] = "1"
-    return env
+    return dds.with_defaults(env)
 
 
 def write_params(path: Path, params: dict) -> Path:
@@ -311,7 +310,7 @@ class Orchestrator:
                "babbling.T": b["T"], "babbling.sigma": b["sigma"],
                "babbling.sigma_delta_ratio": b["sigma_delta_ratio"], "babbling.p_home": b["p_home"]}
         for k, v in params.items():
-            out[f"model.{k}"] = 0 if v is None else v
+            out[f"{model}.{k}"] = 0 if v is None else v
         return out
 
     # -- phases ---------------------------------------------------------------------------------
@@ -437,6 +436,7 @@ class Orchestrator:
         # This process's own nodes must see the node processes: widen OFF (the CI default) to LOCALHOST.
         if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF").upper() in ("", "OFF"):
             os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        dds.apply_to_this_process()
         self.prepare()
         results: list[RunResult] = []
         specs = self.specs()

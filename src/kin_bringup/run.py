@@ -126,6 +126,8 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
     if not good:
         console.print("[red]no run finished; nothing to summarise[/]")
         return 130 if interrupted else 1
+    order = list(exp.conditions)  # the table and the summary follow the config, not finishing order
+    good.sort(key=lambda r: (order.index(r.spec.condition.name), r.spec.run))
     summary = write_results(folder, exp.name, [r.curve for r in good], wall, runs=exp.runs)
     from kin_eval.grid import load_grid
     _, grid = load_grid(folder / "grid.csv")

@@ -4,6 +4,7 @@ SIGINT/SIGTERM, and user errors (bad parameters, missing files) as one line with
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from collections.abc import Callable
 
@@ -16,6 +17,7 @@ from rclpy.exceptions import (
 )
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from kin_common.errors import KinError
 
@@ -41,7 +43,7 @@ def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None
     argv = sys.argv if argv is None else argv
     context = Context()
     try:
-        rclpy.init(args=argv, context=context)
+        rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as e:  # malformed --ros-args are reported by rcl as RCLError
         print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return EXIT_USAGE
@@ -50,8 +52,13 @@ def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None
         executor = make_executor(context)
         node = make_node(context)
         executor.add_node(node)
-        # spin_once in a loop, not spin(): rclpy 7.1.6's EventsExecutor.spin() can miss callbacks.
-        while context.ok():
+        # SIGINT/SIGTERM only set a flag, so a stop never lands in the middle of a callback;
+        # the loop notices within one spin. spin_once in a loop, not spin(): rclpy 7.1.6's
+        # EventsExecutor.spin() can miss callbacks.
+        stop = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, frame: stop.append(signum))
+        while context.ok() and not stop:
             executor.spin_once(timeout_sec=0.2)
         return 0
     except (KinError, ParameterException, InvalidParameterValueException, InvalidParameterTypeException) as e:

@@ -33,9 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
-from scipy.stats import qmc
 
 from kin_sim.arm import Arm
 
@@ -110,6 +108,10 @@ def _joint_lattice(arm: Arm) -> tuple[np.ndarray, float]:
         chain = np.cumsum(arm.links[::-1])[::-1]  # r_j
         return q, float(chain @ ((hi - lo) / (per_dim - 1)) / 2)
     # Unscrambled Sobol is deterministic and fills the box far better than a coarse lattice.
+    from scipy.stats import (
+        qmc,  # imported here: scipy.stats costs the evaluator node ~0.3 s of start-up
+    )
+
     u = qmc.Sobol(d, scramble=False).random_base2(15)
     q = lo + u * (hi - lo)
     if d <= 12:  # the corners hold the extreme postures (fully stretched, fully curled)
@@ -205,6 +207,8 @@ def _dls_step(J: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
 
 
 def _scipy_solve(arm: Arm, p: np.ndarray, q0: np.ndarray) -> tuple[np.ndarray, float]:
+    from scipy.optimize import least_squares  # only grid building needs it, not loading a grid file
+
     eps = 1e-12  # least_squares wants x0 strictly inside the bounds
     x0 = np.clip(q0, arm.lower + eps, arm.upper - eps)
     res = least_squares(

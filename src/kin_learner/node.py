@@ -124,7 +124,7 @@ class LearnerNode(Node):
                 lo = spec.low if spec.low is not None else -1e300
                 hi = spec.high if spec.high is not None else (10**9 if spec.kind is int else 1e300)
                 kw.update(lo=0 if spec.nullable else lo, hi=hi)
-            value = declare(self, f"model.{key}", spec.kind(default), spec.doc, **kw)
+            value = declare(self, f"{model_name}.{key}", spec.kind(default), spec.doc, **kw)
             out[key] = None if (spec.nullable and value == 0) else value
         return out
 
