@@ -14,8 +14,9 @@ against an oracle written from the documented contract (not from the node's code
     valid rows, all finite, right shapes; transfer node: only well-formed, finite clouds kept);
   * every rejection the node can detect is counted, in the right counter.
 
-Known bugs found by this fuzzing are excluded from the generators and pinned by the strict
-xfail tests at the end of the file (remove the exclusion when the fix lands).
+Bugs this fuzzing found (now fixed) are pinned by the regression tests at the end of the file;
+the generators still keep values within +-1e6 and field names ASCII, as the regressions cover
+the rest.
 
 Deterministic by default (CI); KIN_FUZZ_RANDOM=1 explores new examples on every run.
 """
@@ -444,9 +445,8 @@ def test_fuzz_learner_transferred_samples(transferred_graph, data):
         n = msg.width * msg.height
         db = learner.model.database
         t.messages += 1
-        if n == 0:
-            # The documented "abandoned" signal (an empty batch): nothing inserted, nothing counted.
-            # A *malformed* empty cloud is taken as one too: test_known_bug_malformed_empty_cloud...
+        if n == 0 and well_formed(msg, arm2.dof):
+            # The documented "abandoned" signal (a well-formed empty batch): nothing inserted or counted.
             assert learner.transfer_applied and len(db) == n_db + (learner.own_count - own)
             assert d["rejected_transfer_batches"] == 0 and d["transfer_batches"] == 0
             t.extra["abandon_signals"] += 1
@@ -456,6 +456,12 @@ def test_fuzz_learner_transferred_samples(transferred_graph, data):
             assert not learner.transfer_applied  # a broken batch does not use up the one transfer
             assert np.count_nonzero(db.origin[n_db:] == origins.TRANSFERRED) == 0
             t.rejected += 1
+        elif not decode_rows(msg, arm2.dof)[2].any():
+            # well-formed but not one valid row: rejected, and it does not use up the one transfer
+            assert d["rejected_transfer_batches"] == 1 and d["transfer_batches"] == 0
+            assert d["rejected_transferred_rows"] == n and not learner.transfer_applied
+            t.rejected += n
+            t.extra["rows_rejected"] += n
         else:
             q, x, ok = decode_rows(msg, arm2.dof)
             assert d["rejected_transfer_batches"] == 0 and d["transfer_batches"] == 1
@@ -868,32 +874,28 @@ def test_fuzz_transfer_databases(transfer_graph, data):
             assert tr.source_db is prev_source
 
 
-# -- known bugs found by the fuzzing (strict xfail: they flip to failures once fixed) ----------
+# -- regressions: bugs this fuzzing found, fixed; each test reproduces the original input ----
 @pytest.mark.parametrize("node", ["learner", "transfer"])
-@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-    "kin_common.cloud.from_cloud treats any field 'q'+str.isdigit() as a joint field and calls "
-    "int() on it; 'q²' (superscript two, isdigit() True, int() fails) raises a plain ValueError, "
-    "not CloudError, so the node's callback raises and the node process dies"))
-def test_known_bug_cloud_field_with_unicode_digit_crashes_the_node(ros, tmp_path, node):
+def test_regression_cloud_field_with_unicode_digit_crashes_the_node(ros, tmp_path, node):
     if node == "learner":
         n = ros.add(LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=P(arm=ARM)))
-        topic, arm, counter = "/arm/transferred_samples", arm2, "rejected_transfer_batches"
+        topic, arm = "/arm/transferred_samples", arm2
+        accepted = lambda: n.counters["transferred_inserted"] == 4  # noqa: E731
     else:
         n = ros.add(TransferNode(context=ros.context, parameter_overrides=P(source_arm=SRC, target_arm=TGT, at=10**6)))
-        topic, arm, counter = "/source/database", load_arm(SRC), "rejected_clouds"
+        topic, arm = "/source/database", load_arm(SRC)
+        accepted = lambda: n.source_db is not None and len(n.source_db) == 4  # noqa: E731
     pub = ros.node("fuzz").create_publisher(PointCloud2, topic, qos.LATCHED)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
     msg = valid_cloud(arm, 4, 0)
     msg.fields = list(msg.fields) + [PointField(name="q\u00b2", offset=0, datatype=PointField.FLOAT64, count=1)]
     pub.publish(msg)
-    assert ros.spin_until(lambda: n.counters[counter] == 1, timeout=5)  # raises ValueError today
+    # was: int('²') raised ValueError in the callback and killed the node; now the stray field
+    # is just an extra field (like any other unknown name) and the cloud is used
+    assert ros.spin_until(accepted, timeout=5)
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-    "EvaluatorNode._on_reply builds np.array([p.positions for p in msg.points]) before checking "
-    "the shape; points of different lengths (a ragged reply with the awaited stamp) raise "
-    "ValueError (inhomogeneous shape) and kill the evaluator instead of counting rejected_replies"))
-def test_known_bug_ragged_inverse_reply_crashes_the_evaluator(ros):
+def test_regression_ragged_inverse_reply_crashes_the_evaluator(ros):
     ev = ros.add(EvaluatorNode(context=ros.context, namespace="/arm", parameter_overrides=P(arm=ARM, grid_count=16)))
     client = ros.node("fuzz")
     requests = []
@@ -905,15 +907,11 @@ def test_known_bug_ragged_inverse_reply_crashes_the_evaluator(ros):
     assert ros.spin_until(lambda: requests, timeout=5)
     rows = [[0.1, 0.2]] * (len(ev.goals) - 1) + [[0.3]]
     reply.publish(trajectory(key(requests[0].header.stamp), rows))
-    assert ros.spin_until(lambda: ev.counters["rejected_replies"] == 1, timeout=5)  # raises ValueError today
+    assert ros.spin_until(lambda: ev.counters["rejected_replies"] == 1, timeout=5)
 
 
 @pytest.mark.parametrize("frame_id", ["\u00b2", "9" * 5000])
-@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-    "EvaluatorNode._on_reply reads the sample count as int(frame_id) when frame_id.isdigit(); "
-    "'²' is isdigit() but not int()-able, and a 5000-digit count exceeds Python's int() digit "
-    "limit (4300): both raise ValueError in the callback and kill the evaluator"))
-def test_known_bug_reply_frame_id_crashes_the_evaluator(ros, frame_id):
+def test_regression_reply_frame_id_crashes_the_evaluator(ros, frame_id):
     ev = ros.add(EvaluatorNode(context=ros.context, namespace="/arm", parameter_overrides=P(arm=ARM, grid_count=16)))
     client = ros.node("fuzz")
     requests = []
@@ -926,20 +924,16 @@ def test_known_bug_reply_frame_id_crashes_the_evaluator(ros, frame_id):
     msg = trajectory(key(requests[0].header.stamp), [[0.1, 0.2]] * len(ev.goals))
     msg.header.frame_id = frame_id
     reply.publish(msg)
-    assert ros.spin_until(lambda: ev.evaluations, timeout=5)  # raises ValueError today
+    assert ros.spin_until(lambda: ev.evaluations, timeout=5)
     assert ev.evaluations[0].samples == 5  # not a count: the checkpoint's
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow itself is the point
 @pytest.mark.parametrize("model", [
-    pytest.param("wnn", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-        "a finite goal whose square overflows (|x| > ~1e154) makes every k-NN distance inf; WNN's "
-        "weights become NaN and the learner publishes NaN joint positions for a request it accepted"))),
-    pytest.param("llm", marks=pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-        "same goal: the local linear model's inverse raises ValueError (non-finite q) inside "
-        "_on_request, which kills the learner"))),
+    "wnn",  # was: every distance inf, NaN weights, NaN joint positions published
+    "llm",  # was: ValueError inside _on_request, which killed the learner
 ])
-def test_known_bug_huge_finite_goal(ros, model):
+def test_regression_huge_finite_goal(ros, model):
     learner = ros.add(LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=P(arm=ARM, model=model)))
     client = ros.node("fuzz")
     replies = []
@@ -959,11 +953,7 @@ def test_known_bug_huge_finite_goal(ros, model):
         assert np.all(np.isfinite(q)) and np.all(q >= arm2.lower) and np.all(q <= arm2.upper)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "LearnerNode._on_transferred takes width*height == 0 as the 'abandoned' signal before "
-    "validating the cloud: a malformed empty cloud (wrong fields, stray data bytes) ends the "
-    "transfer wait and makes the learner ignore the real batch for good, and is not counted"))
-def test_known_bug_malformed_empty_cloud_is_taken_as_abandon(ros):
+def test_regression_malformed_empty_cloud_is_taken_as_abandon(ros):
     learner = ros.add(LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=P(arm=ARM)))
     pub = ros.node("fuzz").create_publisher(PointCloud2, "/arm/transferred_samples", qos.LATCHED)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0)

@@ -69,7 +69,8 @@ def to_cloud(batch: SampleBatch, frame_id: str = "", stamp=None) -> PointCloud2:
 def from_cloud(msg: PointCloud2, dof: int | None = None) -> SampleBatch:
     """Decode a sample cloud; raise CloudError when its layout or values are not as expected."""
     names = [f.name for f in msg.fields]
-    qs = sorted((n for n in names if n.startswith("q") and n[1:].isdigit()), key=lambda n: int(n[1:]))
+    # isascii: str.isdigit() also accepts digits like '²' that int() refuses
+    qs = sorted((n for n in names if n.startswith("q") and n[1:].isascii() and n[1:].isdigit()), key=lambda n: int(n[1:]))
     d = len(qs)
     if dof is not None and d != dof:
         raise CloudError(f"cloud has {d} joint fields; expected {dof}")

@@ -21,6 +21,8 @@ from sensor_msgs.msg import JointState
 from kin_common import qos
 from kin_common.diagnostics import Counters
 
+MAX_ABS = 1e6  # a reply this large (rad or m) is garbage, not a reading
+
 Done = Callable[[int, np.ndarray, np.ndarray, np.ndarray], None]  # (tag, q_cmd, q_reached, x)
 Failed = Callable[[int, np.ndarray], None]  # (tag, q_cmd) after the last retry timed out
 
@@ -98,7 +100,7 @@ class LockstepClient:
         if p is None:
             return
         q = np.asarray(msg.position, dtype=float)
-        if q.shape != (self.dof,) or not np.all(np.isfinite(q)):
+        if q.shape != (self.dof,) or not np.all(np.isfinite(q)) or np.any(np.abs(q) > MAX_ABS):
             self.counters.inc("replies_rejected")
             return
         p.state = q
@@ -109,7 +111,7 @@ class LockstepClient:
         if p is None:
             return
         x = np.array([msg.point.x, msg.point.y])
-        if not np.all(np.isfinite(x)):
+        if not np.all(np.isfinite(x)) or np.any(np.abs(x) > MAX_ABS):
             self.counters.inc("replies_rejected")
             return
         p.ee = x

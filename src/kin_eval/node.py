@@ -109,13 +109,17 @@ class EvaluatorNode(Node):
         if self._pending is None or (msg.header.stamp.sec, msg.header.stamp.nanosec) != self._pending[0]:
             self.counters.inc("replies_unmatched")
             return
-        q = np.array([p.positions for p in msg.points], dtype=float) if msg.points else np.empty((0, 0))
+        if len(msg.points) != len(self.goals) or any(len(p.positions) != self.arm.dof for p in msg.points):
+            q = np.empty((len(msg.points), 0))  # ragged or wrong-sized: rejected below, never stacked
+        else:
+            q = np.array([p.positions for p in msg.points], dtype=float).reshape(len(self.goals), self.arm.dof)
         if q.shape != (len(self.goals), self.arm.dof):
             self.counters.inc("rejected_replies")
             self.get_logger().warn(f"inverse reply of shape {q.shape} rejected (expected {(len(self.goals), self.arm.dof)})",
                                    throttle_duration_sec=1.0)
             return
-        samples = int(msg.header.frame_id) if msg.header.frame_id.isdigit() else self._pending[1]
+        fid = msg.header.frame_id
+        samples = int(fid) if fid.isascii() and fid.isdigit() and len(fid) <= 18 else self._pending[1]
         self._pending = None
         if samples in self._done_counts:  # a repeat for a restarted learner: answered, not re-published
             self._send_next()

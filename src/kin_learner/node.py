@@ -39,6 +39,8 @@ from kin_learner.store import SampleStore
 from kin_sim.arm import load_arm
 from kin_sim.node import frame_for
 
+MAX_ABS = 1e6  # no joint angle (rad) or position (m) of a real arm is this large
+
 # Babbling states.
 IDLE, BABBLING, CHECKPOINT, AWAIT_TRANSFER, PAUSED, DONE = "idle", "babbling", "checkpoint", "await_transfer", "paused", "done"
 
@@ -282,20 +284,25 @@ class LearnerNode(Node):
     def _on_transferred(self, msg: PointCloud2) -> None:
         if self.transfer_applied:
             return  # latched batches are re-delivered on reconnect; apply once
-        if msg.width * msg.height == 0:  # the transfer node's "abandoned" signal
-            self.get_logger().warn(f"transfer abandoned by the transfer node ({msg.header.frame_id})")
-            self.transfer_applied = True
-            if self.state == AWAIT_TRANSFER:
-                self._resume()
-            return
         try:
             batch = from_cloud(msg, dof=self.arm.dof)
         except CloudError as e:
             self.counters.inc("rejected_transfer_batches")
             self.get_logger().warn(f"transferred batch rejected: {e}", throttle_duration_sec=1.0)
             return
-        ok = np.all(np.isfinite(batch.q), axis=1) & np.all(np.isfinite(batch.x), axis=1)
+        if len(batch) == 0:  # a well-formed empty batch is the transfer node's "abandoned" signal
+            self.get_logger().warn(f"transfer abandoned by the transfer node ({msg.header.frame_id})")
+            self.transfer_applied = True
+            if self.state == AWAIT_TRANSFER:
+                self._resume()
+            return
+        ok = np.all(np.isfinite(batch.q) & (np.abs(batch.q) < MAX_ABS), axis=1) \
+            & np.all(np.isfinite(batch.x) & (np.abs(batch.x) < MAX_ABS), axis=1)
         self.counters.inc("rejected_transferred_rows", int(np.count_nonzero(~ok)))
+        if not np.any(ok):  # nothing usable: not a transfer, keep waiting for a real one
+            self.counters.inc("rejected_transfer_batches")
+            self.get_logger().warn("transferred batch rejected: no valid rows", throttle_duration_sec=1.0)
+            return
         q, x = batch.q[ok], batch.x[ok]
         added_at = self.own_count
         idx = self.model.update_batch(q, x, origin=origins.TRANSFERRED)
@@ -312,7 +319,8 @@ class LearnerNode(Node):
 
     def _on_request(self, msg: PoseArray) -> None:
         goals = np.array([[p.position.x, p.position.y] for p in msg.poses], dtype=float).reshape(-1, 2)
-        if goals.shape[0] == 0 or not np.all(np.isfinite(goals)):
+        # Finite but absurd goals (|x| ~ 1e308) would overflow every distance to inf.
+        if goals.shape[0] == 0 or not np.all(np.isfinite(goals)) or np.any(np.abs(goals) > MAX_ABS):
             self.counters.inc("rejected_requests")
             self.get_logger().warn("inverse request with no goals or non-finite goals rejected", throttle_duration_sec=1.0)
             return

@@ -1,0 +1,117 @@
+"""Fault injection: processes that die, simulators that vanish and come back. Each test prints
+its figure (samples lost, recovery time) for docs/reliability.md."""
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+
+from kin_bringup.experiment import experiment_from_dict
+from kin_bringup.orchestrator import Orchestrator
+from kin_common import qos
+from kin_learner.node import LearnerNode
+from kin_learner.store import SampleStore
+from kin_sim.node import SimulatorNode
+
+ARM = str(Path("configs/arms/two_link.yaml").resolve())
+
+
+def P(**kw):
+    return [Parameter(k, value=v) for k, v in kw.items()]
+
+
+@pytest.mark.ros
+def test_learner_notices_a_vanished_simulator_and_resumes_with_a_new_one(ros, tmp_path):
+    sim = ros.add(SimulatorNode(context=ros.context, namespace="/arm", parameter_overrides=P(arm=ARM)))
+    learner = ros.add(LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=P(
+        arm=ARM, samples=400, autostart=True, reply_timeout_s=0.2, retries=1, diagnostics_period=0.1)))
+    diags = []
+    ros.node("client").create_subscription(DiagnosticArray, "/diagnostics", diags.append, qos.EVENTS)
+    assert ros.spin_until(lambda: learner.own_count >= 100, timeout=30)
+    ros.executor.remove_node(sim)  # the simulator vanishes mid-babbling
+    sim.close()
+    sim.destroy_node()
+    ros._nodes.remove(sim)
+    t_kill, n_kill = time.monotonic(), learner.own_count
+    assert ros.spin_until(lambda: learner.counters["sim_lost"] >= 1, timeout=10)
+    noticed = time.monotonic() - t_kill
+
+    def warned():
+        return any(st.name == "/arm/learner" and st.level == b"\x01" for d in diags for st in d.status)
+    assert ros.spin_until(warned, timeout=5)
+    assert learner.own_count == n_kill  # nothing is invented while the simulator is away
+    t_back = time.monotonic()
+    ros.add(SimulatorNode(context=ros.context, namespace="/arm", parameter_overrides=P(arm=ARM)))
+    assert ros.spin_until(lambda: learner.own_count > n_kill, timeout=10)
+    resumed = time.monotonic() - t_back
+    assert ros.spin_until(lambda: learner.state == "done", timeout=30)
+    assert learner.own_count == 400 and np.all(np.isfinite(learner.model.database.x))
+    print(f"\nsimulator lost at {n_kill} samples: noticed after {noticed:.2f} s "
+          f"(bound: reply timeout 0.2 s x 2 tries + 0.05 s timer), resumed {resumed:.2f} s after a new one came up")
+    assert noticed < 0.2 * 2 + 0.5
+
+
+TINY = {
+    "name": "faults", "target_arm": "configs/arms/two_link.yaml", "samples": 600, "eval_every": 100,
+    "runs": 1, "seed": 2, "grid": {"count": 25}, "babbling": {"sigma": 0.2, "sigma_delta_ratio": 1.0},
+    "timeouts": {"startup_s": 60.0, "run_s": 180.0, "reply_s": 0.5},
+    "conditions": {"wnn": {"model": "wnn"}},
+}
+
+
+def run_tiny(tmp_path, **changes):
+    exp = experiment_from_dict(dict(TINY, **changes), (tmp_path / "f.yaml").resolve())
+    logs = []
+    (res,) = Orchestrator(exp, tmp_path / "out", log=logs.append).run()
+    return res, logs
+
+
+def stored_rows(res):
+    with SampleStore(res.store, run=res.spec.tag, robot="target") as s:
+        return s.load()
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_sigkill_learner_mid_run_is_restarted_and_loses_nothing(graph_env, tmp_path):
+    t0 = time.monotonic()
+    res, logs = run_tiny(tmp_path, on_node_death="restart",
+                         faults=[{"kill": "learner", "robot": "target", "at_samples": 250}])
+    assert res.error is None, res.error
+    assert res.restarts == ["/target/learner"], logs
+    assert [e.samples for e in res.curve.evaluations] == [100, 200, 300, 400, 500, 600]
+    rows = stored_rows(res)
+    assert rows["idx"].tolist() == list(range(600))  # every sample once: none lost, none twice
+    killed_at = next(line.split(" at ")[-1] for line in logs if "fault injection" in line)
+    print(f"\nlearner SIGKILLed at {killed_at} (fault injection): restarted once; samples lost 0, "
+          f"duplicated 0; curve complete (6/6 points); run {time.monotonic() - t0:.1f} s")
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_sigkill_simulator_restarted_or_failing_per_config(graph_env, tmp_path):
+    res, logs = run_tiny(tmp_path, on_node_death="restart",
+                         faults=[{"kill": "sim", "robot": "target", "at_samples": 200}])
+    assert res.error is None, res.error
+    assert res.restarts == ["/target/sim"]
+    assert [e.samples for e in res.curve.evaluations][-1] == 600
+    assert stored_rows(res)["idx"].tolist() == list(range(600))
+    res2, _ = run_tiny(tmp_path / "b", faults=[{"kill": "sim", "robot": "target", "at_samples": 200}])
+    assert res2.error is not None and "target_sim" in res2.error and "exited with code -9" in res2.error
+    print("\nsimulator SIGKILLed at 200 samples: with on_node_death=restart the run completes "
+          "(600 samples, none lost); with fail it fails naming the node")
+
+
+def test_fault_config_is_validated(tmp_path):
+    from kin_common.errors import ConfigError
+    with pytest.raises(ConfigError) as e:
+        experiment_from_dict(dict(TINY, faults=[{"kill": "everything", "at_samples": 3}]), tmp_path / "x.yaml")
+    assert e.value.key == "faults[0].kill"
+    with pytest.raises(ConfigError) as e:
+        experiment_from_dict(dict(TINY, on_node_death="pray"), tmp_path / "x.yaml")
+    assert e.value.key == "on_node_death"
+    assert yaml  # configs are YAML; the loader is exercised in test_experiment_config
