@@ -134,3 +134,50 @@ def test_setup_commands_stay_on_the_private_link():
     env = netns.discovery_env({"ROS_DISCOVERY_SERVER": "x"}, "static_peers", h, "b")
     assert env["ROS_STATIC_PEERS"] == "10.200.0.1" and "ROS_DISCOVERY_SERVER" not in env
     assert env["FASTDDS_BUILTIN_TRANSPORTS"] == "UDPv4"
+
+
+TRANSFER = {
+    "name": "two_hosts", "target_arm": "configs/arms/three_link_target.yaml",
+    "source_arm": "configs/arms/three_link_source.yaml", "samples": 300, "eval_every": 100, "runs": 1,
+    "seed": 11, "parallel": 1, "grid": {"count": 25}, "babbling": {"sigma": 0.2, "sigma_delta_ratio": 1.0},
+    "source": {"samples": 600}, "timeouts": {"startup_s": 60.0, "run_s": 180.0},
+    "conditions": {"wnn_lpa": {"model": "wnn", "transfer": {"method": "lpa", "at": 100,
+                                                            "params": {"clustering": "joint"}}}},
+}
+
+
+def _kin_run(cfg: dict, out: Path, env: dict, prefix: list[str] | None = None) -> dict:
+    import yaml
+
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "config.in.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    r = subprocess.run([*(prefix or []), sys.executable, "-m", "kin_bringup.cli", "run", str(path), "--out", str(out)],
+                       env=env, capture_output=True, text=True, timeout=400)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return json.loads((out / "summary.json").read_text())
+
+
+@requires_netns
+def test_transfer_experiment_across_two_hosts_equals_the_single_host_run(hosts, graph_env, tmp_path):
+    """The source robot in namespace A, the target robot, transfer node, evaluator and the
+    orchestrator in namespace B: the same seed gives the same results as on one host."""
+    single = _kin_run(TRANSFER, tmp_path / "single", dict(graph_env))
+    remote = {"prefix": hosts.exec_prefix("a"), "env": {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}}
+    local = {"env": {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}}
+    env_b = dict(graph_env, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
+    before = hosts.link_stats("a")
+    split = _kin_run(dict(TRANSFER, hosts={"source": remote, "target": local}), tmp_path / "split", env_b,
+                     prefix=hosts.exec_prefix("b"))
+    after = hosts.link_stats("a")
+    crossed = {k: after[k] - before[k] for k in after}
+    a, b = single["conditions"]["wnn_lpa"], split["conditions"]["wnn_lpa"]
+    assert a["samples"] == b["samples"] == [100, 200, 300]
+    assert a["reaching_rate"]["per_run"] == b["reaching_rate"]["per_run"]
+    assert a["mean_error_m"]["per_run"] == b["mean_error_m"]["per_run"]
+    ta = json.loads((tmp_path / "single" / "transfer.json").read_text())["runs"][0]
+    tb = json.loads((tmp_path / "split" / "transfer.json").read_text())["runs"][0]
+    assert ta["share_within_0_01_m"] == tb["share_within_0_01_m"] and ta["pairs"] == tb["pairs"] == 100
+    assert crossed["rx_bytes"] > 100_000 and crossed["tx_bytes"] > 100_000  # the replay really crossed the link
+    print(f"\ntwo hosts: final reaching rate {b['reaching_rate']['per_run'][0][-1]:.3f} = single host; "
+          f"transfer share within 1 cm {tb['share_within_0_01_m']:.3f} = single host; link bytes {crossed}")

@@ -38,7 +38,13 @@ TOP = {
     "on_node_death": Field(str, "fail", choices=("fail", "restart"), help="a dead node fails the run, or is restarted"),
     "max_restarts": Field(int, 3, lo=0, hi=100, help="restarts per run with on_node_death: restart"),
     "faults": Field(list, None, nullable=True, help="fault injection: nodes the orchestrator kills (SIGKILL)"),
+    "hosts": Field(dict, None, nullable=True, help="where each robot's nodes run (command prefix + environment)"),
     "conditions": Field(dict),
+}
+HOSTS = {"source": Field(dict, None, nullable=True), "target": Field(dict, None, nullable=True)}
+HOST = {
+    "prefix": Field(list, None, nullable=True, help="command prefix, e.g. [ip, netns, exec, kin-a] or [ssh, robot2]"),
+    "env": Field(dict, None, nullable=True, help="environment for the nodes there, e.g. ROS_STATIC_PEERS"),
 }
 FAULT = {
     "kill": Field(str, choices=("sim", "learner", "evaluator", "transfer")),
@@ -126,6 +132,7 @@ class Experiment:
     on_node_death: str = "fail"
     max_restarts: int = 3
     faults: list = field(default_factory=list)
+    hosts: dict = field(default_factory=dict)
     conditions: dict[str, Condition] = field(default_factory=dict)
     raw: dict = field(default_factory=dict)
 
@@ -139,7 +146,7 @@ class Experiment:
         out["target_arm"] = str(self.target_arm_path)
         out["source_arm"] = str(self.source_arm_path) if self.source_arm_path else None
         for key in ("samples", "eval_every", "runs", "seed", "parallel", "threshold_m", "grid", "sim",
-                    "babbling", "source", "timeouts", "on_node_death", "max_restarts", "faults"):
+                    "babbling", "source", "timeouts", "on_node_death", "max_restarts", "faults", "hosts"):
             out[key] = getattr(self, key)
         out["conditions"] = {n: {"model": c.model, "params": c.params, "transfer": c.transfer, "label": c.label}
                              for n, c in self.conditions.items()}
@@ -220,8 +227,19 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
     faults = []
     for i, f in enumerate(top["faults"] or []):
         faults.append(check_mapping(f"faults[{i}]", f, FAULT, src))
+    hosts = {}
+    for robot, h in check_mapping("hosts", top["hosts"], HOSTS, src).items():
+        if h is None:
+            continue
+        h = check_mapping(f"hosts.{robot}", h, HOST, src)
+        prefix, env = h["prefix"] or [], h["env"] or {}
+        if not all(isinstance(a, str) for a in prefix):
+            raise ConfigError(f"hosts.{robot}.prefix", prefix, "a list of strings (a command prefix)", src)
+        if not all(isinstance(k, str) and isinstance(v, str | int) for k, v in env.items()):
+            raise ConfigError(f"hosts.{robot}.env", env, "a mapping of variable names to strings", src)
+        hosts[robot] = {"prefix": list(prefix), "env": {k: str(v) for k, v in env.items()}}
     return Experiment(
-        on_node_death=top["on_node_death"], max_restarts=top["max_restarts"], faults=faults,
+        on_node_death=top["on_node_death"], max_restarts=top["max_restarts"], faults=faults, hosts=hosts,
         name=top["name"], description=top["description"], path=path, target_arm_path=target_path,
         source_arm_path=source_path, target_arm=target_arm, source_arm=source_arm, samples=top["samples"],
         eval_every=top["eval_every"], runs=top["runs"], seed=top["seed"], parallel=top["parallel"],

@@ -258,8 +258,10 @@ class _Launcher:
         if self.group is not None:
             h = self.group.start(kind, ns, name, params)
         else:
-            h = start_node(kind, env=self.env, log_dir=self.orch.logs, name=name, namespace=ns, params_file=pfile,
-                           keep_fds=(self.claim.fd,))
+            # The source robot's nodes run on the source host; the rest beside the target.
+            host = self.orch.exp.hosts.get("source" if ns == SOURCE_NS else "target", {})
+            h = start_node(kind, env=dict(self.env, **host.get("env", {})), log_dir=self.orch.logs, name=name,
+                           namespace=ns, params_file=pfile, keep_fds=(self.claim.fd,), prefix=host.get("prefix"))
         self.handles.append(h)
         self.specs[id(h)] = (kind, ns, tag, params)
         return h

@@ -56,9 +56,11 @@ def _param_literal(v) -> str:
 
 class NodeProcess:
     def __init__(self, name: str, module: str, args: list[str], env: dict[str, str], log_path: Path,
-                 keep_fds: tuple[int, ...] = ()):
+                 keep_fds: tuple[int, ...] = (), prefix: list[str] | None = None):
         self.name, self.module, self.args, self.env, self.log_path = name, module, args, env, Path(log_path)
         self.keep_fds = tuple(fd for fd in keep_fds if fd >= 0)
+        # e.g. ['ip', 'netns', 'exec', 'kin-a']: it execs the node, so pid and group stay the node's
+        self.prefix = list(prefix or [])
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> NodeProcess:
@@ -66,7 +68,7 @@ class NodeProcess:
         log = open(self.log_path, "ab")
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", self.module, *self.args], env=self.env, stdin=subprocess.DEVNULL,
+                [*self.prefix, sys.executable, "-m", self.module, *self.args], env=self.env, stdin=subprocess.DEVNULL,
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True, pass_fds=self.keep_fds,
             )
         finally:
@@ -123,14 +125,15 @@ class NodeProcess:
 
 def start_node(kind: str, *, env: dict[str, str], log_dir: Path, name: str | None = None,
                namespace: str | None = None, params_file: str | Path | None = None,
-               params: dict | None = None, keep_fds: tuple[int, ...] = ()) -> NodeProcess:
+               params: dict | None = None, keep_fds: tuple[int, ...] = (),
+               prefix: list[str] | None = None) -> NodeProcess:
     """Start one Kin node (`kind` in NODE_MODULES) as its own process. `keep_fds`: descriptors
     the child inherits (the run's domain claim, so the domain stays taken while it lives)."""
     if kind not in NODE_MODULES:
         raise ValueError(f"kind: got {kind!r}; allowed: {', '.join(NODE_MODULES)}")
     label = name or f"{(namespace or '').strip('/') or 'root'}_{kind}"
     args = ros_args(namespace=namespace, params_file=params_file, params=params)
-    return NodeProcess(label, NODE_MODULES[kind], args, env, Path(log_dir) / f"{label}.log", keep_fds).start()
+    return NodeProcess(label, NODE_MODULES[kind], args, env, Path(log_dir) / f"{label}.log", keep_fds, prefix).start()
 
 
 def stop_all(nodes: list[NodeProcess], grace: float = 5.0) -> None:
