@@ -120,4 +120,4 @@ def test_kin_run_rejects_bad_config_in_one_line_exit_2(tmp_path, data):
 def test_command_line_overrides_are_checked():
     with pytest.raises(ConfigError) as e:
         load_experiment("configs/experiments/two_link.yaml", runs=0)
-    assert e.value.key == "runs"
+    assert e.value.key == "--runs" and e.value.source == "command line"

@@ -185,12 +185,11 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
     src = str(path)
     data = dict(data) if isinstance(data, dict) else data
     top = check_mapping("", data, TOP, src)
-    for k, v in (overrides or {}).items():
+    from kin_bringup.schema import check_value
+
+    for k, v in (overrides or {}).items():  # command-line overrides obey the same ranges
         if v is not None:
-            top[k] = v
-    for k in ("samples", "runs", "seed"):
-        from kin_bringup.schema import check_value
-        check_value(k, top[k], TOP[k], "command line" if overrides and overrides.get(k) is not None else src)
+            top[k] = check_value(f"--{k}", v, TOP[k], "command line")
     target_path = _resolve_path(top["target_arm"], path, "target_arm", src)
     target_arm = load_arm(target_path)
     source_path = _resolve_path(top["source_arm"], path, "source_arm", src) if top["source_arm"] else None

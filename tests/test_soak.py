@@ -1,0 +1,70 @@
+"""Soak: one learner to 1e5 samples through the graph (simulator and learner processes), with
+the learner's resident memory sampled along the way. Memory must grow no faster than the
+sample database itself. KIN_SOAK_SAMPLES overrides the count (e.g. for a quick local run)."""
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kin_bringup.orchestrator import write_params
+from kin_bringup.process import start_node
+from kin_learner.store import SampleStore
+
+pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
+ARM = str(Path("configs/arms/three_link_target.yaml").resolve())
+SAMPLES = int(os.environ.get("KIN_SOAK_SAMPLES", "100000"))
+# What the database holds per sample (q 3 x 8 B, x 2 x 8 B, origin 1 B, added_at 8 B) plus its
+# neighbour index, at most: the <= 200 B/sample target of the model benchmark.
+DATABASE_BYTES_PER_SAMPLE = 200
+
+
+def rss_bytes(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    raise RuntimeError("no VmRSS")
+
+
+def count(db: Path) -> int:
+    if not db.exists():
+        return 0
+    with SampleStore(db, run="soak", robot="arm") as s:
+        return s.count()
+
+
+def test_learner_memory_grows_no_faster_than_its_database(graph_env, tmp_path):
+    db = tmp_path / "soak.db"
+    sim = start_node("sim", env=graph_env, log_dir=tmp_path, namespace="/arm", params={"arm": ARM})
+    learner = start_node("learner", env=graph_env, log_dir=tmp_path, namespace="/arm", params_file=write_params(
+        tmp_path / "l.yaml", {"arm": ARM, "model": "wnn", "samples": SAMPLES, "store": str(db), "run_id": "soak",
+                              "autostart": True, "babbling.sigma": 0.2, "babbling.sigma_delta_ratio": 1.0}))
+    points = []  # (samples, rss bytes, seconds)
+    t0 = time.monotonic()
+    try:
+        deadline = t0 + max(600.0, SAMPLES / 100)
+        n = 0
+        while n < SAMPLES:
+            assert time.monotonic() < deadline, f"stalled at {n} samples\n{learner.tail()}"
+            learner.check()
+            sim.check()
+            n = count(db)
+            points.append((n, rss_bytes(learner.pid), time.monotonic() - t0))
+            time.sleep(0.5)  # sampling period of the memory probe, not a synchronisation
+        points.append((count(db), rss_bytes(learner.pid), time.monotonic() - t0))
+    finally:
+        learner.stop()
+        sim.stop()
+    s, r, t = (np.array(v, dtype=float) for v in zip(*points, strict=True))
+    half = s >= s[-1] / 2  # past start-up and the first buffer growths
+    slope = np.polyfit(s[half], r[half], 1)[0] if half.sum() > 3 else float("nan")
+    growth = (r[-1] - r[half][0]) / max(1.0, s[-1] - s[half][0])
+    rate = s[-1] / t[-1]
+    print(f"\nsoak: {int(s[-1])} samples in {t[-1]:.0f} s ({rate:.0f}/s); learner RSS {r[0] / 2**20:.0f} -> "
+          f"{r[-1] / 2**20:.0f} MiB; second half: {slope:.0f} B/sample (fit), {growth:.0f} B/sample (end to end); "
+          f"database budget {DATABASE_BYTES_PER_SAMPLE} B/sample")
+    assert s[-1] == SAMPLES
+    assert growth <= DATABASE_BYTES_PER_SAMPLE and slope <= DATABASE_BYTES_PER_SAMPLE
