@@ -82,3 +82,55 @@ def test_bad_mapping_params_are_config_errors(ros):
     with pytest.raises(ConfigError, match="mapping_params"):
         TransferNode(context=ros.context, parameter_overrides=P(
             source_arm=SRC, target_arm=TGT, mapping_params="[1, 2]"))
+
+
+def test_source_vanishing_during_correspondence_collection_abandons_cleanly(ros, tmp_path):
+    src, tgt = robots(ros, tmp_path, source_samples=200, at=60)
+    assert ros.spin_until(lambda: src.state == "done", timeout=60)
+    source_sim = next(n for n in ros._nodes if isinstance(n, SimulatorNode) and n.get_namespace() == "/source")
+    tr = ros.add(TransferNode(context=ros.context, parameter_overrides=P(
+        source_arm=SRC, target_arm=TGT, at=60, reply_timeout_s=0.2)))
+    # Slow the replay down so the simulator can vanish in the middle of it.
+    import kin_transfer.node as tn
+    tn.WINDOW, old_window = 1, tn.WINDOW
+    try:
+        tgt.start()
+        assert ros.spin_until(lambda: tr.state == "collecting" and 5 <= len(tr._x_source), timeout=30)
+        ros.executor.remove_node(source_sim)
+        ros._nodes.remove(source_sim)
+        source_sim.close()
+        source_sim.destroy_node()
+        collected = len(tr._x_source)
+        assert ros.spin_until(lambda: tgt.state == "done", timeout=60), (tr.state, tgt.state)
+    finally:
+        tn.WINDOW = old_window
+    assert tr.state == "abandoned" and "stopped answering" in tr.reason
+    assert collected < 60
+    assert np.count_nonzero(tgt.model.database.origin == origins.TRANSFERRED) == 0  # nothing half-inserted
+    assert tgt.own_count == 100
+    print(f"\nsource simulator vanished after {collected} of 60 correspondence commands: transfer abandoned, "
+          f"target inserted 0 transferred samples and completed its 100 own samples")
+
+
+def test_replay_is_retried_when_the_source_comes_back(ros, tmp_path):
+    src, tgt = robots(ros, tmp_path, source_samples=200, at=60)
+    assert ros.spin_until(lambda: src.state == "done", timeout=60)
+    source_sim = next(n for n in ros._nodes if isinstance(n, SimulatorNode) and n.get_namespace() == "/source")
+    tr = ros.add(TransferNode(context=ros.context, parameter_overrides=P(
+        source_arm=SRC, target_arm=TGT, at=60, reply_timeout_s=0.2, collection_retries=1, retry_delay_s=0.5)))
+    import kin_transfer.node as tn
+    tn.WINDOW, old_window = 1, tn.WINDOW
+    try:
+        tgt.start()
+        assert ros.spin_until(lambda: tr.state == "collecting" and len(tr._x_source) >= 5, timeout=30)
+        ros.executor.remove_node(source_sim)
+        ros._nodes.remove(source_sim)
+        source_sim.close()
+        source_sim.destroy_node()
+        assert ros.spin_until(lambda: tr.counters["collection_retries"] == 1, timeout=10)
+        ros.add(SimulatorNode(context=ros.context, namespace="/source", parameter_overrides=P(arm=SRC)))
+        assert ros.spin_until(lambda: tgt.state == "done", timeout=60), (tr.state, tr.reason)
+    finally:
+        tn.WINDOW = old_window
+    assert tr.state == "done" and tr.report["pairs"] == 60
+    assert np.count_nonzero(tgt.model.database.origin == origins.TRANSFERRED) == 200

@@ -88,6 +88,7 @@ TRANSFER = {
     "params": Field(dict, None, nullable=True, help="mapping hyper-parameters (c_min, n_min, ...)"),
     "corruption": Field(dict, None, nullable=True),
     "oracle_threshold_m": Field(float, None, lo=0.0, hi=1.0, nullable=True),
+    "retries": Field(int, 0, lo=0, hi=100, help="replays of the correspondences after the source stops answering; then abandon"),
 }
 CORRUPTION = {
     "fraction": Field(float, lo=0.0, hi=1.0),

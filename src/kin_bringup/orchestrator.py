@@ -426,7 +426,7 @@ class Orchestrator:
         out = {"source_ns": SOURCE_NS, "target_ns": TARGET_NS, "source_arm": str(self.exp.source_arm_path),
                "target_arm": str(self.exp.target_arm_path), "method": t["method"], "at": t["at"],
                "source_samples": t["source_samples"] or 0, "seed": spec.seed, "report": str(report),
-               "reply_timeout_s": self.exp.timeouts["reply_s"],
+               "reply_timeout_s": self.exp.timeouts["reply_s"], "collection_retries": t["retries"],
                "oracle_threshold_m": t["oracle_threshold_m"] or 0.0, "mapping_params": yaml.safe_dump(t["params"] or {}).strip()}
         c = t.get("corruption")
         if c:

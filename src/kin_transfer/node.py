@@ -62,6 +62,10 @@ class TransferNode(Node):
         self.seed = declare(self, "seed", 0, "seed of the mapping fit and the corruption", lo=0, hi=2**31 - 1)
         self.report_path = declare(self, "report", "", "where to write the transfer report (JSON); '' for none")
         self.reply_timeout = declare(self, "reply_timeout_s", 2.0, "source simulator reply timeout (s)", lo=0.01, hi=600.0)
+        self.collection_retries = declare(self, "collection_retries", 0,
+                                          "times to start the correspondence replay again after the source stops answering",
+                                          lo=0, hi=100)
+        self.retry_delay = declare(self, "retry_delay_s", 2.0, "wait before a replay is started again (s)", lo=0.0, hi=3600.0)
         self.source_timeout = declare(self, "source_timeout_s", 120.0, "give up waiting for the source database (s)", lo=0.1, hi=1e6)
         self.oracle = declare(self, "oracle_threshold_m", 0.0, "keep mapped points with true error below this (0: off)", lo=0.0, hi=1.0)
         self.c_fraction = declare(self, "corruption.fraction", 0.0, "share of mapped points to corrupt", lo=0.0, hi=1.0)
@@ -80,7 +84,8 @@ class TransferNode(Node):
             params.setdefault("random_state", self.seed)
         self.mapper = make_mapper(self.method, **params)
 
-        self.counters = Counters("rejected_clouds", "pairs_collected", "mapped_points", "published_points")
+        self.counters = Counters("rejected_clouds", "pairs_collected", "mapped_points", "published_points",
+                                 "collection_retries")
         self.state, self.reason = WAITING, ""
         self.source_db: SampleBatch | None = None
         self.guided: SampleBatch | None = None
@@ -178,10 +183,24 @@ class TransferNode(Node):
             self._pump()
 
     def _on_source_lost(self, tag: int, q: np.ndarray) -> None:
-        if self.state == COLLECTING:
-            self.lock.cancel_all()
-            self._abandon(f"the source simulator stopped answering after {len(self._x_source)} of "
-                          f"{len(self._q_source)} correspondence commands")
+        if self.state != COLLECTING:
+            return
+        self.lock.cancel_all()
+        what = (f"the source simulator stopped answering after {len(self._x_source)} of "
+                f"{len(self._q_source)} correspondence commands")
+        if self.collection_retries > 0:
+            self.collection_retries -= 1
+            self.counters.inc("collection_retries")
+            self.get_logger().warn(f"{what}; replaying them again in {self.retry_delay:.1f} s")
+            self.state, self._x_source, self._queue = WAITING, {}, []
+            timer = None
+
+            def again():
+                timer.cancel()
+                self._maybe_collect()
+            timer = self.create_timer(max(self.retry_delay, 0.01), again)
+            return
+        self._abandon(what)
 
     # -- fit, map, publish ----------------------------------------------------------------------
     def _fit_and_publish(self) -> None:
