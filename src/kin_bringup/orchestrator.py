@@ -36,6 +36,7 @@ from kin_bringup.process import NodeDied, NodeProcess, start_node, stop_all
 from kin_common import dds, qos
 from kin_common.domains import private_domain
 from kin_common.errors import KinError
+from kin_common.runner import shut_down
 from kin_eval.grid import save_grid, test_grid
 from kin_eval.metrics import Evaluation
 from kin_eval.node import evaluation_from_status
@@ -215,15 +216,7 @@ class InProcessGroup:
     def shutdown(self) -> None:
         self._stop.set()
         self._thread.join(timeout=10)
-        for n in reversed(self.nodes):
-            close = getattr(n, "close", None)
-            if callable(close):
-                close()
-            self.executor.remove_node(n)
-            n.destroy_node()
-        self.executor.shutdown()
-        if self.context.ok():
-            self.context.try_shutdown()
+        shut_down(self.context, self.executor, self.nodes)
 
 
 class _Launcher:

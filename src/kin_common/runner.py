@@ -38,6 +38,20 @@ def make_executor(context: Context, kind: str | None = None):
     return SingleThreadedExecutor(context=context)
 
 
+def shut_down(context: Context, executor, nodes: list[Node]) -> None:
+    """Close (their own resources: PyBullet clients, stores), remove and destroy `nodes` newest
+    first, then the executor and the context: the order rclpy's own tests use."""
+    for n in reversed(nodes):
+        close = getattr(n, "close", None)
+        if callable(close):
+            close()
+        executor.remove_node(n)
+        n.destroy_node()
+    executor.shutdown()
+    if context.ok():
+        context.try_shutdown()
+
+
 def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None) -> int:
     """Create the node with its own Context and spin it until shutdown. Returns the exit code."""
     argv = sys.argv if argv is None else argv
@@ -67,12 +81,7 @@ def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
-        close = getattr(node, "close", None)
-        if callable(close):
-            close()
         if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        if context.ok():
+            shut_down(context, executor, [node] if node is not None else [])
+        elif context.ok():
             context.try_shutdown()

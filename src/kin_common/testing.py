@@ -11,6 +11,8 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
+from kin_common.runner import shut_down
+
 
 class RosHarness:
     def __init__(self, domain_id: int):
@@ -45,12 +47,4 @@ class RosHarness:
             self.executor.spin_once(timeout_sec=0.01)
 
     def shutdown(self) -> None:
-        for n in reversed(self._nodes):
-            close = getattr(n, "close", None)
-            if callable(close):
-                close()
-            self.executor.remove_node(n)
-            n.destroy_node()
-        self.executor.shutdown()
-        if self.context.ok():
-            self.context.try_shutdown()
+        shut_down(self.context, self.executor, self._nodes)
