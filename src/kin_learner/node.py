@@ -99,7 +99,8 @@ class LearnerNode(Node):
         self.create_service(Trigger, "~/start", self._srv_start)
         self.create_service(Trigger, "~/pause", self._srv_pause)
         self.diagnostics = DiagnosticsPublisher(self, self.counters, period, self._status)
-        self._unpublished_from = len(self.model.database)
+        self._unpublished_from = len(self.model.database)  # rows [this, n) are not on `samples` yet
+        self._published_own = self.own_count
         self._pause_started = 0.0
         self._in_flight = False
         self.state = IDLE
@@ -186,7 +187,7 @@ class LearnerNode(Node):
         if self.store is not None:
             self.store.append(index, q_reached, x, origins.OWN, added_at)
         n = self.own_count
-        if n - self._unpublished_count_base() >= self.publish_every:
+        if n - self._published_own >= self.publish_every:
             self._publish_new_rows()
         if self.snapshot_every and n % self.snapshot_every == 0:
             self._publish_snapshot()
@@ -198,10 +199,6 @@ class LearnerNode(Node):
             self._enter_transfer_wait()
         else:
             self._next()
-
-    def _unpublished_count_base(self) -> int:
-        db = self.model.database
-        return int(np.count_nonzero(db.origin[: self._unpublished_from] == origins.OWN))
 
     def _at_checkpoint(self) -> bool:
         """An evaluation point: every eval_every own samples, and the last sample."""
@@ -276,6 +273,7 @@ class LearnerNode(Node):
             self._samples_pub.publish(to_cloud(self._batch(self._unpublished_from), self.frame_id,
                                                self.get_clock().now().to_msg()))
             self._unpublished_from = len(self.model.database)
+            self._published_own = self.own_count
 
     def _publish_snapshot(self) -> None:
         self._db_pub.publish(to_cloud(self._batch(0), self.frame_id, self.get_clock().now().to_msg()))
