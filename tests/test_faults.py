@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 
@@ -114,4 +113,3 @@ def test_fault_config_is_validated(tmp_path):
     with pytest.raises(ConfigError) as e:
         experiment_from_dict(dict(TINY, on_node_death="pray"), tmp_path / "x.yaml")
     assert e.value.key == "on_node_death"
-    assert yaml  # configs are YAML; the loader is exercised in test_experiment_config

@@ -27,6 +27,7 @@ import math
 import os
 import re
 import struct
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,7 +53,7 @@ from kin_eval.node import EvaluatorNode
 from kin_learner.node import LearnerNode
 from kin_learner.store import SampleStore
 from kin_sim.arm import load_arm
-from kin_sim.node import SimulatorNode
+from kin_sim.node import REPLY_CACHE, SimulatorNode
 from kin_transfer.node import TransferNode
 
 pytestmark = pytest.mark.ros
@@ -183,7 +184,8 @@ def sim_graph(ros):
     client.create_subscription(PointStamped, "/arm/end_effector", ees.append, qos.COMMAND)
     pub = client.create_publisher(JointState, "/arm/joint_command", qos.COMMAND)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
-    g = dict(ros=ros, sim=sim, pub=pub, states=states, ees=ees, sent=0, history=[(0, 0)], tally=Tally("simulator"))
+    g = dict(ros=ros, sim=sim, pub=pub, states=states, ees=ees, sent=0, history=[(0, 0)], tally=Tally("simulator"),
+             replies=OrderedDict())
     yield g
     print(g["tally"].line())
 
@@ -209,16 +211,27 @@ def test_fuzz_simulator_joint_command(sim_graph, data):
     # proof of life: a valid command ends every batch and must be answered
     batch.append(([], arm2.sample_q(np.random.default_rng(g["sent"]), 1)[0].tolist(), (7, g["sent"]), []))
     n = len(batch) - 1
+    cache = g["replies"]  # the simulator's reply cache as the contract describes it
+    repeats = 0
     for names, positions, s, velocity in batch:
         msg = JointState(name=names, position=positions, velocity=velocity)  # velocity: ignored by contract
         msg.header.stamp = stamp(*s)
         g["pub"].publish(msg)
         g["sent"] += 1
         g["history"].append(s)
+        k = (tuple(s), tuple(names), tuple(float(v) for v in positions)) if tuple(s) != (0, 0) else None
+        if k is not None and k in cache:  # a resend: answered again from the cache, not executed
+            repeats += 1
+            expected_replies.append((s, cache[k]))
+            continue
         verdict, q = sim_oracle(names, positions)
         expected_counts[verdict] = expected_counts.get(verdict, 0) + 1
         if q is not None:
             expected_replies.append((s, q))
+            if k is not None:
+                cache[k] = q
+                if len(cache) > REPLY_CACHE:
+                    cache.popitem(last=False)
     assert ros.spin_until(lambda: sim.seen == g["sent"] and len(states) >= n_states + len(expected_replies)
                           and len(ees) >= n_ees + len(expected_replies), timeout=WAIT)
     ros.spin_for(0.01)  # a rejected command must not be answered: no reply beyond the expected ones
@@ -233,8 +246,8 @@ def test_fuzz_simulator_joint_command(sim_graph, data):
         assert list(st_msg.name) == list(arm2.joint_names)
         assert np.allclose([ee.point.x, ee.point.y], arm2.fk(q), atol=1e-6)
     d = delta(sim.counters, before)
-    executed = len(expected_replies)
-    assert d["commands"] == executed
+    executed = len(expected_replies) - repeats
+    assert d["commands"] == executed and d["repeats_answered"] == repeats
     assert d["clamped"] == expected_counts.get("clamped", 0)
     for reason in ("rejected_wrong_size", "rejected_wrong_names", "rejected_non_finite"):
         assert d[reason] == expected_counts.get(reason, 0), reason

@@ -1,12 +1,12 @@
 """Durability: a learner killed with SIGKILL and restarted on the same store resumes with every
 committed sample, none twice, and answers as the model rebuilt from those samples does."""
 
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from geometry_msgs.msg import Pose, PoseArray
+from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import UInt64
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -14,6 +14,7 @@ from trajectory_msgs.msg import JointTrajectory
 from kin_bringup.orchestrator import write_params
 from kin_bringup.process import start_node
 from kin_common import qos
+from kin_common.cloud import from_cloud
 from kin_learner.models import make_model
 from kin_learner.store import SampleStore
 from kin_sim.arm import load_arm
@@ -33,18 +34,22 @@ def test_sigkill_and_restart_loses_nothing(graph_env, ros, tmp_path):
     sim = start_node("sim", env=graph_env, log_dir=tmp_path, namespace="/arm", params={"arm": ARM})
     procs = [sim]
     try:
+        # The learner publishes rows on `samples` only after committing them: every row seen there
+        # before the kill is a sample the learner had committed, and must survive it.
+        announced = []
+        ros.node("watcher").create_subscription(
+            PointCloud2, "/arm/samples", lambda m: announced.extend(from_cloud(m, dof=3).index.tolist()), qos.SAMPLES)
         first = start_node("learner", env=graph_env, log_dir=tmp_path, name="learner1", namespace="/arm",
-                           params_file=write_params(tmp_path / "l1.yaml", dict(lp, autostart=True)))
+                           params_file=write_params(tmp_path / "l1.yaml", dict(lp, autostart=True, samples_batch=10)))
         procs.append(first)
-        deadline = time.monotonic() + 60
-        while not (db.exists() and len(stored(db)["idx"]) >= 250):
-            assert time.monotonic() < deadline and first.alive(), first.tail()
-            ros.spin_for(0.05)  # keeps this test's graph serviced while the learner babbles
+        assert ros.spin_until(lambda: len(announced) >= 250, timeout=60), first.tail()
         first.kill()  # SIGKILL in the middle of babbling
+        before_kill = set(announced)  # (the watcher goes on collecting the second learner's rows)
         rows = stored(db)
         n1 = len(rows["idx"])
-        assert 250 <= n1 < 600
-        assert rows["idx"].tolist() == list(range(n1))  # every committed sample, in order, once
+        assert n1 < 600
+        assert before_kill <= set(rows["idx"].tolist())  # nothing committed was lost
+        assert rows["idx"].tolist() == list(range(n1))  # in order, once
 
         second = start_node("learner", env=graph_env, log_dir=tmp_path, name="learner2", namespace="/arm",
                             params_file=write_params(tmp_path / "l2.yaml", dict(lp, autostart=False)))
@@ -60,8 +65,14 @@ def test_sigkill_and_restart_loses_nothing(graph_env, ros, tmp_path):
         req = PoseArray(poses=[Pose() for _ in goals])
         for p, g in zip(req.poses, goals, strict=True):
             p.position.x, p.position.y = g
-        pub.publish(req)
-        assert ros.spin_until(lambda: replies, timeout=10), second.tail()
+        # The killed learner's endpoints stay in the graph until its DDS lease runs out, so a match
+        # does not prove the new learner is listening yet: ask again until it answers (as the
+        # evaluator does).
+        for _ in range(20):
+            pub.publish(req)
+            if ros.spin_until(lambda: replies, timeout=1.0):
+                break
+        assert replies, second.tail()
         assert replies[0].header.frame_id == str(n1)  # resumed at the same sample count
         ref = make_model("wnn", arm.dof, arm.limits)
         ref.update_batch(rows["q"], rows["x"], origin=rows["origin"])
@@ -76,7 +87,8 @@ def test_sigkill_and_restart_loses_nothing(graph_env, ros, tmp_path):
         final = stored(db)
         assert final["idx"].tolist() == list(range(600))  # none lost, none twice
         assert np.array_equal(final["q"][:n1], rows["q"])
-        print(f"\nSIGKILL after {n1} samples: {n1} of {n1} committed samples kept, 0 duplicated; run completed at 600")
+        print(f"\nSIGKILL after {len(before_kill)} announced samples: all {len(before_kill)} kept "
+              f"({n1} in the store), 0 duplicated; run completed at 600")
     finally:
         for p in procs:
             p.stop()

@@ -100,3 +100,22 @@ def test_lockstep_client_gives_up_without_a_simulator(ros):
     tag = lock.send(np.zeros(2))
     assert ros.spin_until(lambda: failed == [tag], timeout=3.0)
     assert lock.counters["retries"] == 1 and lock.counters["gave_up"] == 1
+
+
+def test_a_resent_command_is_answered_again_without_executing_twice(ros):
+    sim = make_sim(ros, noise_std=0.01, seed=4)
+    client = ros.node("client")
+    ees = []
+    client.create_subscription(PointStamped, "/arm/end_effector", ees.append, qos.COMMAND)
+    pub = client.create_publisher(JointState, "/arm/joint_command", qos.COMMAND)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    msg = JointState(position=[0.2, 0.1])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 7, 1
+    pub.publish(msg)
+    pub.publish(msg)  # a lockstep retry: same stamp, same command
+    other = JointState(position=[0.3, 0.1])
+    other.header.stamp = msg.header.stamp  # same stamp, another command: executed
+    pub.publish(other)
+    assert ros.spin_until(lambda: len(ees) == 3)
+    assert (ees[0].point.x, ees[0].point.y) == (ees[1].point.x, ees[1].point.y)  # the same noisy reading
+    assert sim.counters["commands"] == 2 and sim.counters["repeats_answered"] == 1

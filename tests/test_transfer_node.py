@@ -57,7 +57,8 @@ def test_lpa_transfer_through_the_graph(ros, tmp_path):
     assert np.array_equal(src.model.database.q, source_before) and len(src.model) == 400
 
 
-def test_source_without_simulator_abandons_and_target_learns_on(ros, tmp_path):
+def test_empty_source_database_abandons_and_target_learns_on(ros, tmp_path):
+    # no source simulator: the source learner never collects a sample, its database stays empty
     src, tgt = robots(ros, tmp_path, source_samples=1, with_source_sim=False)
     statuses = []
     ros.node("client").create_subscription(DiagnosticArray, "/diagnostics", statuses.append, qos.EVENTS)
@@ -65,7 +66,7 @@ def test_source_without_simulator_abandons_and_target_learns_on(ros, tmp_path):
         source_arm=SRC, target_arm=TGT, at=60, reply_timeout_s=0.2, diagnostics_period=0.2)))
     tgt.start()
     assert ros.spin_until(lambda: tgt.state == "done", timeout=60), (tr.state, tgt.state)
-    assert tr.state == "abandoned"
+    assert tr.state == "abandoned" and tr.reason == "the source database is empty"
     assert np.count_nonzero(tgt.model.database.origin == origins.TRANSFERRED) == 0  # nothing half-inserted
     assert tgt.own_count == 100 and tgt.counters["transfer_timeouts"] == 0  # told, not timed out
 

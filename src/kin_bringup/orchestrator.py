@@ -35,7 +35,7 @@ from kin_bringup.experiment import Condition, Experiment
 from kin_bringup.process import NodeDied, NodeProcess, start_node, stop_all
 from kin_common import dds, qos
 from kin_common.domains import private_domain
-from kin_common.errors import KinError
+from kin_common.errors import ConfigError, KinError
 from kin_common.runner import shut_down
 from kin_eval.grid import save_grid, test_grid
 from kin_eval.metrics import Evaluation
@@ -270,6 +270,9 @@ class Orchestrator:
                  log: Callable[[str], None] = print, in_process: bool = False):
         self.exp, self.out, self.progress, self.log = exp, Path(out), progress, log
         self.in_process = in_process
+        if in_process and (exp.faults or exp.on_node_death == "restart" or exp.hosts):
+            raise ConfigError("faults/on_node_death/hosts", "in-process run",
+                              "process runs only (in-process nodes cannot be killed, restarted or moved)")
         self.cancel = threading.Event()
         self.grid_file = self.out / "grid.csv"
         self.logs = self.out / "logs"
@@ -317,6 +320,8 @@ class Orchestrator:
             return store
         if self.exp.source.get("store"):
             raise RunFailed(f"source.store {store} holds fewer than {want} own samples")
+        for suffix in ("", "-wal", "-shm"):  # a partial pre-training (interrupted) starts afresh:
+            Path(f"{store}{suffix}").unlink(missing_ok=True)  # a resumed one would explore differently
         tag = f"source_seed{seed}"
         with private_domain(start=seed % 90 + 1) as claim:
             graph = _Graph(claim.domain_id, f"orchestrator_{tag}")
@@ -401,17 +406,30 @@ class Orchestrator:
                     nodes.restart(handle, **({"autostart": True} if kind == "learner" else {}))
                     return True
 
-                graph.spin_until(lambda: any(e.samples >= exp.samples for e in graph.evaluations),
-                                 exp.timeouts["run_s"], procs, self.cancel,
+                graph.watch_checkpoint(TARGET_NS)
+                learner_done_at: list[float] = []
+
+                def finished() -> bool:
+                    if any(e.samples >= exp.samples for e in graph.evaluations):
+                        return True
+                    # The learner has reached the end; the last evaluation must follow soon.
+                    if graph.checkpoints.get(TARGET_NS, -1) >= exp.samples:
+                        learner_done_at.append(time.monotonic())
+                        if learner_done_at[-1] - learner_done_at[0] > exp.timeouts["startup_s"]:
+                            raise RunFailed(f"the learner reached {exp.samples} samples but no evaluation at "
+                                            f"{exp.samples} came within {exp.timeouts['startup_s']:.0f} s")
+                    return False
+
+                graph.spin_until(finished, exp.timeouts["run_s"], procs, self.cancel,
                                  f"the evaluation at {exp.samples} samples", tick, on_death)
                 tick()
             except (NodeDied, RunFailed, KinError) as e:
-                curve.evaluations = list(graph.evaluations)
+                curve.evaluations = _by_count(graph.evaluations)
                 return RunResult(spec, curve, time.monotonic() - t0, store, report, error=str(e))
             finally:
                 nodes.stop()
                 graph.close()
-        curve.evaluations = sorted({e.samples: e for e in graph.evaluations}.values(), key=lambda e: e.samples)
+        curve.evaluations = _by_count(graph.evaluations)
         return RunResult(spec, curve, time.monotonic() - t0, store, report, restarts=list(nodes.restarts))
 
     def _transfer_params(self, spec: RunSpec, report: Path) -> dict:
@@ -492,6 +510,11 @@ class Orchestrator:
                 for f in list(running):
                     f.exception()
                 raise
+
+
+def _by_count(evaluations: list[Evaluation]) -> list[Evaluation]:
+    """One evaluation per sample count, in order (a repeat after a restart counts once)."""
+    return sorted({e.samples: e for e in evaluations}.values(), key=lambda e: e.samples)
 
 
 def _own_count(path: Path, run: str, robot: str) -> int:

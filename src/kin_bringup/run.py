@@ -9,6 +9,7 @@ params/ (every node's ROS parameter file), failures.json when runs failed.
 from __future__ import annotations
 
 import json
+import signal
 import time
 from pathlib import Path
 
@@ -53,7 +54,6 @@ def _transfer_summary(out: Path, results: list[RunResult]) -> dict | None:
     for r in results:
         if r.transfer_report is not None and r.transfer_report.exists():
             rep = json.loads(r.transfer_report.read_text())
-            rep.pop("corrupted_indices", None)
             if isinstance(rep.get("corruption"), dict):
                 rep["corruption"] = {k: v for k, v in rep["corruption"].items() if k != "corrupted_indices"}
             reports.append({"condition": r.spec.condition.name, "run": r.spec.run, "seed": r.spec.seed, **rep})
@@ -109,11 +109,19 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
 
         orch = Orchestrator(exp, folder, progress=progress, log=bar.console.print)
         interrupted = False
+
+        def stop(signum, frame):  # SIGTERM as Ctrl-C: runs stop cleanly, finished ones are kept
+            orch.cancel.set()
+            raise KeyboardInterrupt
+        previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             orch.run(on_result=finished)
         except KeyboardInterrupt:
             interrupted = True
             bar.console.print("[yellow]interrupted: keeping the runs that finished[/]")
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     wall = time.monotonic() - t0
     good = [r for r in results if r.error is None]
     failed = [r for r in results if r.error is not None]

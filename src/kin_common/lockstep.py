@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -31,11 +31,11 @@ Failed = Callable[[int, np.ndarray], None]  # (tag, q_cmd) after the last retry 
 class _Pending:
     tag: int
     q: np.ndarray
+    stamp: Time
     sent: float
     tries: int = 1
     state: np.ndarray | None = None
     ee: np.ndarray | None = None
-    stamps: list = field(default_factory=list)
 
 
 class LockstepClient:
@@ -62,7 +62,7 @@ class LockstepClient:
 
     @property
     def busy(self) -> int:
-        return len({id(p) for p in self._pending.values()})
+        return len(self._pending)
 
     def ready(self) -> bool:
         """True once the simulator's command subscription is matched."""
@@ -77,16 +77,16 @@ class LockstepClient:
     def send(self, q: np.ndarray) -> int:
         """Send command q; returns its tag (passed back to on_done / on_failed)."""
         self._tag += 1
-        p = _Pending(tag=self._tag, q=np.asarray(q, dtype=float).copy(), sent=time.monotonic())
+        p = _Pending(tag=self._tag, q=np.asarray(q, dtype=float).copy(), stamp=self._stamp(), sent=time.monotonic())
+        self._pending[(p.stamp.sec, p.stamp.nanosec)] = p
         self._publish(p)
         return p.tag
 
     def _publish(self, p: _Pending) -> None:
-        stamp = self._stamp()
-        p.stamps.append((stamp.sec, stamp.nanosec))
-        self._pending[(stamp.sec, stamp.nanosec)] = p
+        # A resend keeps the stamp: the simulator answers a repeated (stamp, command) from its
+        # reply cache instead of executing it again, so a retry never changes what is learnt.
         msg = JointState(name=self.joint_names, position=p.q.tolist())
-        msg.header.stamp = stamp
+        msg.header.stamp = p.stamp
         self._pub.publish(msg)
 
     def _take(self, stamp) -> _Pending | None:
@@ -120,14 +120,15 @@ class LockstepClient:
     def _maybe_done(self, p: _Pending) -> None:
         if p.state is None or p.ee is None:
             return
-        for s in p.stamps:  # late replies to an earlier try of this command are now unmatched
-            self._pending.pop(s, None)
+        self._pending.pop((p.stamp.sec, p.stamp.nanosec), None)  # a late duplicate is now unmatched
         if self.on_done is not None:
             self.on_done(p.tag, p.q, p.state, p.ee)
 
     def _check_timeouts(self) -> None:
         now = time.monotonic()
-        for p in {id(p): p for p in self._pending.values()}.values():
+        for key, p in list(self._pending.items()):
+            if self._pending.get(key) is not p:
+                continue  # completed or cancelled by a callback earlier in this sweep
             if now - p.sent < self.timeout_s:
                 continue
             self.counters.inc("timeouts")
@@ -135,12 +136,10 @@ class LockstepClient:
                 self.counters.inc("retries")
                 p.tries += 1
                 p.sent = now
-                p.state = p.ee = None
                 self._publish(p)
             else:
                 self.counters.inc("gave_up")
-                for s in p.stamps:
-                    self._pending.pop(s, None)
+                del self._pending[key]
                 if self.on_failed is not None:
                     self.on_failed(p.tag, p.q)
 

@@ -66,7 +66,8 @@ class EvaluatorNode(Node):
             self.goals = test_grid(self.arm, count)
         self.world = ArmWorld(self.arm, mode="kinematic")
         self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
-        self.counters = Counters("evaluations", "rejected_replies", "replies_unmatched", "request_timeouts", "gave_up")
+        self.counters = Counters("evaluations", "rejected_replies", "replies_unmatched", "request_timeouts", "gave_up",
+                                 "stale_replies")
         self.evaluations: list[Evaluation] = []
         self._request_pub = self.create_publisher(PoseArray, "inverse/request", qos.EVENTS)
         self._eval_pub = self.create_publisher(DiagnosticStatus, "evaluation", qos.EVENTS)
@@ -93,14 +94,18 @@ class EvaluatorNode(Node):
         if self._pending is None and self._queue:
             self._request(self._queue.pop(0), tries=1)
 
-    def _request(self, samples: int, tries: int) -> None:
-        ns = max(self.get_clock().now().nanoseconds, self._last_ns + 1)
-        self._last_ns = ns
+    def _request(self, samples: int, tries: int, stamp: tuple[int, int] | None = None) -> None:
+        """Ask for the answers at `samples`; a retry keeps the stamp of the first try, so that a
+        late reply to it (a loaded machine) still counts instead of being dropped as unmatched."""
+        if stamp is None:
+            ns = max(self.get_clock().now().nanoseconds, self._last_ns + 1)
+            self._last_ns = ns
+            stamp = (ns // 1_000_000_000, ns % 1_000_000_000)
         msg = PoseArray(poses=[Pose() for _ in range(len(self.goals))])
         for pose, (x, y) in zip(msg.poses, self.goals, strict=True):
             pose.position.x, pose.position.y = float(x), float(y)
             pose.orientation.w = 1.0
-        msg.header.stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        msg.header.stamp = Time(sec=stamp[0], nanosec=stamp[1])
         msg.header.frame_id = self.frame_id
         self._pending = ((msg.header.stamp.sec, msg.header.stamp.nanosec), samples, time.monotonic(), tries)
         self._request_pub.publish(msg)
@@ -119,8 +124,16 @@ class EvaluatorNode(Node):
                                    throttle_duration_sec=1.0)
             return
         fid = msg.header.frame_id
-        samples = int(fid) if fid.isascii() and fid.isdigit() and len(fid) <= 18 else self._pending[1]
+        asked = self._pending[1]
         self._pending = None
+        if fid.isascii() and fid.isdigit() and len(fid) <= 18 and int(fid) != asked:
+            # The learner answered from another sample count (it had resumed without us): not an
+            # evaluation at the checkpoint, so none is published rather than one mislabelled.
+            self.counters.inc("stale_replies")
+            self.get_logger().warn(f"inverse reply from {fid} samples for the checkpoint at {asked}; dropped")
+            self._send_next()
+            return
+        samples = asked
         if samples in self._done_counts:  # a repeat for a restarted learner: answered, not re-published
             self._send_next()
             return
@@ -139,9 +152,9 @@ class EvaluatorNode(Node):
         if self._pending is None or time.monotonic() - self._pending[2] < self.reply_timeout:
             return
         self.counters.inc("request_timeouts")
-        _, samples, _, tries = self._pending
+        stamp, samples, _, tries = self._pending
         if tries <= self.retries:
-            self._request(samples, tries + 1)
+            self._request(samples, tries + 1, stamp)
         else:
             self.counters.inc("gave_up")
             self.get_logger().warn(f"no inverse reply for the evaluation at {samples} samples; skipped")

@@ -83,8 +83,10 @@ class LearnerNode(Node):
         # A resumed learner gets a fresh exploration stream; the data and the model are what persist.
         self.babbler = GoalBabbler.for_arm(self.model, self.arm, seed=seed + restored, n_subtargets=n_sub,
                                            sigma=sigma, sigma_delta_ratio=ratio, p_home=p_home)
-        if restored:
-            self.babbler.resume_from(self.model.database.q[-1], self.model.database.x[-1], n_observed=restored)
+        if restored:  # the arm is where the last own sample left it, not at a transferred point
+            last_own = int(np.flatnonzero(self.model.database.origin == origins.OWN)[-1])
+            self.babbler.resume_from(self.model.database.q[last_own], self.model.database.x[last_own],
+                                     n_observed=restored)
         self.transfer_applied = self._transfer_already_applied()
 
         self.lock = LockstepClient(self, self.arm.dof, self.arm.joint_names, on_done=self._on_reply,
@@ -101,6 +103,8 @@ class LearnerNode(Node):
         self.diagnostics = DiagnosticsPublisher(self, self.counters, period, self._status)
         self._unpublished_from = len(self.model.database)  # rows [this, n) are not on `samples` yet
         self._published_own = self.own_count
+        self._checkpoint_done: int | None = None  # the count whose evaluation pause is over
+        self._held_transfer: PointCloud2 | None = None
         self._pause_started = 0.0
         self._in_flight = False
         self.state = IDLE
@@ -152,23 +156,34 @@ class LearnerNode(Node):
     # -- babbling loop ---------------------------------------------------------------------------
     def start(self) -> None:
         if self.state in (IDLE, PAUSED):
-            if self.state == IDLE and self.own_count and self._at_checkpoint() and not self._finished():
-                # Restored at an evaluation point (killed while paused there): the evaluation may
-                # not have happened, so pause for it again; the evaluator answers repeats cheaply.
-                self.state = BABBLING
-                self._enter_checkpoint()
-                return
-            self.state = BABBLING
-            self._next()
+            self._continue()
 
     def _finished(self) -> bool:
         return bool(self.target_samples) and self.own_count >= self.target_samples
 
+    def _must_stop(self) -> bool:
+        return (self._at_checkpoint() and self._checkpoint_done != self.own_count) or self._at_transfer() \
+            or self._finished()
+
+    def _continue(self) -> None:
+        """Babble on from the current sample count, stopping where it asks to: first the
+        evaluation (also after a restart or a pause right there: the evaluator answers repeats),
+        then the transfer, then the end."""
+        self.state = BABBLING
+        if self._at_checkpoint() and self._checkpoint_done != self.own_count:
+            self._enter_checkpoint()
+        elif self._at_transfer():
+            self._enter_transfer_wait()
+        elif self._finished():
+            self._finish()
+        else:
+            self._next()
+
     def _next(self) -> None:
-        """Send the next command unless something asks babbling to stop here."""
+        """Send the next command (one in flight at a time)."""
         if self.state != BABBLING or self._in_flight:
             return
-        if self.target_samples and self.own_count >= self.target_samples:
+        if self._finished():
             self._finish()
             return
         self._in_flight = True
@@ -181,7 +196,7 @@ class LearnerNode(Node):
         self.counters.inc("samples")
         # Keep the simulator busy while this sample is stored and published (unless babbling
         # must stop here): the next command only needs the model, which is already updated.
-        pipelined = self.state == BABBLING and not (self._at_checkpoint() or self._at_transfer() or self._finished())
+        pipelined = self.state == BABBLING and not self._must_stop()
         if pipelined:
             self._next()
         if self.store is not None:
@@ -191,14 +206,8 @@ class LearnerNode(Node):
             self._publish_new_rows()
         if self.snapshot_every and n % self.snapshot_every == 0:
             self._publish_snapshot()
-        if self.state != BABBLING or pipelined:
-            return
-        if self._at_checkpoint():
-            self._enter_checkpoint()
-        elif self._at_transfer():
-            self._enter_transfer_wait()
-        else:
-            self._next()
+        if self.state == BABBLING and not pipelined:
+            self._continue()
 
     def _at_checkpoint(self) -> bool:
         """An evaluation point: every eval_every own samples, and the last sample."""
@@ -223,16 +232,15 @@ class LearnerNode(Node):
         self._publish_new_rows()
         self._publish_snapshot()
         self.get_logger().info(f"paused at {self.own_count} samples for the transfer")
+        held, self._held_transfer = self._held_transfer, None
+        if held is not None:  # it came early (e.g. during the evaluation here): apply it now
+            self._apply_transfer(held)
 
     def _resume(self) -> None:
-        if self.state == CHECKPOINT and self._at_transfer():
-            self._enter_transfer_wait()
-            return
-        if self.target_samples and self.own_count >= self.target_samples:
-            self._finish()
-            return
-        self.state = BABBLING
-        self._next()
+        """Leave a pause (evaluation answered or timed out, transfer applied or given up)."""
+        if self.state == CHECKPOINT:
+            self._checkpoint_done = self.own_count
+        self._continue()
 
     def _finish(self) -> None:
         if self.state != DONE:
@@ -282,6 +290,14 @@ class LearnerNode(Node):
     def _on_transferred(self, msg: PointCloud2) -> None:
         if self.transfer_applied:
             return  # latched batches are re-delivered on reconnect; apply once
+        if self.transfer_at and self.state != AWAIT_TRANSFER:
+            # Early (the transfer node can finish while the evaluation at T_guided is running):
+            # held and applied exactly when babbling reaches its transfer pause.
+            self._held_transfer = msg
+            return
+        self._apply_transfer(msg)
+
+    def _apply_transfer(self, msg: PointCloud2) -> None:
         try:
             batch = from_cloud(msg, dof=self.arm.dof)
         except CloudError as e:

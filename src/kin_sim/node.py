@@ -10,6 +10,8 @@ Topics (relative, so `-r __ns:=/target` puts them under the robot's namespace):
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import numpy as np
 from geometry_msgs.msg import PointStamped
 from rclpy.context import Context
@@ -22,6 +24,8 @@ from kin_common.params import declare
 from kin_common.runner import run_node
 from kin_sim.arm import load_arm
 from kin_sim.world import MODES, ArmWorld
+
+REPLY_CACHE = 256  # recent replies kept for resent commands
 
 
 def frame_for(namespace: str, base_frame: str) -> str:
@@ -70,7 +74,10 @@ class SimulatorNode(Node):
         self.check = CommandCheck(self.arm.joint_names, self.arm.lower, self.arm.upper)
         self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
         self.counters = Counters("commands", "clamped", "rejected_wrong_size", "rejected_wrong_names",
-                                 "rejected_non_finite", "unsettled")
+                                 "rejected_non_finite", "unsettled", "repeats_answered")
+        # (stamp, command) -> replies: a client's resend of a command is answered again without
+        # executing it twice (sensor noise and dynamic state would otherwise depend on retries).
+        self._replies: OrderedDict[tuple, tuple[JointState, PointStamped]] = OrderedDict()
         self._state_pub = self.create_publisher(JointState, "joint_states", qos.COMMAND)
         self._ee_pub = self.create_publisher(PointStamped, "end_effector", qos.COMMAND)
         self.create_subscription(JointState, "joint_command", self._on_command, qos.COMMAND)
@@ -83,6 +90,14 @@ class SimulatorNode(Node):
         return level, f"{rejected} rejected commands" if rejected else "ok", {"arm": self.arm.name, "mode": self.world.mode}
 
     def _on_command(self, msg: JointState) -> None:
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        key = (stamp, tuple(msg.name), tuple(msg.position)) if stamp != (0, 0) else None  # unstamped: never a repeat
+        cached = self._replies.get(key) if key is not None else None
+        if cached is not None:
+            self.counters.inc("repeats_answered")
+            self._ee_pub.publish(cached[1])
+            self._state_pub.publish(cached[0])
+            return
         q, verdict = self.check(list(msg.name), msg.position)
         if q is None:
             self.counters.inc(verdict)
@@ -102,7 +117,10 @@ class SimulatorNode(Node):
         ee = PointStamped()
         ee.header = state.header
         ee.point.x, ee.point.y, ee.point.z = float(reading.x[0]), float(reading.x[1]), 0.0
-        # End effector first: a learner waiting for the pair completes on the joint state.
+        if key is not None:
+            self._replies[key] = (state, ee)
+            if len(self._replies) > REPLY_CACHE:
+                self._replies.popitem(last=False)
         self._ee_pub.publish(ee)
         self._state_pub.publish(state)
 

@@ -173,9 +173,10 @@ class TransferNode(Node):
             self._tag_to_row[self.lock.send(self._q_source[row])] = row
 
     def _on_source_reply(self, tag: int, q: np.ndarray, q_reached: np.ndarray, x: np.ndarray) -> None:
-        if self.state != COLLECTING:
-            return
-        self._x_source[self._tag_to_row.pop(tag)] = x
+        row = self._tag_to_row.pop(tag, None)
+        if self.state != COLLECTING or row is None:
+            return  # a reply to a command of an earlier, abandoned replay
+        self._x_source[row] = x
         self.counters.inc("pairs_collected")
         if len(self._x_source) == len(self._q_source):
             self._fit_and_publish()
