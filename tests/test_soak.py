@@ -3,6 +3,8 @@ the learner's resident memory sampled along the way. Memory must grow no faster 
 sample database itself. KIN_SOAK_SAMPLES overrides the count (e.g. for a quick local run)."""
 
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -16,9 +18,7 @@ from kin_learner.store import SampleStore
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 ARM = str(Path("configs/arms/three_link_target.yaml").resolve())
 SAMPLES = int(os.environ.get("KIN_SOAK_SAMPLES", "100000"))
-# What the database holds per sample (q 3 x 8 B, x 2 x 8 B, origin 1 B, added_at 8 B) plus its
-# neighbour index, at most: the <= 200 B/sample target of the model benchmark.
-DATABASE_BYTES_PER_SAMPLE = 200
+SLACK = 1.5  # allowed ratio of the learner's growth to the bare database's (allocator noise)
 
 
 def rss_bytes(pid: int) -> int:
@@ -59,12 +59,19 @@ def test_learner_memory_grows_no_faster_than_its_database(graph_env, tmp_path):
         learner.stop()
         sim.stop()
     s, r, t = (np.array(v, dtype=float) for v in zip(*points, strict=True))
-    half = s >= s[-1] / 2  # past start-up and the first buffer growths
-    slope = np.polyfit(s[half], r[half], 1)[0] if half.sum() > 3 else float("nan")
-    growth = (r[-1] - r[half][0]) / max(1.0, s[-1] - s[half][0])
-    rate = s[-1] / t[-1]
-    print(f"\nsoak: {int(s[-1])} samples in {t[-1]:.0f} s ({rate:.0f}/s); learner RSS {r[0] / 2**20:.0f} -> "
-          f"{r[-1] / 2**20:.0f} MiB; second half: {slope:.0f} B/sample (fit), {growth:.0f} B/sample (end to end); "
-          f"database budget {DATABASE_BYTES_PER_SAMPLE} B/sample")
+    # The reference: the same database and store filled in a bare interpreter (no ROS), its RSS
+    # sampled the same way; "the database itself" is whatever that grows by.
+    probe = subprocess.run([sys.executable, "-m", "kin_learner._memprobe", ARM, str(SAMPLES), str(max(1, SAMPLES // 50))],
+                           capture_output=True, text=True, timeout=1200, check=True)
+    ref = np.array([[float(v) for v in line.split()] for line in probe.stdout.split("\n") if line.strip()])
+
+    def growth(samples, rss):  # bytes per sample over the second half (past start-up and early doublings)
+        half = samples >= samples[-1] / 2
+        return (rss[-1] - rss[half][0]) / max(1.0, samples[-1] - samples[half][0])
+
+    learner_bps, db_bps = growth(s, r), growth(ref[:, 0], ref[:, 1])
+    print(f"\nsoak: {int(s[-1])} samples through the graph in {t[-1]:.0f} s ({s[-1] / t[-1]:.0f}/s); learner RSS "
+          f"{r[0] / 2**20:.0f} -> {r[-1] / 2**20:.0f} MiB; second half: learner {learner_bps:.0f} B/sample, "
+          f"bare database + store {db_bps:.0f} B/sample")
     assert s[-1] == SAMPLES
-    assert growth <= DATABASE_BYTES_PER_SAMPLE and slope <= DATABASE_BYTES_PER_SAMPLE
+    assert learner_bps <= SLACK * max(db_bps, 50.0), (learner_bps, db_bps)

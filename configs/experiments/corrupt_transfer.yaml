@@ -24,6 +24,8 @@ conditions:
   nswnn_30: {model: nswnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
   wnn_50: {model: wnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
   nswnn_50: {model: nswnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  # nswnnh: only the transferred points age (a = own samples since the transfer / H, weight 0 at
+  # a = l = 0.5, i.e. 500 own samples after the transfer); the robot's own points keep weight 1
   nswnnh_0: {model: nswnn, params: {age: horizon, horizon: 1000, apply_to: transferred}, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
   nswnnh_30: {model: nswnn, params: {age: horizon, horizon: 1000, apply_to: transferred}, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
   nswnnh_50: {model: nswnn, params: {age: horizon, horizon: 1000, apply_to: transferred}, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}

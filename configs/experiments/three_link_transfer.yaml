@@ -23,6 +23,6 @@ conditions:
   wnn_pa: {model: wnn, transfer: {method: pa, at: 900}, label: "wnn, global PA"}
   nswnn_lpa_horizon: {model: nswnn, params: {age: horizon, horizon: 1000, apply_to: transferred},
                       transfer: {method: lpa, params: {clustering: joint}, at: 900},
-                      label: "nswnn (transferred points age out over 1000 own samples), LPA"}
+                      label: "nswnn, transferred points age out (weight 0 after 500 own samples: H = 1000, l = 0.5), LPA"}
   wnn_lpa_oracle: {model: wnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, oracle_threshold_m: 0.005},
                    label: "wnn, LPA + oracle filter (< 5 mm)"}

@@ -55,6 +55,11 @@ def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = 
     fig = Figure(figsize=(7, 4.5), layout="constrained")
     ax = fig.add_subplot()
     positive = True
+    n_cond = len(summary["conditions"])
+    if n_cond > 10:  # the default cycle has 10 colours: more conditions would share them
+        import matplotlib
+
+        ax.set_prop_cycle(color=[matplotlib.colormaps["tab20"](i % 20) for i in range(n_cond)])
     for name, cond in summary["conditions"].items():
         x = np.asarray(cond["samples"], dtype=float)
         mean = np.asarray(cond[metric]["mean"], dtype=float)

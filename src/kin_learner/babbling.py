@@ -17,8 +17,10 @@ after every observation. With probability p_home a movement instead returns to q
 straight joint-space line, without noise.
 
 Determinism: all randomness comes from three generators spawned from `seed` (goals, noise,
-home decisions); the babbler's state changes only in observe(), so inverse queries made on the
-model by an evaluator between steps do not affect it (the models themselves are pure).
+home decisions). A command is planned once (the first next_command() after an observe(), which
+may draw a new goal) and handed out again until it is observed; the noise walks and the state
+advance in observe(). Inverse queries made on the model by an evaluator between steps do not
+affect any of it (the models themselves are pure).
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """Durable SQLite store of sensorimotor samples (one row per sample), so a learner that is killed
-can restore its database: `SampleDatabase.from_store(SampleStore(path, run, robot))`.
+can restore its database: the learner node reloads `SampleStore.load()` into its model
+(`SampleDatabase.from_store` does the same for a bare database).
 
 Schema (table `samples`, primary key (run, robot, idx), WITHOUT ROWID):
   run TEXT, robot TEXT    which learning run and robot the sample belongs to
