@@ -280,3 +280,26 @@ def test_from_store_round_trip(tmp_path):
         empty = SampleDatabase.from_store(store, dof=3)
     assert len(empty) == 0 and empty.dof == 3
     back.close()
+
+
+def test_guessed_radius_that_finds_only_rows_below_min_index():
+    """Regression (a crashed NSWNN learner in three_link_transfer): the radius learnt from earlier
+    queries finds only old rows near the query, all below min_index; the query must fall back
+    to the general search instead of taking argmin of nothing."""
+    rng = np.random.default_rng(0)
+    db = SampleDatabase(dof=1, task_dim=2)
+    near = rng.normal(0.0, 0.01, size=(4000, 2))
+    far = rng.normal(0.0, 0.01, size=(1000, 2)) + 100.0
+    db.add_batch(np.zeros((4000, 1)), near)
+    db.add_batch(np.zeros((1000, 1)), far)
+    db.wait_idle()
+    oracle = BruteForceDatabase(dof=1, task_dim=2)
+    oracle.add_batch(np.zeros((5000, 1)), np.vstack([near, far]))
+    for _ in range(20):  # teach the index a small radius for k = 1 and k = 3
+        db.nearest_x([0.0, 0.0], 1)
+        db.nearest_x([0.0, 0.0], 3)
+    for k in (1, 3):
+        d, i = db.nearest_x([0.0, 0.0], k, min_index=4000)
+        d_ref, i_ref = oracle.nearest_x([0.0, 0.0], k, min_index=4000)
+        assert i.tolist() == i_ref.tolist() and np.array_equal(d, d_ref)
+    db.close()

@@ -302,6 +302,8 @@ class ForestIndex:
         gi = np.concatenate(parts) if len(parts) > 1 else parts[0]
         if trees[0].start < m:
             gi = gi[gi >= m]
+            if gi.size == 0:  # the radius found only rows older than min_index
+                return None
         d = distances(data[gi], p)
         if k == 1:
             j = d.argmin()
