@@ -145,11 +145,23 @@ class _Graph:
                 last_check = now
             self.executor.spin_once(timeout_sec=0.02)
 
-    def call_trigger(self, service: str, procs, cancel, timeout: float) -> str:
+    def call_trigger(self, service: str, procs, cancel, timeout: float, attempt_s: float = 3.0) -> str:
+        """Call an idempotent Trigger service, asking again when no response comes: right after
+        discovery the server's response writer may not be matched to our reader yet, and
+        rmw_fastrtps then drops the response ("failed to send response (timeout)")."""
         client = self.node.create_client(Trigger, service)
         self.spin_until(client.service_is_ready, timeout, procs, cancel, f"service {service}")
-        fut = client.call_async(Trigger.Request())
-        self.spin_until(fut.done, timeout, procs, cancel, f"a reply from {service}")
+        deadline = time.monotonic() + timeout
+        while True:
+            fut = client.call_async(Trigger.Request())
+            try:
+                self.spin_until(fut.done, min(attempt_s, max(0.0, deadline - time.monotonic())), procs, cancel,
+                                f"a reply from {service}")
+                break
+            except RunFailed:
+                client.remove_pending_request(fut)
+                if time.monotonic() >= deadline:
+                    raise RunFailed(f"timed out after {timeout:.0f} s waiting for a reply from {service}") from None
         res = fut.result()
         if not res.success:
             raise RunFailed(f"{service}: {res.message}")
