@@ -9,9 +9,10 @@ COMMAND = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=200,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
-# Streams of new samples: reliable, deep enough that a slow recorder does not lose rows.
+# Streams of new samples (each message a batch of rows): reliable, deep enough that a slow
+# recorder does not lose rows, shallow enough that the writer's history stays small.
 SAMPLES = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1000,
+    history=HistoryPolicy.KEEP_LAST, depth=100,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
 # Latched snapshots (database, transferred batch): the last one is kept for late joiners.
