@@ -729,8 +729,9 @@ def test_fuzz_evaluator_checkpoint_and_replies(eval_graph, data):
     """The evaluator's contract: every checkpoint that is not already queued or being evaluated
     gets an inverse request (repeats of evaluated counts too: a restarted learner waits for one);
     a reply is matched by stamp (else replies_unmatched), must be (goals x dof) (else
-    rejected_replies, the request stays pending); its sample count is the reply's frame_id when
-    that is a number, else the checkpoint's; only sample counts not evaluated yet are published."""
+    rejected_replies, the request stays pending); a reply whose frame_id is another sample count
+    than the one asked is dropped and counted stale; otherwise the evaluation is at the asked
+    count, published only if that count was not evaluated yet."""
     g = eval_graph
     ros, ev, t = g["ros"], g["ev"], g["tally"]
     n_goals = len(ev.goals)
@@ -775,7 +776,7 @@ def test_fuzz_evaluator_checkpoint_and_replies(eval_graph, data):
         g["known"].add(n)
         t.messages += 1
         t.extra["checkpoints"] += 1
-    rejected = evaluated = 0
+    rejected = evaluated = stale = 0
     for n, bad, q, frame in outstanding:  # one request per owed checkpoint, in arrival order
         assert ros.spin_until(lambda: len(g["requests"]) > g["served"], timeout=WAIT)
         req = g["requests"][g["served"]]
@@ -794,8 +795,12 @@ def test_fuzz_evaluator_checkpoint_and_replies(eval_graph, data):
         reply.header.frame_id = frame
         g["reply_pub"].publish(reply)
         assert ros.spin_until(lambda want=seen_r + 1: ev.seen_replies == want, timeout=WAIT)
-        samples = int(frame) if frame.isdigit() else n
-        if samples in g["evaluated"]:  # a repeat: answered, not published again
+        counted = frame.isascii() and frame.isdigit() and len(frame) <= 18
+        samples = n
+        if counted and int(frame) != n:  # answered from another sample count: dropped, counted stale
+            assert len(ev.evaluations) == n_evals
+            stale += 1
+        elif samples in g["evaluated"]:  # a repeat: answered, not published again
             assert len(ev.evaluations) == n_evals
         else:
             assert ros.spin_until(lambda want=n_evals + 1: len(g["evals"]) == len(ev.evaluations) == want, timeout=WAIT)
@@ -814,7 +819,7 @@ def test_fuzz_evaluator_checkpoint_and_replies(eval_graph, data):
     assert ev._pending is None and not ev._queue and len(g["requests"]) == g["served"]  # nothing left over
     d = delta(ev.counters, before)
     assert d["replies_unmatched"] == len(stray) and d["rejected_replies"] == rejected
-    assert d["evaluations"] == evaluated
+    assert d["evaluations"] == evaluated and d["stale_replies"] == stale
     t.messages += len(stray)
     t.rejected += rejected
     t.extra["unmatched"] += len(stray)
