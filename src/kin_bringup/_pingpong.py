@@ -22,18 +22,16 @@ import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from kin_common import qos
+from kin_common import qos, runner
 
 
 def make_executor(kind: str, context: Context):
-    if kind == "events":
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    return SingleThreadedExecutor(context=context)
+    """The node processes' executor choice (kin_common.runner), under this bench's short names."""
+    return runner.make_executor(context, {"single": "single_threaded"}.get(kind, kind))
 
 
 class Echo(Node):
