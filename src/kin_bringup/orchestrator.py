@@ -419,15 +419,16 @@ class Orchestrator:
                     return True
 
                 graph.watch_checkpoint(TARGET_NS)
-                learner_done_at: list[float] = []
+                learner_done_at: list[float] = []  # when the learner was first seen at the end
 
                 def finished() -> bool:
                     if any(e.samples >= exp.samples for e in graph.evaluations):
                         return True
                     # The learner has reached the end; the last evaluation must follow soon.
                     if graph.checkpoints.get(TARGET_NS, -1) >= exp.samples:
-                        learner_done_at.append(time.monotonic())
-                        if learner_done_at[-1] - learner_done_at[0] > exp.timeouts["startup_s"]:
+                        if not learner_done_at:
+                            learner_done_at.append(time.monotonic())
+                        if time.monotonic() - learner_done_at[0] > exp.timeouts["startup_s"]:
                             raise RunFailed(f"the learner reached {exp.samples} samples but no evaluation at "
                                             f"{exp.samples} came within {exp.timeouts['startup_s']:.0f} s")
                     return False
