@@ -183,7 +183,8 @@ def test_hz_reports_the_command_rate(graph):
     assert reports, out
     rate, lo, hi, _, window = reports[-1]
     assert 0.6 * RATE_HZ < float(rate) < 1.4 * RATE_HZ
-    assert float(lo) <= 1 / float(rate) <= float(hi)
+    half_ms = 0.0005  # min/max are printed to the millisecond, the rate to 1e-3 Hz
+    assert float(lo) - half_ms <= 1 / float(rate) <= float(hi) + half_ms
     assert int(window) <= 21
 
 
