@@ -128,3 +128,24 @@ def test_bad_model_parameter_is_a_config_error(ros, tmp_path):
     from kin_common.errors import ConfigError
     with pytest.raises((ConfigError, InvalidParameterValueException)):
         LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=params(arm=ARM, model="knn"))
+
+
+def test_start_is_idempotent_even_after_the_run_is_done(ros, tmp_path):
+    """A caller whose first start reply was lost asks again; by then the learner may be done,
+    and that second answer must not read as a failure (it failed a CI run once)."""
+    from std_srvs.srv import Trigger
+
+    learner, _ = graph(ros, tmp_path, evaluator=False, samples=40, eval_every=0)
+    client = ros.node("client").create_client(Trigger, "/arm/learner/start")
+    assert ros.spin_until(client.service_is_ready, timeout=10)
+    replies = []
+    for _ in range(2):
+        fut = client.call_async(Trigger.Request())
+        assert ros.spin_until(fut.done, timeout=10)
+        replies.append(fut.result())
+    assert ros.spin_until(lambda: learner.state == "done", timeout=30)
+    fut = client.call_async(Trigger.Request())
+    assert ros.spin_until(fut.done, timeout=10)
+    replies.append(fut.result())
+    assert all(r.success for r in replies), [r.message for r in replies]
+    assert replies[-1].message == "done at 40 samples" and learner.own_count == 40

@@ -145,7 +145,9 @@ class _Graph:
                 last_check = now
             self.executor.spin_once(timeout_sec=0.02)
 
-    def call_trigger(self, service: str, procs, cancel, timeout: float, attempt_s: float = 3.0) -> str:
+    def call_trigger(self, service: str, procs, cancel, timeout: float, attempt_s: float = 3.0,
+                     tick: Callable[[], None] | None = None,
+                     on_death: Callable[[object, NodeDied], bool] | None = None) -> str:
         """Call an idempotent Trigger service, asking again when no response comes: right after
         discovery the server's response writer may not be matched to our reader yet, and
         rmw_fastrtps then drops the response ("failed to send response (timeout)")."""
@@ -156,7 +158,7 @@ class _Graph:
             fut = client.call_async(Trigger.Request())
             try:
                 self.spin_until(fut.done, min(attempt_s, max(0.0, deadline - time.monotonic())), procs, cancel,
-                                f"a reply from {service}")
+                                f"a reply from {service}", tick, on_death)
                 break
             except RunFailed:
                 client.remove_pending_request(fut)
@@ -391,7 +393,6 @@ class Orchestrator:
                                  and n.count_subscribers(f"{TARGET_NS}/joint_command") >= 1
                                  and (not cond.uses_transfer or n.count_publishers(f"{TARGET_NS}/transferred_samples") >= 1),
                                  startup, procs, self.cancel, "the node graph to come up")
-                graph.call_trigger(f"{TARGET_NS}/learner/start", procs, self.cancel, startup)
 
                 pending_faults = list(exp.faults)
 
@@ -418,6 +419,10 @@ class Orchestrator:
                     nodes.restart(handle, **({"autostart": True} if kind == "learner" else {}))
                     return True
 
+                # Faults and deaths are watched while the start call waits too: a lost reply
+                # can cost a retry of seconds, and the learner runs meanwhile.
+                graph.call_trigger(f"{TARGET_NS}/learner/start", procs, self.cancel, startup,
+                                   tick=tick, on_death=on_death)
                 graph.watch_checkpoint(TARGET_NS)
                 learner_done_at: list[float] = []  # when the learner was first seen at the end
 

@@ -352,11 +352,11 @@ class LearnerNode(Node):
             self._resume()
 
     def _srv_start(self, request, response):
-        if self.state == DONE:
-            response.success, response.message = False, f"done at {self.own_count} samples"
-        else:
+        # Idempotent, done included: a caller whose first reply was lost asks again, and by
+        # then the learner may have finished the run that first call started.
+        if self.state != DONE:
             self.start()
-            response.success, response.message = True, f"{self.state} at {self.own_count} samples"
+        response.success, response.message = True, f"{self.state} at {self.own_count} samples"
         return response
 
     def _srv_pause(self, request, response):
