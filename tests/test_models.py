@@ -261,6 +261,20 @@ def test_batch_paths_match_single_queries(name, params):
     assert np.allclose(m.forward_batch(Q), [m.forward(p) for p in Q], rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize(("name", "params"), MODES)
+def test_single_goal_path_equals_the_batch_path_to_the_bit(name, params):
+    """inverse(x) takes a leaner path than inverse_batch; it must give the very same numbers
+    (babbling runs are compared bit for bit across code versions). Goals include exact hits."""
+    rng = np.random.default_rng(5)
+    m = make_model(name, 3, [[-1, 1]] * 3, **params)
+    q = rng.uniform(-1, 1, (600, 3))
+    x = np.c_[np.cos(q.sum(1)), np.sin(q[:, 0])]
+    m.update_batch(q, x, origin=rng.integers(0, 3, 600))
+    goals = np.r_[rng.uniform(-1, 1, (40, 2)), x[:10]]
+    for g in goals:
+        assert np.array_equal(m.inverse(g), m.inverse_batch(g[None])[0])
+
+
 # -- properties -------------------------------------------------------------------------------
 coords = st.integers(-4, 4).map(lambda v: v / 4)  # coarse values: duplicates and ties happen
 samples = st.lists(st.tuples(coords, coords, coords, coords), min_size=1, max_size=25)

@@ -27,6 +27,15 @@ Done = Callable[[int, np.ndarray, np.ndarray, np.ndarray], None]  # (tag, q_cmd,
 Failed = Callable[[int, np.ndarray], None]  # (tag, q_cmd) after the last retry timed out
 
 
+def _sane(values) -> bool:
+    """Every value finite and within MAX_ABS (NaN fails both comparisons). A plain loop: for
+    the 2-10 values of a reply it is several times cheaper than the numpy calls."""
+    for v in values:
+        if not -MAX_ABS <= v <= MAX_ABS:
+            return False
+    return True
+
+
 @dataclass
 class _Pending:
     tag: int
@@ -99,22 +108,22 @@ class LockstepClient:
         p = self._take(msg.header.stamp)
         if p is None:
             return
-        q = np.asarray(msg.position, dtype=float)
-        if q.shape != (self.dof,) or not np.all(np.isfinite(q)) or np.any(np.abs(q) > MAX_ABS):
+        pos = msg.position
+        if len(pos) != self.dof or not _sane(pos):
             self.counters.inc("replies_rejected")
             return
-        p.state = q
+        p.state = np.array(pos, dtype=float)
         self._maybe_done(p)
 
     def _on_ee(self, msg: PointStamped) -> None:
         p = self._take(msg.header.stamp)
         if p is None:
             return
-        x = np.array([msg.point.x, msg.point.y])
-        if not np.all(np.isfinite(x)) or np.any(np.abs(x) > MAX_ABS):
+        xy = (msg.point.x, msg.point.y)
+        if not _sane(xy):
             self.counters.inc("replies_rejected")
             return
-        p.ee = x
+        p.ee = np.array(xy)
         self._maybe_done(p)
 
     def _maybe_done(self, p: _Pending) -> None:

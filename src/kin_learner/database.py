@@ -73,7 +73,24 @@ class _Samples:
 
     # -- insertion --------------------------------------------------------------------------
     def add(self, q, x, origin: int = origins.OWN) -> int:
-        return int(self.add_batch(np.asarray(q, float)[None], np.asarray(x, float)[None], origin)[0])
+        """Add one sample; returns its index. Same checks and effect as add_batch of one row."""
+        q = np.asarray(q, dtype=float)
+        x = np.asarray(x, dtype=float)
+        if q.size != self.dof or x.size != self.task_dim or type(origin) is not int or not -128 <= origin <= 127:
+            return int(self.add_batch(q[None], x[None], origin)[0])  # the general path names what is wrong
+        # q @ q + x @ x is finite for finite values (a cheap test), except on overflow: check exactly
+        if not math.isfinite(q.ravel() @ q.ravel() + x.ravel() @ x.ravel()) and not (
+                np.isfinite(q).all() and np.isfinite(x).all()):
+            raise ValueError("q, x: got non-finite values; allowed: finite numbers only")
+        i = self._n
+        self._reserve(i + 1)
+        self._q[i], self._x[i], self._origin[i] = q.ravel(), x.ravel(), origin
+        self._added_at[i] = self._own
+        if origin == origins.OWN:
+            self._own += 1
+        self._n = i + 1
+        self._appended()
+        return i
 
     def add_batch(self, q, x, origin: int | np.ndarray = origins.OWN) -> np.ndarray:
         q = np.asarray(q, dtype=float).reshape(-1, self.dof)

@@ -195,6 +195,7 @@ class ForestIndex:
         self._n = 0
         self._trees: tuple[_Tree, ...] = ()
         self._covered = 0
+        self._view = (self._trees, 0, self._data, 0)
         self._pending = False
         # radius prediction: log(k-th distance) - log(k / n_candidates) / dim, smoothed
         # predicted radius: aim at about 16 + 4k points inside it (k expected at the typical
@@ -209,6 +210,7 @@ class ForestIndex:
         """Rows [0, n) of `data` (C-contiguous float64, rows never modified) are the points."""
         with self._lock:
             self._data, self._n = data, n
+            self._view = (self._trees, self._covered, data, n)
             self._maybe_schedule()
 
     def _maybe_schedule(self) -> None:
@@ -234,6 +236,7 @@ class ForestIndex:
         with self._lock:
             self._trees = tuple(t for t in self._trees if t.stop <= start) + (_Tree(start, stop, kd),)
             self._covered = stop
+            self._view = (self._trees, stop, self._data, self._n)
             self._pending = False
             self.merges += 1
             self._maybe_schedule()
@@ -245,8 +248,9 @@ class ForestIndex:
             return [(t.start, t.stop) for t in self._trees] + [(self._covered, self._n)]
 
     def _snapshot(self):
-        with self._lock:
-            return self._trees, self._covered, self._data, self._n
+        # One consistent (trees, covered, data, n), replaced whole under the lock by the writer
+        # and by merges; reading one attribute is atomic, so queries need not take the lock.
+        return self._view
 
     # -- single queries -------------------------------------------------------------------------
     def query(self, p: np.ndarray, k: int, min_index: int = 0, accept: Accept | None = None):

@@ -196,12 +196,14 @@ def _weighted_mean(values: np.ndarray, dist: np.ndarray, log_age: np.ndarray | N
     the limit of the weights as the distance goes to 0 (plain mean when there is no age).
     Weights are normalised by their row maximum in the log domain, so they never all underflow.
     """
-    log_age = np.zeros(dist.shape) if log_age is None else log_age
     exact = dist == 0.0
-    with np.errstate(divide="ignore"):
-        log_w = log_age - np.log(dist)
-    hit_rows = exact.any(axis=1)
-    if hit_rows.any():
+    if not exact.any():  # the usual case, with fewer numpy calls (same values: -y == 0 - y)
+        log_w = -np.log(dist) if log_age is None else log_age - np.log(dist)
+    else:
+        log_age = np.zeros(dist.shape) if log_age is None else log_age
+        with np.errstate(divide="ignore"):
+            log_w = log_age - np.log(dist)
+        hit_rows = exact.any(axis=1)
         log_w[hit_rows] = np.where(exact[hit_rows], log_age[hit_rows], -np.inf)
     log_w -= log_w.max(axis=1, keepdims=True)
     w = np.exp(log_w)
@@ -256,6 +258,8 @@ class MemoryModel:
 
     # -- learning ---------------------------------------------------------------------------
     def update(self, q, x, origin: int = origins.OWN) -> int:
+        if type(origin) is int and origin in origins.NAMES:  # the per-sample path: no array checks
+            return self.database.add(q, x, origin)
         return int(self.update_batch(np.asarray(q, float)[None], np.asarray(x, float)[None], origin)[0])
 
     def update_batch(self, Q, X, origin=origins.OWN) -> np.ndarray:
@@ -266,7 +270,9 @@ class MemoryModel:
 
     # -- prediction -------------------------------------------------------------------------
     def inverse(self, x) -> np.ndarray:
-        return self.inverse_batch(self._rows(x, self.task_dim, "x", single=True))[0]
+        X = self._rows(x, self.task_dim, "x", single=True)
+        self._require_samples()
+        return np.clip(self._inverse_one(X[0]), self.limits[:, 0], self.limits[:, 1])
 
     def inverse_batch(self, X) -> np.ndarray:
         X = self._rows(X, self.task_dim, "X")
@@ -287,6 +293,11 @@ class MemoryModel:
 
     def _inverse(self, X: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def _inverse_one(self, x: np.ndarray) -> np.ndarray:
+        """_inverse of one goal (d,); models override it where a leaner path gives the same
+        values (babbling asks one goal per sample)."""
+        return self._inverse(x[None])[0]
 
     def _forward(self, Q: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -328,6 +339,9 @@ class MemoryModel:
             return np.take_along_axis(d, order, axis=1), idx[order]
         query = db.nearest_x if space == "x" else db.nearest_q
         accept = cand.accept()
+        if P.shape[0] == 1:  # the babbling path: one goal
+            d, i = query(P[0], k, min_index=cand.min_index, accept=accept)
+            return d[None], i[None]
         res = [query(p, k, min_index=cand.min_index, accept=accept) for p in P]
         return np.stack([r[0] for r in res]), np.stack([r[1] for r in res])
 
@@ -384,6 +398,19 @@ class WNNModel(MemoryModel):
             idx = hood[np.arange(n), best]
         dist = np.linalg.norm(Xs[idx] - X[:, None, :], axis=2)
         return _weighted_mean(Q[idx], dist, self._log_age(idx))
+
+    def _inverse_one(self, x):
+        if self._params["inverse_mode"] != "motor_neighbourhood":
+            return self._inverse(x[None])[0]
+        # _inverse for one row, without the batch bookkeeping; the same operations on the same
+        # numbers, so the same result to the bit (tests compare the two paths).
+        db, cand = self.database, self._candidates()
+        accept = cand.accept()
+        _, near = db.nearest_x(x, 1, cand.min_index, accept)
+        _, idx = db.nearest_q(db.q[near[0]], self._params["k"], cand.min_index, accept)
+        dist = np.linalg.norm(db.x[idx] - x, axis=1)
+        log_age = self._log_age(idx)
+        return _weighted_mean(db.q[idx][None], dist[None], None if log_age is None else log_age[None])[0]
 
     def _forward(self, Q):
         dist, idx = self._knn("q", Q, self._params["k"], self._candidates())
