@@ -94,6 +94,35 @@ def test_growth_is_amortised_doubling():
     assert sorted(caps) == [16 * 2**j for j in range(len(caps))] and max(caps) < 2 * 5000
 
 
+@pytest.mark.parametrize("background", [False, True])
+def test_growth_copied_ahead_by_the_builder_keeps_every_row(background, monkeypatch):
+    """From 3/4 of the capacity the builder copies rows into the next arrays in chunks while
+    rows keep coming (single adds and batches, some straddling the swap); nothing is lost or
+    changed, and the index stays exact."""
+    monkeypatch.setattr(SampleDatabase, "_PREGROW_MIN", 64)
+    monkeypatch.setattr(SampleDatabase, "_CHUNK", 8)
+    rng = np.random.default_rng(4)
+    db, ref = _pair(background=background, buffer_size=16, fanout=4)
+    caps = set()
+    for step in range(400):
+        m = 1 if step % 3 else int(rng.integers(1, 40))
+        q, x, org = rng.random((m, 3)), rng.random((m, 2)), rng.integers(0, 3, m)
+        if m == 1:
+            db.add(q[0], x[0], int(org[0]))
+        else:
+            db.add_batch(q, x, org)
+        ref.add_batch(q, x, org)
+        caps.add(db._q.shape[0])
+        if step % 40 == 0:
+            _check_all(db, ref, rng, n_queries=3)
+    db.wait_idle()
+    assert max(caps) >= 8 * 64  # several swaps happened
+    for name in ("q", "x", "origin", "added_at"):
+        assert np.array_equal(getattr(db, name), getattr(ref, name)), name
+    _check_all(db, ref, rng, n_queries=20)
+    db.close()
+
+
 # -- exactness against the oracle -------------------------------------------------------------------
 @pytest.mark.parametrize("background", [False, True])
 def test_matches_oracle_while_growing(background):

@@ -3,6 +3,7 @@ SIGINT/SIGTERM, and user errors (bad parameters, missing files) as one line with
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -66,6 +67,9 @@ def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None
         executor = make_executor(context)
         node = make_node(context)
         executor.add_node(node)
+        # Everything allocated so far (modules, the node) lives as long as the process: keep it
+        # out of the cyclic collector, whose full passes over it took ~35 ms each (learner).
+        gc.freeze()
         # SIGINT/SIGTERM only set a flag, so a stop never lands in the middle of a callback;
         # the loop notices within one spin. spin_once in a loop, not spin(): rclpy 7.1.6's
         # EventsExecutor.spin() can miss callbacks.

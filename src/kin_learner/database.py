@@ -16,6 +16,7 @@ then run synchronously); the builder thread only exists while it has work.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 
 import numpy as np
@@ -114,12 +115,14 @@ class _Samples:
     def _appended(self) -> None:
         """Hook: rows [old n, n) were just written."""
 
+    _GROWN = ("_q", "_x", "_origin", "_added_at")
+
     def _reserve(self, need: int) -> None:
         cap = self._q.shape[0]
         if need <= cap:
             return
         new = max(need, cap * 2)
-        for name in ("_q", "_x", "_origin", "_added_at"):
+        for name in self._GROWN:
             old = getattr(self, name)
             arr = np.empty((new,) + old.shape[1:], dtype=old.dtype)
             arr[: self._n] = old[: self._n]
@@ -244,6 +247,7 @@ class SampleDatabase(_Samples):
 
     def __init__(self, dof: int, task_dim: int = 2, capacity: int = 1024, *,
                  background: bool = True, buffer_size: int = 256, fanout: int = 8):
+        self._pregrow: dict | None = None
         super().__init__(dof, task_dim, capacity)
         self._builder = Builder(background)
         self._xi = ForestIndex(task_dim, self._builder, buffer_size=buffer_size, fanout=fanout)
@@ -252,6 +256,60 @@ class SampleDatabase(_Samples):
     def _appended(self) -> None:
         self._xi.sync(self._x, self._n)
         self._qi.sync(self._q, self._n)
+
+    # -- growth without a pause ----------------------------------------------------------------
+    # Doubling 1e6 rows copies ~50 MB into fresh pages: ~17 ms on the writer's thread. Instead,
+    # from 3/4 of the capacity on, the builder copies the rows into the next arrays in chunks
+    # (rows never change once written, so copying them while the writer appends is safe), and
+    # catches up whenever a chunk's worth has been added; the writer then copies only the last
+    # few rows and swaps.
+    _PREGROW_MIN = 1 << 17  # smaller arrays double in about a millisecond: inline
+    _CHUNK = 1 << 14
+
+    def _reserve(self, need: int) -> None:
+        cap = self._q.shape[0]
+        box = self._pregrow
+        if need <= cap:
+            if box is None:
+                if cap >= self._PREGROW_MIN and need * 4 >= cap * 3:
+                    self._pregrow = {"arrays": None, "copied": 0, "running": True, "cancel": False,
+                                     "lock": threading.Lock()}
+                    self._builder.submit(self._pregrow_job(self._pregrow, cap * 2))
+            elif not box["running"] and self._n - box["copied"] >= self._CHUNK:
+                box["running"] = True
+                self._builder.submit(self._pregrow_job(box, cap * 2))
+            return
+        self._pregrow = None
+        arrays = box["arrays"] if box is not None else None
+        if arrays is None or arrays[0].shape[0] < need:
+            super()._reserve(need)
+            return
+        with box["lock"]:  # waits for at most one chunk; the job then sees cancel and stops
+            box["cancel"] = True
+            start, n = box["copied"], self._n
+        for name, new in zip(self._GROWN, arrays, strict=True):
+            new[start:n] = getattr(self, name)[start:n]
+            setattr(self, name, new)
+
+    def _pregrow_job(self, box: dict, new_cap: int):
+        olds = [getattr(self, name) for name in self._GROWN]
+
+        def job():
+            if box["arrays"] is None:
+                box["arrays"] = [np.empty((new_cap,) + a.shape[1:], dtype=a.dtype) for a in olds]
+            arrays, done = box["arrays"], box["copied"]
+            while True:
+                with box["lock"]:  # n read and chunk copied before the writer can swap arrays
+                    n = self._n  # rows below n are final
+                    if box["cancel"] or done >= n:
+                        break
+                    stop = min(n, done + self._CHUNK)
+                    for a, new in zip(olds, arrays, strict=True):
+                        new[done:stop] = a[done:stop]
+                    done = box["copied"] = stop  # one chunk at a time: the GIL is free in between
+            box["running"] = False
+
+        return job
 
     def _nearest(self, space, p, k, min_index, accept):
         return (self._xi if space == "x" else self._qi).query(p, k, min_index, accept)
