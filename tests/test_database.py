@@ -105,7 +105,8 @@ def test_growth_copied_ahead_by_the_builder_keeps_every_row(background, monkeypa
     db, ref = _pair(background=background, buffer_size=16, fanout=4)
     caps = set()
     for step in range(400):
-        m = 1 if step % 3 else int(rng.integers(1, 40))
+        # batches up to ~cap/4 too: some outrun the copy (the pregrown arrays are dropped)
+        m = 1 if step % 3 else int(rng.integers(1, 40 if step % 7 else 300))
         q, x, org = rng.random((m, 3)), rng.random((m, 2)), rng.integers(0, 3, m)
         if m == 1:
             db.add(q[0], x[0], int(org[0]))
@@ -120,6 +121,25 @@ def test_growth_copied_ahead_by_the_builder_keeps_every_row(background, monkeypa
     for name in ("q", "x", "origin", "added_at"):
         assert np.array_equal(getattr(db, name), getattr(ref, name)), name
     _check_all(db, ref, rng, n_queries=20)
+    db.close()
+
+
+def test_growth_copy_that_starts_too_late_is_dropped(monkeypatch):
+    """The builder is busy (here: blocked) until the arrays have already grown the plain way;
+    the queued copy must then do nothing (it once copied past the old arrays' end)."""
+    monkeypatch.setattr(SampleDatabase, "_PREGROW_MIN", 64)
+    monkeypatch.setattr(SampleDatabase, "_CHUNK", 8)
+    db, ref = _pair(background=True, capacity=64, buffer_size=1000, fanout=4)
+    release = threading.Event()
+    db._builder.submit(release.wait)
+    rng = np.random.default_rng(6)
+    for m in (40, 20, 100, 300):  # past 3/4 of 64 (copy queued), then past 64 and 128 at once
+        q, x = rng.random((m, 3)), rng.random((m, 2))
+        db.add_batch(q, x)
+        ref.add_batch(q, x)
+    release.set()
+    assert db.wait_idle(timeout=10)  # re-raises a failed job
+    assert np.array_equal(db.q, ref.q) and np.array_equal(db.x, ref.x)
     db.close()
 
 

@@ -18,10 +18,13 @@ from kin_learner.store import SampleStore
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 ARM = str(Path("configs/arms/three_link_target.yaml").resolve())
 SAMPLES = int(os.environ.get("KIN_SOAK_SAMPLES", "100000"))
-# The issue asks that the learner grow no faster than its database. Measured here it grows 2-4x
-# faster than the same database and store in a bare interpreter (310-360 vs 90-160 B/sample;
-# docs/reliability.md), cause not found yet. What this test holds the learner to meanwhile: a
-# fixed bound that any per-message leak (KBs per sample) would break.
+# The issue asks that the learner grow no faster than its database. glibc's dynamic mmap
+# threshold used to make it grow 2-4x faster (310-360 vs 90-160 B/sample): freed large buffers
+# stayed resident as heap fragments; node processes now pin the threshold (kin_common.memory)
+# and it grows like the bare database (84-117 vs 92-117 B/sample). The slack allows for an
+# index merge in flight at one end of the window (a 1e5-point tree being built holds ~5 MB,
+# ~100 B/sample over the window); the fixed bound catches any per-message leak.
+SLACK_BYTES_PER_SAMPLE = 150
 LEARNER_BYTES_PER_SAMPLE_MAX = 500
 
 
@@ -55,10 +58,12 @@ def test_learner_memory_grows_no_faster_than_its_database(graph_env, tmp_path):
             assert time.monotonic() < deadline, f"stalled at {n} samples\n{learner.tail()}"
             learner.check()
             sim.check()
-            n = count(db)
-            points.append((n, rss_bytes(learner.pid), time.monotonic() - t0))
+            rss = rss_bytes(learner.pid)  # before the count: a point with n < SAMPLES is one taken
+            n = count(db)                 # before the end-of-run snapshot (see growth below)
+            points.append((n, rss, time.monotonic() - t0))
             time.sleep(0.5)  # sampling period of the memory probe, not a synchronisation
-        points.append((count(db), rss_bytes(learner.pid), time.monotonic() - t0))
+        rss = rss_bytes(learner.pid)
+        points.append((count(db), rss, time.monotonic() - t0))
     finally:
         learner.stop()
         sim.stop()
@@ -73,9 +78,15 @@ def test_learner_memory_grows_no_faster_than_its_database(graph_env, tmp_path):
         half = samples >= samples[-1] / 2
         return (rss[-1] - rss[half][0]) / max(1.0, samples[-1] - samples[half][0])
 
-    learner_bps, db_bps = growth(s, r), growth(ref[:, 0], ref[:, 1])
+    # While babbling: on reaching SAMPLES the learner publishes its whole database once on the
+    # latched `database` topic, and the DDS writer keeps that serialized copy for late joiners
+    # (~53 B per sample held: a one-off step that the slope over the second half would read as
+    # another ~100 B/sample). The bare database publishes nothing, so it is left out here.
+    babbling = s < SAMPLES
+    learner_bps, db_bps = growth(s[babbling], r[babbling]), growth(ref[:, 0], ref[:, 1])
     print(f"\nsoak: {int(s[-1])} samples through the graph in {t[-1]:.0f} s ({s[-1] / t[-1]:.0f}/s); learner RSS "
           f"{r[0] / 2**20:.0f} -> {r[-1] / 2**20:.0f} MiB; second half: learner {learner_bps:.0f} B/sample, "
           f"bare database + store {db_bps:.0f} B/sample")
     assert s[-1] == SAMPLES
     assert learner_bps <= LEARNER_BYTES_PER_SAMPLE_MAX, (learner_bps, db_bps)
+    assert learner_bps <= db_bps + SLACK_BYTES_PER_SAMPLE, (learner_bps, db_bps)

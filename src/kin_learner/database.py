@@ -280,16 +280,17 @@ class SampleDatabase(_Samples):
                 self._builder.submit(self._pregrow_job(box, cap * 2))
             return
         self._pregrow = None
-        arrays = box["arrays"] if box is not None else None
-        if arrays is None or arrays[0].shape[0] < need:
-            super()._reserve(need)
-            return
-        with box["lock"]:  # waits for at most one chunk; the job then sees cancel and stops
-            box["cancel"] = True
-            start, n = box["copied"], self._n
-        for name, new in zip(self._GROWN, arrays, strict=True):
-            new[start:n] = getattr(self, name)[start:n]
-            setattr(self, name, new)
+        if box is not None:
+            with box["lock"]:  # waits for at most one chunk; the job then sees cancel and stops
+                box["cancel"] = True  # also when it is dropped: its copies refer to these arrays
+                arrays, start = box["arrays"], box["copied"]
+            if arrays is not None and arrays[0].shape[0] >= need:
+                n = self._n
+                for name, new in zip(self._GROWN, arrays, strict=True):
+                    new[start:n] = getattr(self, name)[start:n]
+                    setattr(self, name, new)
+                return
+        super()._reserve(need)
 
     def _pregrow_job(self, box: dict, new_cap: int):
         olds = [getattr(self, name) for name in self._GROWN]
