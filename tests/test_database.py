@@ -274,16 +274,33 @@ def test_background_merges_and_wait_idle_leave_no_threads():
         ref.add_batch(q, q[:, :2])
         p = rng.random(3)
         _same(db.nearest_q(p, 3), ref.nearest_q(p, 3))  # while merges are in flight
-    assert db.wait_idle(timeout=30)
-    assert not [t for t in threading.enumerate() if t.name == "kin-index-builder"]
+    assert db.wait_idle(timeout=30) and not db._builder.busy
     layout = db.index_layout["q"]
     assert layout[-1][1] == len(db) and layout[-1][1] - layout[-1][0] < 128
     assert [r[0] for r in layout[1:]] == [r[1] for r in layout[:-1]]  # contiguous ranges
-    db.close()
+    db.close()  # stops the builder thread
+    assert not [t for t in threading.enumerate() if t.name == "kin-index-builder"]
     db.add_batch(rng.random((300, 3)), rng.random((300, 2)))  # after close: merges run inline
     assert not [t for t in threading.enumerate() if t.name == "kin-index-builder"]
     with SampleDatabase(2) as db2:
         db2.add([0, 0], [0, 0])
+
+
+def test_builder_thread_lingers_then_exits():
+    from kin_learner.index import Builder
+    b = Builder(linger_s=0.2)
+    done = []
+    b.submit(lambda: done.append(1))
+    first = b._thread
+    assert b.wait_idle(timeout=5) and done == [1]
+    b.submit(lambda: done.append(2))  # within the linger time: the same thread takes it
+    assert b.wait_idle(timeout=5) and done == [1, 2] and b._thread is first
+    first.join(timeout=5)  # idle for linger_s: it exits by itself
+    assert not first.is_alive() and b._thread is None
+    b.submit(lambda: done.append(3))  # and a new one starts on demand
+    assert b.wait_idle(timeout=5) and done == [1, 2, 3]
+    b.close()
+    assert b._thread is None
 
 
 def test_queries_from_another_thread_while_writing():

@@ -78,31 +78,34 @@ def stored_rows(res):
 @pytest.mark.slow
 def test_sigkill_learner_mid_run_is_restarted_and_loses_nothing(graph_env, tmp_path):
     t0 = time.monotonic()
-    res, logs = run_tiny(tmp_path, on_node_death="restart",
+    n = 1200  # margin for the kill to land mid-run (see the simulator test below)
+    res, logs = run_tiny(tmp_path, samples=n, on_node_death="restart",
                          faults=[{"kill": "learner", "robot": "target", "at_samples": 250}])
     assert res.error is None, res.error
     assert res.restarts == ["/target/learner"], logs
-    assert [e.samples for e in res.curve.evaluations] == [100, 200, 300, 400, 500, 600]
+    assert [e.samples for e in res.curve.evaluations] == list(range(100, n + 1, 100))
     rows = stored_rows(res)
-    assert rows["idx"].tolist() == list(range(600))  # every sample once: none lost, none twice
+    assert rows["idx"].tolist() == list(range(n))  # every sample once: none lost, none twice
     killed_at = next(line.split(" at ")[-1] for line in logs if "fault injection" in line)
     print(f"\nlearner SIGKILLed at {killed_at} (fault injection): restarted once; samples lost 0, "
-          f"duplicated 0; curve complete (6/6 points); run {time.monotonic() - t0:.1f} s")
+          f"duplicated 0; curve complete ({n // 100}/{n // 100} points); run {time.monotonic() - t0:.1f} s")
 
 
 @pytest.mark.multiprocess
 @pytest.mark.slow
 def test_sigkill_simulator_restarted_or_failing_per_config(graph_env, tmp_path):
-    res, logs = run_tiny(tmp_path, on_node_death="restart",
-                         faults=[{"kill": "sim", "robot": "target", "at_samples": 200}])
+    # 1500 samples: the kill at 200 must land well before the learner could finish on its own
+    # (the orchestrator acts on evaluations it receives, up to a few hundred samples late).
+    n, kill = 1500, [{"kill": "sim", "robot": "target", "at_samples": 200}]
+    res, logs = run_tiny(tmp_path, samples=n, on_node_death="restart", faults=kill)
     assert res.error is None, res.error
     assert res.restarts == ["/target/sim"]
-    assert [e.samples for e in res.curve.evaluations][-1] == 600
-    assert stored_rows(res)["idx"].tolist() == list(range(600))
-    res2, _ = run_tiny(tmp_path / "b", faults=[{"kill": "sim", "robot": "target", "at_samples": 200}])
+    assert [e.samples for e in res.curve.evaluations][-1] == n
+    assert stored_rows(res)["idx"].tolist() == list(range(n))
+    res2, _ = run_tiny(tmp_path / "b", samples=n, faults=kill)
     assert res2.error is not None and "target_sim" in res2.error and "exited with code -9" in res2.error
-    print("\nsimulator SIGKILLed at 200 samples: with on_node_death=restart the run completes "
-          "(600 samples, none lost); with fail it fails naming the node")
+    print(f"\nsimulator SIGKILLed at 200 samples: with on_node_death=restart the run completes "
+          f"({n} samples, none lost); with fail it fails naming the node")
 
 
 def test_fault_config_is_validated(tmp_path):

@@ -108,16 +108,19 @@ def topk(d: np.ndarray, idx: np.ndarray, k: int):
 class Builder:
     """One background worker thread running index merge jobs in submission order.
 
-    The thread exists only while there is work: it exits when the queue is empty and is started
-    again by the next submit, so an idle database owns no thread. After close(), jobs run
-    synchronously in the submitting thread.
+    The thread lingers `linger_s` after its last job, then exits: a database that is growing
+    keeps one thread (starting a thread costs ~0.3 ms on the writer's side, once per merge
+    otherwise), an idle one owns none. After close(), jobs run synchronously in the submitting
+    thread.
     """
 
-    def __init__(self, background: bool = True):
+    def __init__(self, background: bool = True, linger_s: float = 1.0):
         self._cv = threading.Condition(threading.Lock())
         self._jobs: deque[Callable[[], None]] = deque()
         self._thread: threading.Thread | None = None
+        self._running = False  # a job has been taken and not finished
         self._closed = not background
+        self._linger = linger_s
         self._error: BaseException | None = None
 
     def submit(self, job: Callable[[], None]) -> None:
@@ -127,17 +130,23 @@ class Builder:
                 if self._thread is None:
                     self._thread = threading.Thread(target=self._run, name="kin-index-builder", daemon=True)
                     self._thread.start()
+                else:
+                    self._cv.notify_all()
                 return
         job()  # closed / synchronous mode
 
     def _run(self) -> None:
         while True:
             with self._cv:
-                if not self._jobs:
-                    self._thread = None
-                    self._cv.notify_all()
-                    return
+                self._running = False
+                while not self._jobs:
+                    self._cv.notify_all()  # idle: wakes wait_idle()
+                    if self._closed or not self._cv.wait(self._linger) and not self._jobs:
+                        self._thread = None
+                        self._cv.notify_all()
+                        return
                 job = self._jobs.popleft()
+                self._running = True
             try:
                 job()
             except BaseException as e:  # noqa: BLE001 - surfaced by wait_idle()
@@ -145,22 +154,28 @@ class Builder:
 
     @property
     def busy(self) -> bool:
-        return self._thread is not None
+        """A job is queued or running."""
+        with self._cv:
+            return self._running or bool(self._jobs)
 
     def wait_idle(self, timeout: float | None = None) -> bool:
         """Block until no job is queued or running (follow-up jobs included). Re-raises a job's error."""
         with self._cv:
-            done = self._cv.wait_for(lambda: self._thread is None, timeout)
+            done = self._cv.wait_for(lambda: not self._jobs and not self._running, timeout)
             err, self._error = self._error, None
         if err is not None:
             raise RuntimeError("index builder job failed") from err
         return done
 
     def close(self) -> None:
-        """Finish queued work, then run future jobs synchronously. Idempotent."""
+        """Finish queued work, stop the thread, then run future jobs synchronously. Idempotent."""
         self.wait_idle()
         with self._cv:
             self._closed = True
+            self._cv.notify_all()
+            thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join()
 
 
 class _Tree:
