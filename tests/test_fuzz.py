@@ -50,7 +50,7 @@ from kin_common.cloud import SampleBatch, to_cloud
 from kin_common.lockstep import LockstepClient
 from kin_eval.metrics import evaluate
 from kin_eval.node import EvaluatorNode
-from kin_learner.node import LearnerNode
+from kin_learner.node import MAX_ABS, LearnerNode
 from kin_learner.store import SampleStore
 from kin_sim.arm import load_arm
 from kin_sim.node import REPLY_CACHE, SimulatorNode
@@ -116,7 +116,8 @@ JOINT_VALUE = st.one_of(IN_LIMITS, IN_LIMITS, st.floats(-10, 10), SPECIAL, ANY_F
 # Task-space / cloud values: moderate finite values plus non-finite ones. Huge *finite* values
 # (|v| > ~1e150, whose squares overflow) are excluded: see test_known_bug_huge_finite_goal.
 MODERATE = st.floats(-1e6, 1e6)
-ROW_VALUE = st.one_of(st.floats(-2, 2), st.floats(-2, 2), MODERATE, st.sampled_from([NAN, INF, -INF, -0.0, 5e-324]))
+ROW_VALUE = st.one_of(st.floats(-2, 2), st.floats(-2, 2), MODERATE,
+                      st.sampled_from([NAN, INF, -INF, -0.0, 5e-324, 1e6, -1e6]))  # +-1e6: the learner's MAX_ABS
 STAMP = st.tuples(st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1))
 # UTF-8 text without NUL (a NUL would be cut in transit and change the message's meaning).
 TEXT = st.text(st.characters(codec="utf-8", exclude_characters="\x00"), max_size=8)
@@ -289,15 +290,20 @@ def well_formed(msg: PointCloud2, dof: int) -> bool:
     return not msg.is_bigendian and msg.point_step == cloud_itemsize(dof) and len(msg.data) == n * cloud_itemsize(dof)
 
 
-def decode_rows(msg: PointCloud2, dof: int):
-    """(q, x, finite mask) of a well-formed cloud, decoded independently with struct."""
+def decode_rows(msg: PointCloud2, dof: int, max_abs: float = math.inf):
+    """(q, x, valid mask) of a well-formed cloud, decoded independently with struct. Valid: every
+    value of q and x finite and below max_abs in magnitude (the learner's rule is MAX_ABS, and
+    MODERATE reaches +-1e6 exactly: an oracle that only checked finiteness disagreed with it
+    there, about once in a few runs; the transfer node checks finiteness only)."""
     n, size = msg.width * msg.height, cloud_itemsize(dof)
     raw = bytes(msg.data)
     rows = [struct.unpack_from(f"<{3 + dof}d", raw, i * size) for i in range(n)]
     a = np.array(rows, dtype=float).reshape(n, 3 + dof)
     q, x = a[:, 3:], a[:, :2]
-    ok = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(x), axis=1)  # z is not part of a sample
-    return q, x, ok
+
+    def valid(v):
+        return np.all(np.isfinite(v) & (np.abs(v) < max_abs), axis=1)
+    return q, x, valid(q) & valid(x)  # z is not part of a sample
 
 
 @st.composite
@@ -469,14 +475,14 @@ def test_fuzz_learner_transferred_samples(transferred_graph, data):
             assert not learner.transfer_applied  # a broken batch does not use up the one transfer
             assert np.count_nonzero(db.origin[n_db:] == origins.TRANSFERRED) == 0
             t.rejected += 1
-        elif not decode_rows(msg, arm2.dof)[2].any():
+        elif not decode_rows(msg, arm2.dof, MAX_ABS)[2].any():
             # well-formed but not one valid row: rejected, and it does not use up the one transfer
             assert d["rejected_transfer_batches"] == 1 and d["transfer_batches"] == 0
             assert d["rejected_transferred_rows"] == n and not learner.transfer_applied
             t.rejected += n
             t.extra["rows_rejected"] += n
         else:
-            q, x, ok = decode_rows(msg, arm2.dof)
+            q, x, ok = decode_rows(msg, arm2.dof, MAX_ABS)
             assert d["rejected_transfer_batches"] == 0 and d["transfer_batches"] == 1
             assert d["rejected_transferred_rows"] == int((~ok).sum())
             assert d["transferred_inserted"] == int(ok.sum())
