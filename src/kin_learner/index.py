@@ -42,6 +42,8 @@ Accept = Callable[[np.ndarray], np.ndarray]  # indices (int64) -> bool mask of t
 
 _REL = 1e-9  # relative error allowed between cKDTree's distance and ours (real error ~1e-15)
 _ABS = 1e-150  # absolute slack: distances whose squares underflow
+# Gathers use ndarray.take(axis=0): for a few hundred rows it is ~7x cheaper than data[idx]
+# (same values), which matters at ~20 us per query.
 _EMPTY_D = np.empty(0)
 _EMPTY_I = np.empty(0, dtype=np.int64)
 # balanced (median) splits: the sliding-midpoint build (balanced_tree=False) is faster but holds
@@ -323,7 +325,7 @@ class ForestIndex:
             gi = gi[gi >= m]
             if gi.size == 0:  # the radius found only rows older than min_index
                 return None
-        d = distances(data[gi], p)
+        d = distances(data.take(gi, axis=0), p)
         if k == 1:
             j = d.argmin()
             dj = d[j]
@@ -399,7 +401,7 @@ class ForestIndex:
             td, ti = t.kd.query(P, kk)
             td, ti = td.reshape(nq, kk), ti.reshape(nq, kk)
             gi = ti + t.start
-            d = distances(data[gi], P[:, None, :])
+            d = distances(data.take(gi, axis=0), P[:, None, :])
             ok = gi >= m
             d = np.where(ok, d, np.inf)
             if kk < t.size:  # certify: k-th qualifying distance below the tree's last distance
@@ -439,7 +441,7 @@ def _brute_range(lo, hi, p, k, accept, data):
         i = i[_accepted(accept, i)]
     if i.size == 0:
         return _EMPTY_D, _EMPTY_I
-    d = distances(data[i], p)
+    d = distances(data.take(i, axis=0), p)
     if d.size > k:
         keep = d <= np.partition(d, k - 1)[k - 1]  # the k best plus ties
         d, i = d[keep], i[keep]
@@ -454,7 +456,7 @@ def _tree_within(t: _Tree, p, r, m, accept, data):
     gi = np.asarray(loc, dtype=np.int64) + t.start
     if t.start < m:
         gi = gi[gi >= m]
-    d = distances(data[gi], p)
+    d = distances(data.take(gi, axis=0), p)
     keep = d <= r
     d, gi = d[keep], gi[keep]
     if accept is not None and gi.size:
@@ -481,7 +483,7 @@ def _tree_topk(t: _Tree, p, k, m, accept, data):
         if accept is not None and gi.size:
             gi = gi[_accepted(accept, gi)]
         if gi.size >= k:
-            d = distances(data[gi], p)
+            d = distances(data.take(gi, axis=0), p)
             rk = float(np.partition(d, k - 1)[k - 1])
             if rk < _down(float(td[-1])):  # no unreturned point can reach the k-th distance
                 keep = d <= rk

@@ -407,10 +407,11 @@ class WNNModel(MemoryModel):
         db, cand = self.database, self._candidates()
         accept = cand.accept()
         _, near = db.nearest_x(x, 1, cand.min_index, accept)
-        _, idx = db.nearest_q(db.q[near[0]], self._params["k"], cand.min_index, accept)
-        dist = np.linalg.norm(db.x[idx] - x, axis=1)
+        q_all = db.q
+        _, idx = db.nearest_q(q_all[near[0]], self._params["k"], cand.min_index, accept)
+        dist = np.linalg.norm(db.x.take(idx, axis=0) - x, axis=1)
         log_age = self._log_age(idx)
-        return _weighted_mean(db.q[idx][None], dist[None], None if log_age is None else log_age[None])[0]
+        return _weighted_mean(q_all.take(idx, axis=0)[None], dist[None], None if log_age is None else log_age[None])[0]
 
     def _forward(self, Q):
         dist, idx = self._knn("q", Q, self._params["k"], self._candidates())
