@@ -94,15 +94,16 @@ def test_growth_is_amortised_doubling():
     assert sorted(caps) == [16 * 2**j for j in range(len(caps))] and max(caps) < 2 * 5000
 
 
-@pytest.mark.parametrize("background", [False, True])
-def test_growth_copied_ahead_by_the_builder_keeps_every_row(background, monkeypatch):
+@pytest.mark.parametrize("settle", [True, False])
+def test_growth_copied_ahead_by_the_builder_keeps_every_row(settle, monkeypatch):
     """From 3/4 of the capacity the builder copies rows into the next arrays in chunks while
     rows keep coming (single adds and batches, some straddling the swap); nothing is lost or
-    changed, and the index stays exact."""
+    changed, and the index stays exact. settle: the builder catches up after every step, so
+    every growth swaps in copied-ahead arrays; else whatever the race gives."""
     monkeypatch.setattr(SampleDatabase, "_PREGROW_MIN", 64)
     monkeypatch.setattr(SampleDatabase, "_CHUNK", 8)
     rng = np.random.default_rng(4)
-    db, ref = _pair(background=background, buffer_size=16, fanout=4)
+    db, ref = _pair(background=True, buffer_size=16, fanout=4)
     caps = set()
     for step in range(400):
         # batches up to ~cap/4 too: some outrun the copy (the pregrown arrays are dropped)
@@ -114,10 +115,14 @@ def test_growth_copied_ahead_by_the_builder_keeps_every_row(background, monkeypa
             db.add_batch(q, x, org)
         ref.add_batch(q, x, org)
         caps.add(db._q.shape[0])
+        if settle:
+            db.wait_idle()
         if step % 40 == 0:
             _check_all(db, ref, rng, n_queries=3)
     db.wait_idle()
-    assert max(caps) >= 8 * 64  # several swaps happened
+    assert max(caps) >= 8 * 64  # several growths happened
+    if settle:
+        assert db.grown_ahead >= 3
     for name in ("q", "x", "origin", "added_at"):
         assert np.array_equal(getattr(db, name), getattr(ref, name)), name
     _check_all(db, ref, rng, n_queries=20)
@@ -278,17 +283,18 @@ def test_background_merges_and_wait_idle_leave_no_threads():
     layout = db.index_layout["q"]
     assert layout[-1][1] == len(db) and layout[-1][1] - layout[-1][0] < 128
     assert [r[0] for r in layout[1:]] == [r[1] for r in layout[:-1]]  # contiguous ranges
-    db.close()  # stops the builder thread
-    assert not [t for t in threading.enumerate() if t.name == "kin-index-builder"]
+    thread = db._builder._thread  # lingering after the last merge (other tests' may linger too)
+    db.close()  # stops it
+    assert db._builder._thread is None and (thread is None or not thread.is_alive())
     db.add_batch(rng.random((300, 3)), rng.random((300, 2)))  # after close: merges run inline
-    assert not [t for t in threading.enumerate() if t.name == "kin-index-builder"]
+    assert db._builder._thread is None
     with SampleDatabase(2) as db2:
         db2.add([0, 0], [0, 0])
 
 
 def test_builder_thread_lingers_then_exits():
     from kin_learner.index import Builder
-    b = Builder(linger_s=0.2)
+    b = Builder(linger_s=1.0)
     done = []
     b.submit(lambda: done.append(1))
     first = b._thread
@@ -369,3 +375,14 @@ def test_guessed_radius_that_finds_only_rows_below_min_index():
         d_ref, i_ref = oracle.nearest_x([0.0, 0.0], k, min_index=4000)
         assert i.tolist() == i_ref.tolist() and np.array_equal(d, d_ref)
     db.close()
+
+
+def test_builder_closed_from_one_of_its_jobs_does_not_hang():
+    from kin_learner.index import Builder
+    b = Builder()
+    done = threading.Event()
+    b.submit(lambda: (b.close(), done.set()))
+    assert done.wait(timeout=5) and b.wait_idle(timeout=5)
+    ran = []
+    b.submit(lambda: ran.append(threading.current_thread()))  # closed: runs right here
+    assert ran == [threading.current_thread()]

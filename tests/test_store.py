@@ -142,3 +142,34 @@ def test_sigkill_keeps_every_committed_sample(tmp_path):
         ids = np.arange(confirmed + 1)
         assert s.append_batch(ids, np.zeros((ids.size, 3)), np.zeros((ids.size, 2)), 0, ids) == 0
         assert s.count() == n
+
+
+def test_single_append_accepts_and_rejects_what_a_batch_of_one_does(tmp_path):
+    """append() has its own fast path for the learner's per-sample writes; it must agree with
+    append_batch() of one row on every input, valid or not."""
+    cases = [
+        (0, [0.1, 0.2], [1.0, 2.0], 0, 0),          # ordinary
+        (1, 0.5, 0.25, 1, 3),                        # scalars: dimension 1
+        (2, [[0.1, 0.2]], [1.0, 2.0], 0, 0),         # a (1, dim) q: rejected by both
+        (2**62 + 1, [0.1], [1.0], 0, 0),             # idx out of range
+        (-1, [0.1], [1.0], 0, 0),
+        (3, [float("nan")], [1.0], 0, 0),
+        (4, [0.1], [1.0], 200, 0),                   # origin out of range
+        (5, [0.1], [1.0], 0, -2),
+        (True, [0.1], [1.0], 0, 0),                  # a bool is not an index
+    ]
+    for n, (idx, q, x, org, add) in enumerate(cases):
+        outcomes = []
+        for way in ("single", "batch"):
+            with SampleStore(tmp_path / f"{n}_{way}.db", run="r", robot="a") as s:
+                try:
+                    if way == "single":
+                        s.append(idx, q, x, org, add)
+                    else:
+                        s.append_batch([idx], np.asarray(q, dtype=float)[None], np.asarray(x, dtype=float)[None], [org], [add])
+                    rows = s.load()
+                    outcomes.append(("ok", rows["idx"].tolist(), rows["q"].tolist(), rows["x"].tolist(),
+                                     rows["origin"].tolist(), rows["added_at"].tolist()))
+                except ValueError as e:
+                    outcomes.append(("ValueError", str(e)))
+        assert outcomes[0] == outcomes[1], (cases[n], outcomes)

@@ -71,6 +71,7 @@ def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None
         executor.add_node(node)
         # Everything allocated so far (modules, the node) lives as long as the process: keep it
         # out of the cyclic collector, whose full passes over it took ~35 ms each (learner).
+        gc.collect()  # start-up garbage is not kept forever
         gc.freeze()
         # SIGINT/SIGTERM only set a flag, so a stop never lands in the middle of a callback;
         # the loop notices within one spin. spin_once in a loop, not spin(): rclpy 7.1.6's

@@ -248,6 +248,7 @@ class SampleDatabase(_Samples):
     def __init__(self, dof: int, task_dim: int = 2, capacity: int = 1024, *,
                  background: bool = True, buffer_size: int = 256, fanout: int = 8):
         self._pregrow: dict | None = None
+        self.grown_ahead = 0  # growths that swapped in arrays copied ahead (diagnostics, tests)
         super().__init__(dof, task_dim, capacity)
         self._builder = Builder(background)
         self._xi = ForestIndex(task_dim, self._builder, buffer_size=buffer_size, fanout=fanout)
@@ -271,7 +272,10 @@ class SampleDatabase(_Samples):
         box = self._pregrow
         if need <= cap:
             if box is None:
-                if cap >= self._PREGROW_MIN and need * 4 >= cap * 3:
+                # only for a growing database with a builder thread: a bulk load (from_store)
+                # fills its capacity at once, and a synchronous copy would not save anything
+                if cap >= self._PREGROW_MIN and need * 4 >= cap * 3 and need - self._n <= self._CHUNK \
+                        and self._builder.background:
                     self._pregrow = {"arrays": None, "copied": 0, "running": True, "cancel": False,
                                      "lock": threading.Lock()}
                     self._builder.submit(self._pregrow_job(self._pregrow, cap * 2))
@@ -289,6 +293,7 @@ class SampleDatabase(_Samples):
                 for name, new in zip(self._GROWN, arrays, strict=True):
                     new[start:n] = getattr(self, name)[start:n]
                     setattr(self, name, new)
+                self.grown_ahead += 1
                 return
         super()._reserve(need)
 
@@ -296,6 +301,8 @@ class SampleDatabase(_Samples):
         olds = [getattr(self, name) for name in self._GROWN]
 
         def job():
+            if box["cancel"]:
+                return
             if box["arrays"] is None:
                 box["arrays"] = [np.empty((new_cap,) + a.shape[1:], dtype=a.dtype) for a in olds]
             arrays, done = box["arrays"], box["copied"]

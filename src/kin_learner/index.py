@@ -153,6 +153,12 @@ class Builder:
                 job()
             except BaseException as e:  # noqa: BLE001 - surfaced by wait_idle()
                 self._error = e
+            job = None  # a lingering thread must not keep the last job's arrays alive
+
+    @property
+    def background(self) -> bool:
+        """Jobs run on the builder thread (not closed, not synchronous)."""
+        return not self._closed
 
     @property
     def busy(self) -> bool:
@@ -170,8 +176,11 @@ class Builder:
         return done
 
     def close(self) -> None:
-        """Finish queued work, stop the thread, then run future jobs synchronously. Idempotent."""
-        self.wait_idle()
+        """Finish queued work, stop the thread, then run future jobs synchronously. Idempotent.
+        From a job itself it does not wait (that job is the running one): the thread finishes
+        the queue and exits."""
+        if threading.current_thread() is not self._thread:
+            self.wait_idle()
         with self._cv:
             self._closed = True
             self._cv.notify_all()

@@ -100,13 +100,15 @@ class SampleStore:
     def append(self, idx: int, q, x, origin: int = origins.OWN, added_at: int = 0) -> None:
         """Append (and commit) one sample; a sample with an already stored idx is ignored."""
         ints = (idx, origin, added_at)
-        if not all(type(v) is int for v in ints) or idx < 0 or not 0 <= origin <= 127 or not 0 <= added_at <= 2**62:
+        if not all(type(v) is int for v in ints) or not 0 <= idx <= 2**62 or not 0 <= origin <= 127 \
+                or not 0 <= added_at <= 2**62:
             self.append_batch([idx], np.asarray(q, dtype=float)[None], np.asarray(x, dtype=float)[None],
                               [origin], [added_at])  # the general path names what is wrong
             return
         # The learner's per-sample path: one autocommitted INSERT is one transaction, so the
         # BEGIN/COMMIT round trips of append_batch are not needed for a single row.
-        q_a, x_a = _floats("q", q, 1), _floats("x", x, 1)
+        # the same shapes as append_batch of one row accepts
+        q_a, x_a = _floats("q", np.asarray(q, dtype=float)[None], 1), _floats("x", np.asarray(x, dtype=float)[None], 1)
         self._conn.execute(_INSERT, (self.run, self.robot, idx, origin, q_a.tobytes(), x_a.tobytes(), added_at, time.time()))
 
     def append_batch(self, idx, q, x, origin=origins.OWN, added_at=0) -> int:
