@@ -122,6 +122,30 @@ def test_transfer_wait_times_out_and_learning_goes_on(ros, tmp_path):
     assert learner.counters["transfer_timeouts"] == 1 and learner.own_count == 30
 
 
+def test_transfer_given_up_stays_given_up_after_a_restart(ros, tmp_path):
+    """The store notes that the transfer is over; a learner restarted on it neither waits
+    again nor inserts a (latched) batch that arrives late."""
+    learner, _ = graph(ros, tmp_path, evaluator=False, samples=30, eval_every=0, transfer_at=10,
+                       autostart=True, transfer_timeout_s=0.3)
+    assert ros.spin_until(lambda: learner.state == "done", timeout=30)
+    ros.executor.remove_node(learner)
+    learner.close()
+    learner.destroy_node()
+    ros._nodes.remove(learner)
+    with SampleStore(tmp_path / "s.db", run="t", robot="arm") as s:
+        assert s.note("transfer") == "given up at 10 own samples"
+    # transfer_at=0: a learner that never gave up would insert any batch at once
+    again = ros.add(LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=params(
+        arm=ARM, model="wnn", samples=30, eval_every=0, store=str(tmp_path / "s.db"), run_id="t", seed=3)))
+    assert again.transfer_applied and again.own_count == 30
+    arm = load_arm(ARM)
+    q = arm.sample_q(np.random.default_rng(0), 5)
+    pub = ros.node("client").create_publisher(PointCloud2, "/arm/transferred_samples", qos.LATCHED)
+    pub.publish(to_cloud(SampleBatch(q, arm.fk(q), np.arange(5), np.full(5, origins.TRANSFERRED))))
+    assert ros.spin_until(lambda: again.counters["transfer_batches_ignored"] == 1, timeout=10)
+    assert not np.any(again.model.database.origin == origins.TRANSFERRED)
+
+
 def test_bad_model_parameter_is_a_config_error(ros, tmp_path):
     from rclpy.exceptions import InvalidParameterValueException
 

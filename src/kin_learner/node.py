@@ -77,7 +77,7 @@ class LearnerNode(Node):
         self.model_name = model_name
         self.counters = Counters("samples", "transferred_inserted", "transfer_batches", "rejected_transferred_rows",
                                  "rejected_transfer_batches", "rejected_requests", "inverse_requests",
-                                 "checkpoint_timeouts", "transfer_timeouts", "sim_lost")
+                                 "checkpoint_timeouts", "transfer_timeouts", "transfer_batches_ignored", "sim_lost")
         self.store = SampleStore(store_path, run=run_id, robot=self.robot) if store_path else None
         restored = self._restore()
         # A resumed learner gets a fresh exploration stream; the data and the model are what persist.
@@ -147,7 +147,17 @@ class LearnerNode(Node):
         return int(np.count_nonzero(rows["origin"] == origins.OWN))
 
     def _transfer_already_applied(self) -> bool:
+        """Over already (after a restart): transferred samples are stored, or the store notes
+        that the transfer was given up or abandoned without any."""
+        if self.store is not None and self.store.note("transfer") is not None:
+            return True
         return bool(np.any(self.model.database.origin == origins.TRANSFERRED)) if len(self.model.database) else False
+
+    def _transfer_over(self, why: str) -> None:
+        """No transfer will be applied in this run; remembered across restarts."""
+        self.transfer_applied = True
+        if self.store is not None:
+            self.store.set_note("transfer", f"{why} at {self.own_count} own samples")
 
     @property
     def own_count(self) -> int:
@@ -260,7 +270,7 @@ class LearnerNode(Node):
         elif self.state == AWAIT_TRANSFER and waited > self.transfer_timeout:
             self.counters.inc("transfer_timeouts")
             self.get_logger().warn(f"no transfer within {self.transfer_timeout:.0f} s; learning on alone")
-            self.transfer_applied = True  # do not wait again
+            self._transfer_over("given up")  # do not wait again, nor apply a late batch
             self._resume()
 
     def _on_lost(self, tag: int, q: np.ndarray) -> None:
@@ -289,6 +299,7 @@ class LearnerNode(Node):
     # -- inputs ----------------------------------------------------------------------------------
     def _on_transferred(self, msg: PointCloud2) -> None:
         if self.transfer_applied:
+            self.counters.inc("transfer_batches_ignored")
             return  # latched batches are re-delivered on reconnect; apply once
         if self.transfer_at and self.state != AWAIT_TRANSFER:
             # Early (the transfer node can finish while the evaluation at T_guided is running):
@@ -306,7 +317,7 @@ class LearnerNode(Node):
             return
         if len(batch) == 0:  # a well-formed empty batch is the transfer node's "abandoned" signal
             self.get_logger().warn(f"transfer abandoned by the transfer node ({msg.header.frame_id})")
-            self.transfer_applied = True
+            self._transfer_over("abandoned")
             if self.state == AWAIT_TRANSFER:
                 self._resume()
             return

@@ -14,6 +14,9 @@ Schema (table `samples`, primary key (run, robot, idx), WITHOUT ROWID):
 Appends use INSERT OR IGNORE on the primary key, so replaying samples after a restart never
 duplicates them. Every append/append_batch is one transaction: a batch is visible entirely or
 not at all.
+
+Table `notes` (run, robot, key) -> value holds run events a restarted learner needs besides the
+samples, e.g. that its transfer is over without any transferred sample (given up or abandoned).
 """
 
 from __future__ import annotations
@@ -36,6 +39,16 @@ CREATE TABLE IF NOT EXISTS samples (
     added_at INTEGER NOT NULL CHECK (added_at >= 0),
     wall REAL NOT NULL,
     PRIMARY KEY (run, robot, idx)
+) WITHOUT ROWID
+"""
+# Run events a restarted learner must know besides its samples (e.g. "the transfer is over").
+_NOTES = """
+CREATE TABLE IF NOT EXISTS notes (
+    run TEXT NOT NULL,
+    robot TEXT NOT NULL,
+    key TEXT NOT NULL,
+    value TEXT NOT NULL,
+    PRIMARY KEY (run, robot, key)
 ) WITHOUT ROWID
 """
 _INSERT = ("INSERT OR IGNORE INTO samples (run, robot, idx, origin, q, x, added_at, wall) "
@@ -95,6 +108,7 @@ class SampleStore:
         self._conn.execute("PRAGMA journal_mode=WAL")
         self._conn.execute(f"PRAGMA synchronous={synchronous}")
         self._conn.execute(_SCHEMA)
+        self._conn.execute(_NOTES)
 
     # -- writing -------------------------------------------------------------------------------
     def append(self, idx: int, q, x, origin: int = origins.OWN, added_at: int = 0) -> None:
@@ -147,6 +161,19 @@ class SampleStore:
             return 0
         s = slice(start, len(db))
         return self.append_batch(np.arange(s.start, s.stop), db.q[s], db.x[s], db.origin[s], db.added_at[s])
+
+    def set_note(self, key: str, value: str) -> None:
+        """Record (and commit) a run event for this (run, robot); a later one replaces it."""
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise ValueError(f"key, value: got {key!r}, {value!r}; allowed: str")
+        self._conn.execute("INSERT OR REPLACE INTO notes (run, robot, key, value) VALUES (?, ?, ?, ?)",
+                           (self.run, self.robot, key, value))
+
+    def note(self, key: str) -> str | None:
+        """The value recorded with set_note for this (run, robot), or None."""
+        row = self._conn.execute("SELECT value FROM notes WHERE run=? AND robot=? AND key=?",
+                                 (self.run, self.robot, key)).fetchone()
+        return None if row is None else row[0]
 
     # -- reading -------------------------------------------------------------------------------
     def count(self, run: str | None = None, robot: str | None = None) -> int:
