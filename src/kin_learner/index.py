@@ -43,7 +43,8 @@ Accept = Callable[[np.ndarray], np.ndarray]  # indices (int64) -> bool mask of t
 _REL = 1e-9  # relative error allowed between cKDTree's distance and ours (real error ~1e-15)
 _ABS = 1e-150  # absolute slack: distances whose squares underflow
 # Gathers use ndarray.take(axis=0): for a few hundred rows it is ~7x cheaper than data[idx]
-# (same values), which matters at ~20 us per query.
+# (same values), and np.fromiter turns a ball query's list into indices in half the time of
+# np.array; both matter at ~20 us per query.
 _EMPTY_D = np.empty(0)
 _EMPTY_I = np.empty(0, dtype=np.int64)
 # balanced (median) splits: the sliding-midpoint build (balanced_tree=False) is faster but holds
@@ -320,7 +321,7 @@ class ForestIndex:
         for t in trees:
             loc = t.kd.query_ball_point(p, rb, return_sorted=False)
             if loc:
-                ids = np.array(loc, dtype=np.int64)
+                ids = np.fromiter(loc, np.int64, len(loc))
                 if t.start:
                     ids += t.start
                 parts.append(ids)
@@ -462,7 +463,7 @@ def _tree_within(t: _Tree, p, r, m, accept, data):
     loc = t.kd.query_ball_point(p, _up(r), return_sorted=False)
     if not loc:
         return _EMPTY_D, _EMPTY_I
-    gi = np.asarray(loc, dtype=np.int64) + t.start
+    gi = np.fromiter(loc, np.int64, len(loc)) + t.start
     if t.start < m:
         gi = gi[gi >= m]
     d = distances(data.take(gi, axis=0), p)
