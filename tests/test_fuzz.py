@@ -134,12 +134,21 @@ def _limits_clip(q, arm):
 
 
 # -- simulator ---------------------------------------------------------------------------------
-class FuzzSim(SimulatorNode):
-    seen = 0
+def counting(cls, **counters):
+    """A subclass of cls whose callbacks count their calls before running: counters maps a method
+    name to the attribute that counts it (tests wait on these to know a message was handled)."""
+    def wrap(name, attr):
+        def method(self, *args, **kwargs):
+            setattr(self, attr, getattr(self, attr) + 1)
+            return getattr(super(sub, self), name)(*args, **kwargs)
+        return method
+    body = {attr: 0 for attr in counters.values()}
+    body.update({name: wrap(name, attr) for name, attr in counters.items()})
+    sub = type(f"Fuzz{cls.__name__}", (cls,), body)
+    return sub
 
-    def _on_command(self, msg):
-        self.seen += 1
-        super()._on_command(msg)
+
+FuzzSim = counting(SimulatorNode, _on_command="seen")
 
 
 def command_names():
@@ -389,17 +398,7 @@ def valid_cloud(arm, n: int, seed: int, origin: int = origins.OWN) -> PointCloud
 
 
 # -- learner: transferred_samples ---------------------------------------------------------
-class FuzzLearner(LearnerNode):
-    seen_transferred = 0
-    seen_requests = 0
-
-    def _on_transferred(self, msg):
-        self.seen_transferred += 1
-        super()._on_transferred(msg)
-
-    def _on_request(self, msg):
-        self.seen_requests += 1
-        super()._on_request(msg)
+FuzzLearner = counting(LearnerNode, _on_transferred="seen_transferred", _on_request="seen_requests")
 
 
 def check_learner_database(learner, store_path: Path, robot: str = "arm", run: str = "fuzz"):
@@ -584,16 +583,7 @@ def test_fuzz_learner_inverse_request(request_graph, data):
 
 
 # -- learner: simulator replies (the fuzzer plays the simulator) -----------------------------
-class CountingLockstep(LockstepClient):
-    seen = 0
-
-    def _on_state(self, msg):
-        self.seen += 1
-        super()._on_state(msg)
-
-    def _on_ee(self, msg):
-        self.seen += 1
-        super()._on_ee(msg)
+CountingLockstep = counting(LockstepClient, _on_state="seen", _on_ee="seen")
 
 
 @pytest.fixture
@@ -693,17 +683,7 @@ def test_fuzz_learner_simulator_replies(lockstep_graph, data):
 
 
 # -- evaluator (the fuzzer plays the learner) ------------------------------------------------
-class FuzzEvaluator(EvaluatorNode):
-    seen_checkpoints = 0
-    seen_replies = 0
-
-    def _on_checkpoint(self, msg):
-        self.seen_checkpoints += 1
-        super()._on_checkpoint(msg)
-
-    def _on_reply(self, msg):
-        self.seen_replies += 1
-        super()._on_reply(msg)
+FuzzEvaluator = counting(EvaluatorNode, _on_checkpoint="seen_checkpoints", _on_reply="seen_replies")
 
 
 @pytest.fixture
@@ -833,16 +813,7 @@ def test_fuzz_evaluator_checkpoint_and_replies(eval_graph, data):
 
 
 # -- transfer node -------------------------------------------------------------------------------
-class FuzzTransfer(TransferNode):
-    seen = 0
-
-    def _on_source_db(self, msg):
-        self.seen += 1
-        super()._on_source_db(msg)
-
-    def _on_target_db(self, msg):
-        self.seen += 1
-        super()._on_target_db(msg)
+FuzzTransfer = counting(TransferNode, _on_source_db="seen", _on_target_db="seen")
 
 
 @pytest.fixture
