@@ -188,12 +188,7 @@ def sim_oracle(names: list[str], positions: list[float]):
 @pytest.fixture
 def sim_graph(ros):
     sim = ros.add(FuzzSim(context=ros.context, namespace="/arm", parameter_overrides=P(arm=ARM)))
-    client = ros.node("fuzz")
-    states, ees = [], []
-    client.create_subscription(JointState, "/arm/joint_states", states.append, qos.COMMAND)
-    client.create_subscription(PointStamped, "/arm/end_effector", ees.append, qos.COMMAND)
-    pub = client.create_publisher(JointState, "/arm/joint_command", qos.COMMAND)
-    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    _, pub, states, ees = ros.sim_client(name="fuzz")
     g = dict(ros=ros, sim=sim, pub=pub, states=states, ees=ees, sent=0, history=[(0, 0)], tally=Tally("simulator"),
              replies=OrderedDict())
     yield g

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PointStamped
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
@@ -24,12 +23,7 @@ def make_sim(ros, **params):
 
 def test_replies_carry_the_command_stamp_and_match_fk(ros):
     sim = make_sim(ros)
-    client = ros.node("client")
-    states, ees = [], []
-    client.create_subscription(JointState, "/arm/joint_states", states.append, qos.COMMAND)
-    client.create_subscription(PointStamped, "/arm/end_effector", ees.append, qos.COMMAND)
-    pub = client.create_publisher(JointState, "/arm/joint_command", qos.COMMAND)
-    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    _, pub, states, ees = ros.sim_client()
     arm = load_arm(ARM)
     cmds = arm.sample_q(np.random.default_rng(1), 20)
     for i, q in enumerate(cmds):
@@ -48,12 +42,9 @@ def test_replies_carry_the_command_stamp_and_match_fk(ros):
 
 def test_clamps_rejects_and_reports_counts(ros):
     sim = make_sim(ros)
-    client = ros.node("client")
-    ees, diags = [], []
-    client.create_subscription(PointStamped, "/arm/end_effector", ees.append, qos.COMMAND)
+    client, pub, _, ees = ros.sim_client()
+    diags = []
     client.create_subscription(DiagnosticArray, "/diagnostics", diags.append, qos.EVENTS)
-    pub = client.create_publisher(JointState, "/arm/joint_command", qos.COMMAND)
-    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
     bad = [[np.nan, 0.0], [0.0], [0.1, 0.2, 0.3], [np.inf, 1.0]]
     for q in bad:
         pub.publish(JointState(position=q))
@@ -104,11 +95,7 @@ def test_lockstep_client_gives_up_without_a_simulator(ros):
 
 def test_a_resent_command_is_answered_again_without_executing_twice(ros):
     sim = make_sim(ros, noise_std=0.01, seed=4)
-    client = ros.node("client")
-    ees = []
-    client.create_subscription(PointStamped, "/arm/end_effector", ees.append, qos.COMMAND)
-    pub = client.create_publisher(JointState, "/arm/joint_command", qos.COMMAND)
-    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    _, pub, _, ees = ros.sim_client()
     msg = JointState(position=[0.2, 0.1])
     msg.header.stamp.sec, msg.header.stamp.nanosec = 7, 1
     pub.publish(msg)

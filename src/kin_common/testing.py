@@ -7,10 +7,13 @@ import time
 from collections.abc import Callable
 
 import rclpy
+from geometry_msgs.msg import PointStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 
+from kin_common import qos
 from kin_common.runner import shut_down
 
 
@@ -30,6 +33,18 @@ class RosHarness:
         self._nodes.append(node)
         self.executor.add_node(node)
         return node
+
+    def sim_client(self, namespace: str = "/arm", name: str = "client"):
+        """A client of the simulator in `namespace` that records its replies: (node, command
+        publisher, joint_states list, end_effector list), once the simulator listens."""
+        node = self.node(name)
+        states, ees = [], []
+        node.create_subscription(JointState, f"{namespace}/joint_states", states.append, qos.COMMAND)
+        node.create_subscription(PointStamped, f"{namespace}/end_effector", ees.append, qos.COMMAND)
+        pub = node.create_publisher(JointState, f"{namespace}/joint_command", qos.COMMAND)
+        if not self.spin_until(lambda: pub.get_subscription_count() > 0):
+            raise TimeoutError(f"no simulator listens on {namespace}/joint_command")
+        return node, pub, states, ees
 
     def spin_until(self, predicate: Callable[[], bool], timeout: float = 5.0) -> bool:
         """Spin until predicate() is true; return False if the deadline passes first."""
