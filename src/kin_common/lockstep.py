@@ -21,7 +21,7 @@ from sensor_msgs.msg import JointState
 from kin_common import qos
 from kin_common.diagnostics import Counters
 
-MAX_ABS = 1e6  # a reply this large (rad or m) is garbage, not a reading
+MAX_ABS = 1e6  # no joint angle (rad) or position (m) of a real arm is this large: garbage, not a reading
 
 Done = Callable[[int, np.ndarray, np.ndarray, np.ndarray], None]  # (tag, q_cmd, q_reached, x)
 Failed = Callable[[int, np.ndarray], None]  # (tag, q_cmd) after the last retry timed out

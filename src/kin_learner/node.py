@@ -30,7 +30,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from kin_common import origins, qos
 from kin_common.cloud import CloudError, SampleBatch, from_cloud, to_cloud
 from kin_common.diagnostics import Counters, DiagnosticsPublisher
-from kin_common.lockstep import LockstepClient
+from kin_common.lockstep import MAX_ABS, LockstepClient
 from kin_common.params import declare
 from kin_common.runner import run_node
 from kin_learner.babbling import GoalBabbler
@@ -38,8 +38,6 @@ from kin_learner.models import MODEL_PARAMS, make_model
 from kin_learner.store import SampleStore
 from kin_sim.arm import load_arm
 from kin_sim.node import frame_for
-
-MAX_ABS = 1e6  # no joint angle (rad) or position (m) of a real arm is this large
 
 # Babbling states.
 IDLE, BABBLING, CHECKPOINT, AWAIT_TRANSFER, PAUSED, DONE = "idle", "babbling", "checkpoint", "await_transfer", "paused", "done"
