@@ -9,6 +9,7 @@
   Extra rows (--variants, on by default, off with --quick) separate where the time goes:
   (a-ev) like (a) with rclpy's EventsExecutor (C++) at both ends
   (b-lc) LockstepClient in the bench process <-> the bare echo (client cost without the simulator)
+  (c-np) like (c) with the learner's prefetch off (it searches ahead while the simulator works)
 
 Every process gets ROS_DOMAIN_ID=<claimed>, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
 FASTDDS_BUILTIN_TRANSPORTS=UDPv4 (ROS_LOCALHOST_ONLY removed). Figures are printed, never asserted.
@@ -235,18 +236,20 @@ class Bench:
             self.stop(proc)
 
     # -- (c) babbling through the graph -----------------------------------------------------------------
-    def babbling(self, label: str) -> dict | None:
+    def babbling(self, label: str, prefetch: bool = True) -> dict | None:
         from rclpy.node import Node
         from std_msgs.msg import UInt64
 
         from kin_common import qos
-        db = self.workdir / "babble.sqlite"
-        ns = "/babble_c"
+        tag = "c" if prefetch else "c_np"
+        db = self.workdir / f"babble_{tag}.sqlite"  # its own store: a reused one would be resumed
+        ns = f"/babble_{tag}"
         n = self.args.samples
         try:
-            sim = self.start("sim", name="sim_c", namespace=ns, params={"arm": str(ARM), "mode": "kinematic"})
-            learner = self.start("learner", name="learner_c", namespace=ns, params={
-                "arm": str(ARM), "model": "wnn", "samples": n, "autostart": True, "store": str(db)})
+            sim = self.start("sim", name=f"sim_{tag}", namespace=ns, params={"arm": str(ARM), "mode": "kinematic"})
+            learner = self.start("learner", name=f"learner_{tag}", namespace=ns, params={
+                "arm": str(ARM), "model": "wnn", "samples": n, "autostart": True, "store": str(db),
+                "prefetch": prefetch})
         except Exception as e:  # noqa: BLE001 - report, do not crash the table
             self.notes.append(f"{label}: could not start the learner: {e}")
             return None
@@ -381,6 +384,8 @@ def main(argv: list[str] | None = None) -> int:
             plan += [("(b-lc) LockstepClient <-> bare echo", lambda lb: bench.lockstep(lb, "echo")),
                      ("(a-ev) bare ping-pong, EventsExecutor both ends", lambda lb: bench.pingpong(lb, "events"))]
         plan.append(("(c)  babbling: learner <-> sim (wnn)", bench.babbling))
+        if not args.no_variants:
+            plan.append(("(c-np) babbling, learner prefetch off", lambda lb: bench.babbling(lb, prefetch=False)))
         # (a) again at the end: the spread of the two (a) rows is the machine's noise during the run.
         plan.append(("(a') bare rclpy ping-pong, repeated", lambda lb: bench.pingpong(lb, "single")))
         for label, fn in plan:

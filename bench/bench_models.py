@@ -14,6 +14,9 @@ Backends, in the same run:
 Columns: median / p99 single inverse query (us), batched inverse query for 100 goals (us per
 goal), amortised insert (us), worst single insert+query while growing (ms), resident memory per
 sample (bytes, RSS delta of a fresh subprocess that fills the backend, so C++ tree memory counts).
+For ours, the steps over 5 ms while growing are set beside a noise floor: the same query loop
+with no inserts, run as long, in the same process. The process runs with a node's settings
+(gc.freeze() after start-up, malloc's mmap threshold pinned; kin_common.runner).
 Where a baseline is too slow to run on every insert or query at a size, it is measured on a
 limited number of steps; the count is printed in brackets.
 """
@@ -32,6 +35,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
+from kin_common.memory import fix_mmap_threshold  # noqa: E402
 from kin_learner.database import BruteForceDatabase, SampleDatabase  # noqa: E402
 
 LINKS = np.array([0.5, 0.25, 0.5])
@@ -102,6 +106,28 @@ def fill(db, Q, X, chunk=1000):
         db.wait_idle()
 
 
+SLOW_S = 5e-3  # the worst-case target
+
+
+def noise_floor(db, goals, duration_s: float) -> tuple[float, int, int]:
+    """Worst step and steps over SLOW_S of the same query loop with no inserts (so no merges,
+    no growth) for as long as the growth loop ran: what the process and the machine alone
+    cost. On a shared VM the main thread stalls for 5-50 ms a few times a minute whatever it
+    runs (measured: a bare loop with its only other thread asleep), so the worst step of a
+    long run is bounded below by this floor, not by the database."""
+    worst, slow, j = 0.0, 0, 0
+    end = time.perf_counter() + max(1.0, duration_s)
+    while True:
+        t0 = time.perf_counter()
+        inverse(db, goals[j % 2000])
+        t2 = time.perf_counter()
+        worst = max(worst, t2 - t0)
+        slow += t2 - t0 > SLOW_S
+        j += 1
+        if t2 > end:
+            return worst * 1e3, slow, j
+
+
 def measure(backend: str, n: int, quick: bool) -> dict:
     Q, X = samples(n, seed=1)
     goals = fk(samples(2000, seed=2)[0])
@@ -111,7 +137,8 @@ def measure(backend: str, n: int, quick: bool) -> dict:
     if backend == "ours":
         grow = n if not quick else min(n, 20000)
         fill(db, Q[: n - grow], X[: n - grow])
-        worst, t_ins = 0.0, 0.0
+        worst, t_ins, slow = 0.0, 0.0, 0
+        t_grow = time.perf_counter()
         for j in range(n - grow, n):
             t0 = time.perf_counter()
             db.add(Q[j], X[j])
@@ -120,9 +147,12 @@ def measure(backend: str, n: int, quick: bool) -> dict:
             t2 = time.perf_counter()
             t_ins += t1 - t0
             worst = max(worst, t2 - t0)
+            slow += t2 - t0 > SLOW_S
+        t_grow = time.perf_counter() - t_grow
         out["insert_us"] = t_ins / grow * 1e6
-        out["worst_ms"], out["worst_n"] = worst * 1e3, grow
+        out["worst_ms"], out["worst_n"], out["slow"] = worst * 1e3, grow, slow
         db.wait_idle()
+        out["floor_ms"], out["floor_slow"], out["floor_n"] = noise_floor(db, goals, t_grow)
     else:
         t0 = time.perf_counter()
         if backend == "brute":
@@ -197,6 +227,11 @@ def main(argv=None) -> None:
     if a.memory_child:
         print(_mem(a.memory_child[0], int(a.memory_child[1])))
         return
+    # the process settings of a node (kin_common.runner.run_node): start-up objects frozen out
+    # of the collector, malloc's mmap threshold pinned
+    fix_mmap_threshold()
+    gc.collect()
+    gc.freeze()
     sizes = [int(float(s)) for s in (a.sizes or ("1e3,1e4,1e5" if a.quick else "1e3,1e4,1e5,1e6")).split(",")]
     print(f"# kin_learner database bench  (python {sys.version.split()[0]}, numpy {np.__version__}, "
           f"{os.cpu_count()} cpus, load {os.getloadavg()[0]:.1f}){'  --quick' if a.quick else ''}")
@@ -215,6 +250,10 @@ def main(argv=None) -> None:
             r = res[b]
             print(f"{n:>8} {b:>8} | {r['median_us']:>9.1f} {r['p99_us']:>9.1f} [{r['nq']}] | {r['batch_us']:>13.2f} | "
                   f"{r['insert_us']:>9.2f} | {r['worst_ms']:>14.2f} [{r['worst_n']}] | {r['bytes']:>12.0f}", flush=True)
+            if "floor_ms" in r:
+                print(f"{'':>8} {'':>8}   steps over {SLOW_S * 1e3:.0f} ms while growing: {r['slow']} of {r['worst_n']}; "
+                      f"noise floor (same queries, no inserts, as long): worst {r['floor_ms']:.2f} ms, "
+                      f"{r['floor_slow']} of {r['floor_n']} over {SLOW_S * 1e3:.0f} ms", flush=True)
         o = res["ours"]
         for b in ("brute", "rebuild"):
             r = res[b]

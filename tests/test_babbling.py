@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from kin_common import origins
 from kin_common.errors import ConfigError
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
@@ -174,3 +175,37 @@ def test_resume_from_starts_a_new_movement_at_the_last_sample():
     assert np.allclose(resumed.sub_target, expected)
     resumed.observe(q, arm.fk(q))
     assert len(model) == 51 and resumed.n_observed == 51
+
+
+@pytest.mark.parametrize("model_name, params", [
+    ("wnn", {}), ("nswnn", {}), ("nswnn", {"age": "horizon", "horizon": 300}),
+    ("nswnn", {"apply_to": "transferred"}), ("wnn", {"inverse_mode": "explauto"}), ("llm", {}), ("nn", {}),
+])
+def test_prefetching_changes_no_command(model_name, params):
+    """The learner node prefetches while the simulator executes; every command and sample must
+    be bit-identical to babbling without it, with clamped commands (reached != commanded) and
+    a transferred batch in between (rows the merge has to take in, and ages that change)."""
+    runs = []
+    for prefetch in (False, True):
+        model = make_model(model_name, ARM.dof, ARM.limits, **params)
+        b = GoalBabbler(model, ARM.home, ARM.limits, BOX, seed=5, sigma=0.3)  # big noise: clipping
+        served = 0
+        for step in range(700):
+            q = b.next_command()
+            if prefetch:
+                served += b.prefetch()
+            q_reached = np.round(q, 2) if step % 5 == 0 else q  # now and then not what was sent
+            if step == 300:
+                rng = np.random.default_rng(1)
+                Q = rng.uniform(ARM.limits[:, 0], ARM.limits[:, 1], (40, ARM.dof))
+                model.update_batch(Q, np.array([ARM.fk(r) for r in Q]), origin=origins.TRANSFERRED)
+            b.observe(q_reached, ARM.fk(q_reached))
+        runs.append((model.database, served))
+    (plain, _), (fetched, served) = runs
+    for name in ("q", "x", "origin", "added_at"):
+        assert np.array_equal(getattr(plain, name), getattr(fetched, name)), name
+    assert served > 500  # 9 of 10 sub-targets are known one step ahead
+    if model_name in ("wnn", "nswnn") and params.get("inverse_mode") is None and params.get("apply_to") is None:
+        assert fetched.prefetch_hits > 900  # two searches per command, most served from the prefetch
+    else:
+        assert fetched.prefetch_hits == 0  # nothing to prefetch for this model or mode

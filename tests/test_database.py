@@ -129,6 +129,29 @@ def test_growth_copied_ahead_by_the_builder_keeps_every_row(settle, monkeypatch)
     db.close()
 
 
+def test_pages_are_faulted_in_ahead_of_the_writer(monkeypatch):
+    """The builder pre-faults the rows ahead of the writer (without writing them) through
+    every growth; every row stays what was added and the index exact."""
+    monkeypatch.setattr(SampleDatabase, "_PREGROW_MIN", 1024)
+    monkeypatch.setattr(SampleDatabase, "_AHEAD", 512)  # 12 KiB of q rows: whole pages
+    rng = np.random.default_rng(8)
+    db, ref = _pair(background=True, capacity=1024, buffer_size=64, fanout=4)
+    ahead = 0
+    for step in range(9000):
+        q, x = rng.random(3), rng.random(2)
+        db.add(q, x)
+        ref.add(q, x)
+        if step % 1000 == 999:
+            db.wait_idle()
+            ahead += db._populated > len(db)
+    db.wait_idle()
+    assert db._q.shape[0] >= 8192 and ahead >= 7  # growths happened; pages were ahead of the writer
+    for name in ("q", "x", "origin", "added_at"):
+        assert np.array_equal(getattr(db, name), getattr(ref, name)), name
+    _check_all(db, ref, rng, n_queries=20)
+    db.close()
+
+
 def test_growth_copy_that_starts_too_late_is_dropped(monkeypatch):
     """The builder is busy (here: blocked) until the arrays have already grown the plain way;
     the queued copy must then do nothing (it once copied past the old arrays' end)."""
@@ -386,3 +409,37 @@ def test_builder_closed_from_one_of_its_jobs_does_not_hang():
     ran = []
     b.submit(lambda: ran.append(threading.current_thread()))  # closed: runs right here
     assert ran == [threading.current_thread()]
+
+
+@pytest.mark.parametrize("background", [False, True])
+def test_prefetched_queries_equal_fresh_ones(background):
+    """prefetch now, add rows, query later: exactly the oracle's answer, through min_index
+    moving up (rows dropped from a full or a short top-k), duplicate points (ties across old
+    and new rows), k above the count, and more new rows than the merge takes."""
+    rng = np.random.default_rng(9)
+    db, ref = _pair(background=background, buffer_size=32, fanout=4)
+    grid = rng.integers(0, 4, (400, 5)) / 4.0  # few distinct points: many exact ties
+    for j in range(20):
+        db.add(grid[j, :3], grid[j, 3:])
+        ref.add(grid[j, :3], grid[j, 3:])
+    outcomes = set()
+    for step in range(300):
+        k = int(rng.integers(1, 6)) if step % 9 else 50
+        m0 = int(rng.integers(0, len(db) // 2 + 1))
+        px, pq = grid[int(rng.integers(0, 400)), 3:].copy(), rng.random(3)
+        db.prefetch_x(px, k, m0)
+        db.prefetch_q(pq, k, m0)
+        for _ in range(int(rng.integers(0, 4)) if step % 50 else 70):  # now and then > _PREFETCH_MAX_NEW
+            j = int(rng.integers(0, 400))
+            db.add(grid[j, :3], grid[j, 3:])
+            ref.add(grid[j, :3], grid[j, 3:])
+        m = m0 + int(rng.integers(0, 3)) * int(rng.integers(0, 4))
+        hits = db.prefetch_hits
+        _same(db.nearest_x(px, k, m), ref.nearest_x(px, k, m))
+        _same(db.nearest_q(pq, k, m), ref.nearest_q(pq, k, m))
+        outcomes.add(db.prefetch_hits - hits)
+        _same(db.nearest_x(px, k, m), ref.nearest_x(px, k, m))  # a prefetch serves one query only
+    assert db.prefetch_hits > 300 and db.prefetch_misses > 10 and outcomes == {0, 1, 2}
+    assert db.nearest_x(px, 2, accept=lambda i: i % 2 == 0)[1].tolist() == \
+        ref.nearest_x(px, 2, accept=lambda i: i % 2 == 0)[1].tolist()
+    db.close()

@@ -1,4 +1,5 @@
-"""Allocator settings for long-running node processes (pure Python, no rclpy).
+"""Allocator settings for long-running node processes, and page pre-faulting for growing
+arrays (pure Python, no rclpy).
 
 glibc malloc serves blocks of at least M_MMAP_THRESHOLD (128 KiB) with mmap, and by default
 raises that threshold to the size of every such block freed (up to 32 MiB). A learner frees
@@ -13,6 +14,7 @@ adjustment off) returns every large buffer to the OS when it is freed.
 from __future__ import annotations
 
 import ctypes
+import mmap
 import sys
 
 M_MMAP_THRESHOLD = -3  # glibc malloc.h
@@ -29,3 +31,42 @@ def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD) -> bool:
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
     return mallopt(M_MMAP_THRESHOLD, threshold) == 1
+
+
+# madvise(MADV_POPULATE_WRITE) (Linux >= 5.14) maps pages writable without changing their
+# contents, so it may run on rows another thread is writing. It moves the page faults of a
+# growing array off the writer's thread: on the VMs this project runs on, first touches of
+# fresh memory stalled a writer ~5 ms each a few times per 1e5 rows.
+_MADV_POPULATE_WRITE = 23
+_PAGE = mmap.PAGESIZE
+_madvise = None
+
+
+def _libc_madvise():
+    global _madvise
+    if _madvise is None:
+        _madvise = False
+        if sys.platform.startswith("linux"):
+            try:
+                f = ctypes.CDLL(None, use_errno=True).madvise  # releases the GIL while it runs
+                f.argtypes, f.restype = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int), ctypes.c_int
+                _madvise = f
+            except (OSError, AttributeError):
+                pass
+    return _madvise
+
+
+def populate(arr, start: int, stop: int) -> bool:
+    """Fault in the whole pages under rows [start, stop) of a C-contiguous array, contents
+    unchanged; the partial pages at either end are left to fault as usual. False where the
+    platform or kernel cannot (nothing happens then)."""
+    f = _libc_madvise()
+    if not f or not arr.flags.c_contiguous or stop <= start:
+        return False
+    row = arr.strides[0] if arr.ndim else arr.itemsize
+    base = arr.ctypes.data
+    lo = -(-(base + start * row) // _PAGE) * _PAGE
+    hi = (base + stop * row) // _PAGE * _PAGE
+    if hi <= lo:
+        return True
+    return f(lo, hi - lo, _MADV_POPULATE_WRITE) == 0

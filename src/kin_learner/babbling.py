@@ -141,6 +141,16 @@ class GoalBabbler:
             self._pending, self._pending_target = self._plan()
         return self._pending.copy()
 
+    def prefetch(self) -> bool:
+        """While the pending command executes: let the model search ahead for the command after
+        it, if that one is already known (the next sub-target of the same goal movement; a new
+        movement depends on where this one ends). Changes no result. True if it prefetched."""
+        if self._pending is None or self._kind != _GOAL or self._step + 1 >= self.n_subtargets:
+            return False
+        frac = (self._step + 2) / self.n_subtargets  # what _plan computes after observe()
+        self.model.prefetch_inverse(self._start + frac * (self.goal - self._start), q_expected=self._pending)
+        return True
+
     def _plan(self) -> tuple[np.ndarray, np.ndarray | None]:
         if self._kind == _HOME:
             return self.home.copy(), None

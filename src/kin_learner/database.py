@@ -22,6 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from kin_common import origins
+from kin_common.memory import populate
 from kin_learner.index import Builder, ForestIndex, check_k, check_min_index, distances, topk
 
 Accept = Callable[[np.ndarray], np.ndarray]  # indices (int64) -> bool mask of the same shape
@@ -45,6 +46,8 @@ class _Samples:
         self._added_at = np.empty(cap, dtype=np.int64)
         self._n = 0
         self._own = 0
+        self._prefetched: dict[tuple, tuple] = {}  # (space, point bytes, k) -> (n, min_index, d, i)
+        self.prefetch_hits = self.prefetch_misses = 0  # queries served from / not from a prefetch
 
     # -- size and views -------------------------------------------------------------------
     def __len__(self) -> int:
@@ -136,13 +139,68 @@ class _Samples:
         fewer than k are returned when fewer qualify (possibly none). accept must be elementwise:
         mask[j] may depend only on indices[j] (it is called on candidate subsets).
         """
-        return self._nearest("x", self._point(x, self.task_dim, "x"), check_k(k),
-                             check_min_index(min_index), accept)
+        return self._cached_or_nearest("x", self._point(x, self.task_dim, "x"), check_k(k),
+                                       check_min_index(min_index), accept)
 
     def nearest_q(self, q, k: int, min_index: int = 0, accept: Accept | None = None):
         """k nearest samples to motor-space point q: (distances, indices), ascending."""
-        return self._nearest("q", self._point(q, self.dof, "q"), check_k(k),
-                             check_min_index(min_index), accept)
+        return self._cached_or_nearest("q", self._point(q, self.dof, "q"), check_k(k),
+                                       check_min_index(min_index), accept)
+
+    # -- prefetch: a query answered ahead of time ------------------------------------------------
+    # A learner knows its next query before the sample it waits for arrives (the next sub-target
+    # of a movement). prefetch_x/q answer it over the rows there are now and keep the answer;
+    # the real query later merges it with the rows added since. Exact: rows only ever append,
+    # and a row left out of a full top-k (ordered by distance, then index) stays beaten by the
+    # k rows kept, whatever comes later. Queries with accept are never served from it.
+    _PREFETCH_SLOTS = 4
+    _PREFETCH_MAX_NEW = 64  # more rows added since: the merge would cost a query; ask afresh
+
+    def prefetch_x(self, x, k: int, min_index: int = 0):
+        """nearest_x(x, k, min_index) now, kept for a later identical query; returns it."""
+        return self._prefetch("x", self._point(x, self.task_dim, "x"), check_k(k), check_min_index(min_index))
+
+    def prefetch_q(self, q, k: int, min_index: int = 0):
+        """nearest_q(q, k, min_index) now, kept for a later identical query; returns it."""
+        return self._prefetch("q", self._point(q, self.dof, "q"), check_k(k), check_min_index(min_index))
+
+    def _prefetch(self, space, p, k, min_index):
+        d, i = self._nearest(space, p, k, min_index, None)
+        if k == 0:
+            return d, i
+        slots = self._prefetched
+        slots[(space, p.tobytes(), k)] = (self._n, min_index, d, i)
+        if len(slots) > self._PREFETCH_SLOTS:
+            del slots[next(iter(slots))]  # the oldest
+        return d, i
+
+    def _cached_or_nearest(self, space, p, k, min_index, accept):
+        if accept is None and self._prefetched:
+            hit = self._prefetched.pop((space, p.tobytes(), k), None)
+            if hit is not None:
+                res = self._merge_prefetched(space, p, k, min_index, *hit)
+                if res is not None:
+                    self.prefetch_hits += 1
+                    return res
+                self.prefetch_misses += 1
+        return self._nearest(space, p, k, min_index, accept)
+
+    def _merge_prefetched(self, space, p, k, min_index, n_at, m_at, d, i):
+        n = self._n
+        if min_index < m_at or n - n_at > self._PREFETCH_MAX_NEW:
+            return None
+        if min_index > m_at:
+            keep = i >= min_index
+            if not keep.all():
+                if i.size == k:  # a full top-k lost rows: what replaces them was never looked at
+                    return None
+                d, i = d[keep], i[keep]  # fewer than k: every qualifying row was in it
+        lo = max(n_at, min_index)
+        if lo >= n:
+            return d.copy(), i.copy()
+        pts = (self._x if space == "x" else self._q)[lo:n]
+        return topk(np.concatenate((d, distances(pts, p))),
+                    np.concatenate((i, np.arange(lo, n, dtype=np.int64))), k)
 
     def nearest_x_batch(self, X, k: int, min_index: int = 0):
         """nearest_x for each row of X (n, task_dim): (n, k) distances and int64 indices,
@@ -248,6 +306,7 @@ class SampleDatabase(_Samples):
     def __init__(self, dof: int, task_dim: int = 2, capacity: int = 1024, *,
                  background: bool = True, buffer_size: int = 256, fanout: int = 8):
         self._pregrow: dict | None = None
+        self._populated = 0  # rows [0, this) of the arrays are pre-faulted or written
         self.grown_ahead = 0  # growths that swapped in arrays copied ahead (diagnostics, tests)
         super().__init__(dof, task_dim, capacity)
         self._builder = Builder(background)
@@ -264,13 +323,23 @@ class SampleDatabase(_Samples):
     # (rows never change once written, so copying them while the writer appends is safe), and
     # catches up whenever a chunk's worth has been added; the writer then copies only the last
     # few rows and swaps.
+    #
+    # Page faults: the writer's first write to each fresh page of the arrays costs a fault, and
+    # on this project's VMs a few of them per 1e5 rows stalled it ~5 ms. The builder therefore
+    # pre-faults the pages ahead of the writer (madvise POPULATE_WRITE: contents untouched, so
+    # it is safe beside the writer), _AHEAD rows at a time; memory stays what the rows use.
     _PREGROW_MIN = 1 << 17  # smaller arrays double in about a millisecond: inline
     _CHUNK = 1 << 14
+    _AHEAD = 1 << 14
 
     def _reserve(self, need: int) -> None:
         cap = self._q.shape[0]
         box = self._pregrow
         if need <= cap:
+            if need + (self._AHEAD >> 1) > self._populated and self._populated < cap and \
+                    cap >= self._PREGROW_MIN and self._builder.background:
+                start, self._populated = self._populated, min(cap, max(need, self._populated) + self._AHEAD)
+                self._builder.submit(self._populate_job(start, self._populated))
             if box is None:
                 # only for a growing database with a builder thread: a bulk load (from_store)
                 # fills its capacity at once, and a synchronous copy would not save anything
@@ -294,8 +363,20 @@ class SampleDatabase(_Samples):
                     new[start:n] = getattr(self, name)[start:n]
                     setattr(self, name, new)
                 self.grown_ahead += 1
+                self._populated = n
                 return
         super()._reserve(need)
+        self._populated = self._n
+
+    def _populate_job(self, start: int, stop: int):
+        arrays = [getattr(self, name) for name in self._GROWN]  # the arrays of this capacity
+
+        def job():
+            for a in arrays:
+                if not populate(a, start, stop):
+                    return
+
+        return job
 
     def _pregrow_job(self, box: dict, new_cap: int):
         olds = [getattr(self, name) for name in self._GROWN]

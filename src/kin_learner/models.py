@@ -291,6 +291,12 @@ class MemoryModel:
             return np.empty((0, self.task_dim))
         return self._forward(Q)
 
+    def prefetch_inverse(self, x, q_expected=None) -> None:
+        """Do ahead of time what inverse(x) will search, while the caller waits for the sample
+        it will add first (commanded q_expected, if known); inverse(x) then only merges in the
+        rows added since and returns exactly what it would have without this. Models whose
+        inverse search cannot be prefetched ignore it."""
+
     def _inverse(self, X: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
@@ -412,6 +418,22 @@ class WNNModel(MemoryModel):
         dist = np.linalg.norm(db.x.take(idx, axis=0) - x, axis=1)
         log_age = self._log_age(idx)
         return _weighted_mean(q_all.take(idx, axis=0)[None], dist[None], None if log_age is None else log_age[None])[0]
+
+    def prefetch_inverse(self, x, q_expected=None) -> None:
+        # _inverse_one's two searches: the task-space hit, then its motor neighbourhood; and the
+        # neighbourhood of the commanded q, in case the coming sample becomes the hit (with
+        # q_reached == q_expected, as in kinematic mode). Candidate masks change with every
+        # sample (apply_to='transferred'), so only a min_index cut is prefetched; a larger
+        # min_index at query time is handled by the merge.
+        cand = self._candidates()
+        if self._params["inverse_mode"] != "motor_neighbourhood" or cand.mask is not None or not len(self):
+            return
+        db, k = self.database, self._params["k"]
+        _, near = db.prefetch_x(self._rows(x, self.task_dim, "x", single=True)[0], 1, cand.min_index)
+        if near.size:
+            db.prefetch_q(db.q[near[0]], k, cand.min_index)
+        if q_expected is not None:
+            db.prefetch_q(self._rows(q_expected, self.dof, "q_expected", single=True)[0], k, cand.min_index)
 
     def _forward(self, Q):
         dist, idx = self._knn("q", Q, self._params["k"], self._candidates())

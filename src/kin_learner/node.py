@@ -68,6 +68,8 @@ class LearnerNode(Node):
         self.publish_every = declare(self, "samples_batch", 50, "own samples per samples message", lo=1, hi=10**6)
         self.snapshot_every = declare(self, "snapshot_every", 0, "database snapshot every N own samples (0: at pauses only)", lo=0, hi=10**9)
         period = declare(self, "diagnostics_period", 1.0, "seconds between /diagnostics", lo=0.05, hi=3600.0)
+        self.prefetch = declare(self, "prefetch", True, "search ahead for the next command while the simulator "
+                                "executes (same results either way)")
 
         self.robot = self.get_namespace().strip("/") or "arm"
         self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
@@ -216,6 +218,8 @@ class LearnerNode(Node):
             self._publish_snapshot()
         if self.state == BABBLING and not pipelined:
             self._continue()
+        elif pipelined and self.prefetch:  # the simulator is busy: search ahead for the command after this one
+            self.babbler.prefetch()
 
     def _at_checkpoint(self) -> bool:
         """An evaluation point: every eval_every own samples, and the last sample."""
@@ -376,8 +380,10 @@ class LearnerNode(Node):
 
     def _status(self):
         level = DiagnosticStatus.WARN if self.counters["sim_lost"] else DiagnosticStatus.OK
+        db = self.model.database
         return level, self.state, {"own_samples": self.own_count, "samples_total": len(self.model),
-                                   "model": self.model_name, "state": self.state}
+                                   "model": self.model_name, "state": self.state,
+                                   "prefetch_hits": db.prefetch_hits, "prefetch_misses": db.prefetch_misses}
 
     def close(self) -> None:
         if self.store is not None:
