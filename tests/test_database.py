@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from kin_common import origins
+from kin_learner import database as database_module
 from kin_learner.database import BruteForceDatabase, SampleDatabase
 from kin_learner.index import distances
 
@@ -134,6 +135,14 @@ def test_pages_are_faulted_in_ahead_of_the_writer(monkeypatch):
     every growth; every row stays what was added and the index exact."""
     monkeypatch.setattr(SampleDatabase, "_PREGROW_MIN", 1024)
     monkeypatch.setattr(SampleDatabase, "_AHEAD", 512)  # 12 KiB of q rows: whole pages
+    calls = []
+
+    def spy(a, start, stop):
+        calls.append((a.shape[0], db._q.shape[0], len(db), start, stop))
+        return real_populate(a, start, stop)
+
+    real_populate = database_module.populate
+    monkeypatch.setattr(database_module, "populate", spy)
     rng = np.random.default_rng(8)
     db, ref = _pair(background=True, capacity=1024, buffer_size=64, fanout=4)
     ahead = 0
@@ -146,6 +155,10 @@ def test_pages_are_faulted_in_ahead_of_the_writer(monkeypatch):
             ahead += db._populated > len(db)
     db.wait_idle()
     assert db._q.shape[0] >= 8192 and ahead >= 7  # growths happened; pages were ahead of the writer
+    assert len(calls) >= 4 * 12  # four arrays per job, a job every ~256 rows from 1024 rows on
+    for rows, cap, n_at_call, start, stop in calls:
+        assert rows == cap and start < stop <= cap  # the current arrays only, within their capacity
+        assert stop > n_at_call  # ahead of the writer
     for name in ("q", "x", "origin", "added_at"):
         assert np.array_equal(getattr(db, name), getattr(ref, name)), name
     _check_all(db, ref, rng, n_queries=20)
@@ -433,13 +446,13 @@ def test_prefetched_queries_equal_fresh_ones(background):
             j = int(rng.integers(0, 400))
             db.add(grid[j, :3], grid[j, 3:])
             ref.add(grid[j, :3], grid[j, 3:])
-        m = m0 + int(rng.integers(0, 3)) * int(rng.integers(0, 4))
+        m = m0 + int(rng.integers(-2, 3)) * int(rng.integers(0, 12))  # down, same, up, past the new rows
         hits = db.prefetch_hits
         _same(db.nearest_x(px, k, m), ref.nearest_x(px, k, m))
         _same(db.nearest_q(pq, k, m), ref.nearest_q(pq, k, m))
         outcomes.add(db.prefetch_hits - hits)
         _same(db.nearest_x(px, k, m), ref.nearest_x(px, k, m))  # a prefetch serves one query only
-    assert db.prefetch_hits > 300 and db.prefetch_misses > 10 and outcomes == {0, 1, 2}
+    assert db.prefetch_hits > 250 and db.prefetch_misses > 30 and outcomes == {0, 1, 2}
     assert db.nearest_x(px, 2, accept=lambda i: i % 2 == 0)[1].tolist() == \
         ref.nearest_x(px, 2, accept=lambda i: i % 2 == 0)[1].tolist()
     db.close()

@@ -1,5 +1,6 @@
 """kin_common.memory: the allocator setting every node process applies, and page pre-faulting."""
 
+import mmap
 import platform
 import sys
 
@@ -17,7 +18,7 @@ def test_mmap_threshold_is_pinned_on_glibc():
 
 def _rss() -> int:
     with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * 4096
+        return int(f.read().split()[1]) * mmap.PAGESIZE
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux only")

@@ -147,8 +147,11 @@ class GoalBabbler:
         movement depends on where this one ends). Changes no result. True if it prefetched."""
         if self._pending is None or self._kind != _GOAL or self._step + 1 >= self.n_subtargets:
             return False
+        ahead = getattr(self.model, "prefetch_inverse", None)  # any model with inverse/update will do
+        if ahead is None:
+            return False
         frac = (self._step + 2) / self.n_subtargets  # what _plan computes after observe()
-        self.model.prefetch_inverse(self._start + frac * (self.goal - self._start), q_expected=self._pending)
+        ahead(self._start + frac * (self.goal - self._start), q_expected=self._pending)
         return True
 
     def _plan(self) -> tuple[np.ndarray, np.ndarray | None]:

@@ -8,7 +8,8 @@ background thread), so queries stay fast and inserts never pause for a full rebu
 benchmark baseline). Both return exactly the same results: distances ascending, ties broken
 towards the older (smaller) index, fewer than k when fewer samples qualify.
 
-Threading: one writer thread adds and queries; the background builder only builds trees. Call
+Threading: one writer thread adds and queries; the background builder builds trees, copies the
+arrays ahead of their growth and pre-faults their pages (it never writes a row the writer owns). Call
 wait_idle() to let pending merges finish (tests, benchmarks) and close() when done (later merges
 then run synchronously); the builder thread only exists while it has work.
 """
@@ -47,7 +48,9 @@ class _Samples:
         self._n = 0
         self._own = 0
         self._prefetched: dict[tuple, tuple] = {}  # (space, point bytes, k) -> (n, min_index, d, i)
-        self.prefetch_hits = self.prefetch_misses = 0  # queries served from / not from a prefetch
+        # prefetched answers used by a query / found but unusable (min_index moved past a full
+        # top-k, or too many rows added since); queries with no prefetched answer count in neither
+        self.prefetch_hits = self.prefetch_misses = 0
 
     # -- size and views -------------------------------------------------------------------
     def __len__(self) -> int:
@@ -168,8 +171,9 @@ class _Samples:
         d, i = self._nearest(space, p, k, min_index, None)
         if k == 0:
             return d, i
-        slots = self._prefetched
-        slots[(space, p.tobytes(), k)] = (self._n, min_index, d, i)
+        slots, key = self._prefetched, (space, p.tobytes(), k)
+        slots.pop(key, None)  # a refreshed entry becomes the newest
+        slots[key] = (self._n, min_index, d.copy(), i.copy())  # the caller may change its own
         if len(slots) > self._PREFETCH_SLOTS:
             del slots[next(iter(slots))]  # the oldest
         return d, i
@@ -337,7 +341,7 @@ class SampleDatabase(_Samples):
         box = self._pregrow
         if need <= cap:
             if need + (self._AHEAD >> 1) > self._populated and self._populated < cap and \
-                    cap >= self._PREGROW_MIN and self._builder.background:
+                    cap >= self._PREGROW_MIN and need - self._n <= self._CHUNK and self._builder.background:
                 start, self._populated = self._populated, min(cap, max(need, self._populated) + self._AHEAD)
                 self._builder.submit(self._populate_job(start, self._populated))
             if box is None:
@@ -372,6 +376,8 @@ class SampleDatabase(_Samples):
         arrays = [getattr(self, name) for name in self._GROWN]  # the arrays of this capacity
 
         def job():
+            if arrays[0] is not self._q:  # grown since: these arrays get no more rows
+                return
             for a in arrays:
                 if not populate(a, start, stop):
                     return

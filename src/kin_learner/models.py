@@ -425,9 +425,10 @@ class WNNModel(MemoryModel):
         # q_reached == q_expected, as in kinematic mode). Candidate masks change with every
         # sample (apply_to='transferred'), so only a min_index cut is prefetched; a larger
         # min_index at query time is handled by the merge.
-        cand = self._candidates()
-        if self._params["inverse_mode"] != "motor_neighbourhood" or cand.mask is not None or not len(self):
+        if self._params["inverse_mode"] != "motor_neighbourhood" or not len(self) or \
+                self._params.get("apply_to", "all") != "all":  # (building that mask costs O(n))
             return
+        cand = self._candidates()
         db, k = self.database, self._params["k"]
         _, near = db.prefetch_x(self._rows(x, self.task_dim, "x", single=True)[0], 1, cand.min_index)
         if near.size:
