@@ -21,16 +21,24 @@ M_MMAP_THRESHOLD = -3  # glibc malloc.h
 MMAP_THRESHOLD = 128 * 1024  # glibc's default, kept fixed
 
 
+def _libc_function(name: str, argtypes: tuple, restype):
+    """A C library function from the process's own symbols (libc is among them), or None
+    off Linux or where the libc lacks it (e.g. musl has no mallopt). ctypes releases the GIL
+    while it runs."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        f = getattr(ctypes.CDLL(None, use_errno=True), name)
+    except (OSError, AttributeError):
+        return None
+    f.argtypes, f.restype = argtypes, restype
+    return f
+
+
 def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD) -> bool:
     """Pin glibc's mmap threshold (no-op elsewhere). True if it was set."""
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        mallopt = ctypes.CDLL(None).mallopt  # the process's own symbols: libc is among them
-    except (OSError, AttributeError):  # not glibc (e.g. musl has no mallopt)
-        return False
-    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
-    return mallopt(M_MMAP_THRESHOLD, threshold) == 1
+    mallopt = _libc_function("mallopt", (ctypes.c_int, ctypes.c_int), ctypes.c_int)
+    return mallopt is not None and mallopt(M_MMAP_THRESHOLD, threshold) == 1
 
 
 # madvise(MADV_POPULATE_WRITE) (Linux >= 5.14) maps pages writable without changing their
@@ -39,20 +47,13 @@ def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD) -> bool:
 # fresh memory stalled a writer ~5 ms each a few times per 1e5 rows.
 _MADV_POPULATE_WRITE = 23
 _PAGE = mmap.PAGESIZE
-_madvise = None
+_madvise = None  # looked up on first use: False once found missing
 
 
 def _libc_madvise():
     global _madvise
     if _madvise is None:
-        _madvise = False
-        if sys.platform.startswith("linux"):
-            try:
-                f = ctypes.CDLL(None, use_errno=True).madvise  # releases the GIL while it runs
-                f.argtypes, f.restype = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int), ctypes.c_int
-                _madvise = f
-            except (OSError, AttributeError):
-                pass
+        _madvise = _libc_function("madvise", (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int), ctypes.c_int) or False
     return _madvise
 
 

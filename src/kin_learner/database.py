@@ -340,15 +340,14 @@ class SampleDatabase(_Samples):
         cap = self._q.shape[0]
         box = self._pregrow
         if need <= cap:
-            if need + (self._AHEAD >> 1) > self._populated and self._populated < cap and \
-                    cap >= self._PREGROW_MIN and need - self._n <= self._CHUNK and self._builder.background:
+            # both only for a growing database with a builder thread: a bulk load (from_store)
+            # fills its capacity at once, and a synchronous copy would not save anything
+            growing = cap >= self._PREGROW_MIN and need - self._n <= self._CHUNK and self._builder.background
+            if growing and need + (self._AHEAD >> 1) > self._populated and self._populated < cap:
                 start, self._populated = self._populated, min(cap, max(need, self._populated) + self._AHEAD)
                 self._builder.submit(self._populate_job(start, self._populated))
             if box is None:
-                # only for a growing database with a builder thread: a bulk load (from_store)
-                # fills its capacity at once, and a synchronous copy would not save anything
-                if cap >= self._PREGROW_MIN and need * 4 >= cap * 3 and need - self._n <= self._CHUNK \
-                        and self._builder.background:
+                if growing and need * 4 >= cap * 3:
                     self._pregrow = {"arrays": None, "copied": 0, "running": True, "cancel": False,
                                      "lock": threading.Lock()}
                     self._builder.submit(self._pregrow_job(self._pregrow, cap * 2))

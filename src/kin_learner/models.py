@@ -430,11 +430,11 @@ class WNNModel(MemoryModel):
             return
         cand = self._candidates()
         db, k = self.database, self._params["k"]
-        _, near = db.prefetch_x(self._rows(x, self.task_dim, "x", single=True)[0], 1, cand.min_index)
+        _, near = db.prefetch_x(x, 1, cand.min_index)  # the database checks the points
         if near.size:
             db.prefetch_q(db.q[near[0]], k, cand.min_index)
         if q_expected is not None:
-            db.prefetch_q(self._rows(q_expected, self.dof, "q_expected", single=True)[0], k, cand.min_index)
+            db.prefetch_q(q_expected, k, cand.min_index)
 
     def _forward(self, Q):
         dist, idx = self._knn("q", Q, self._params["k"], self._candidates())

@@ -120,8 +120,8 @@ class SampleStore:
                               [origin], [added_at])  # the general path names what is wrong
             return
         # The learner's per-sample path: one autocommitted INSERT is one transaction, so the
-        # BEGIN/COMMIT round trips of append_batch are not needed for a single row.
-        # the same shapes as append_batch of one row accepts
+        # BEGIN/COMMIT round trips of append_batch are not needed for a single row; the shape
+        # checks are append_batch's own.
         q_a, x_a = _floats("q", np.asarray(q, dtype=float)[None], 1), _floats("x", np.asarray(x, dtype=float)[None], 1)
         self._conn.execute(_INSERT, (self.run, self.robot, idx, origin, q_a.tobytes(), x_a.tobytes(), added_at, time.time()))
 
