@@ -14,9 +14,12 @@ Backends, in the same run:
 Columns: median / p99 single inverse query (us), batched inverse query for 100 goals (us per
 goal), amortised insert (us), worst single insert+query while growing (ms), resident memory per
 sample (bytes, RSS delta of a fresh subprocess that fills the backend, so C++ tree memory counts).
-For ours, the steps over 5 ms while growing are set beside a noise floor: the same query loop
+For ours, a second median is taken over the queries of the last tenth of the growth (merges
+in flight, every layout the index passes through), and the steps over 5 ms while growing are
+set beside a noise floor: the same query loop
 with no inserts, run as long, in the same process. The process runs with a node's settings
-(gc.freeze() after start-up, malloc's mmap threshold pinned; kin_common.runner).
+(gc.freeze() after start-up, malloc's mmap threshold pinned and arenas capped;
+kin_common.runner), the memory children too.
 Where a baseline is too slow to run on every insert or query at a size, it is measured on a
 limited number of steps; the count is printed in brackets.
 """
@@ -35,7 +38,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
-from kin_common.memory import fix_mmap_threshold  # noqa: E402
+from kin_common.memory import node_allocator_settings  # noqa: E402
 from kin_learner.database import BruteForceDatabase, SampleDatabase  # noqa: E402
 
 LINKS = np.array([0.5, 0.25, 0.5])
@@ -138,6 +141,7 @@ def measure(backend: str, n: int, quick: bool) -> dict:
         grow = n if not quick else min(n, 20000)
         fill(db, Q[: n - grow], X[: n - grow])
         worst, t_ins, slow = 0.0, 0.0, 0
+        tq = np.empty(grow)  # the query part of each step
         t_grow = time.perf_counter()
         for j in range(n - grow, n):
             t0 = time.perf_counter()
@@ -146,10 +150,14 @@ def measure(backend: str, n: int, quick: bool) -> dict:
             inverse(db, goals[j % 2000])
             t2 = time.perf_counter()
             t_ins += t1 - t0
+            tq[j - (n - grow)] = t2 - t1
             worst = max(worst, t2 - t0)
             slow += t2 - t0 > SLOW_S
         t_grow = time.perf_counter() - t_grow
         out["insert_us"] = t_ins / grow * 1e6
+        # over the last tenth of the growth: every layout the index passes through near size n,
+        # merges in flight included (the median below is taken on the settled database)
+        out["grow_median_us"] = float(np.median(tq[-max(1, grow // 10):])) * 1e6
         out["worst_ms"], out["worst_n"], out["slow"] = worst * 1e3, grow, slow
         db.wait_idle()
         out["floor_ms"], out["floor_slow"], out["floor_n"] = noise_floor(db, goals, t_grow)
@@ -224,12 +232,12 @@ def main(argv=None) -> None:
     ap.add_argument("--json", action="store_true", help="also print the raw figures as JSON")
     ap.add_argument("--memory-child", nargs=2, metavar=("BACKEND", "N"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    # the process settings of a node (kin_common.runner.run_node): malloc's mmap threshold
+    # pinned and its arenas capped, start-up objects frozen out of the collector
+    node_allocator_settings()
     if a.memory_child:
         print(_mem(a.memory_child[0], int(a.memory_child[1])))
         return
-    # the process settings of a node (kin_common.runner.run_node): start-up objects frozen out
-    # of the collector, malloc's mmap threshold pinned
-    fix_mmap_threshold()
     gc.collect()
     gc.freeze()
     sizes = [int(float(s)) for s in (a.sizes or ("1e3,1e4,1e5" if a.quick else "1e3,1e4,1e5,1e6")).split(",")]
@@ -251,6 +259,7 @@ def main(argv=None) -> None:
             print(f"{n:>8} {b:>8} | {r['median_us']:>9.1f} {r['p99_us']:>9.1f} [{r['nq']}] | {r['batch_us']:>13.2f} | "
                   f"{r['insert_us']:>9.2f} | {r['worst_ms']:>14.2f} [{r['worst_n']}] | {r['bytes']:>12.0f}", flush=True)
             if "floor_ms" in r:
+                print(f"{'':>8} {'':>8}   median query over the last tenth of the growth: {r['grow_median_us']:.1f} us")
                 print(f"{'':>8} {'':>8}   steps over {SLOW_S * 1e3:.0f} ms while growing: {r['slow']} of {r['worst_n']}; "
                       f"noise floor (same queries, no inserts, as long): worst {r['floor_ms']:.2f} ms, "
                       f"{r['floor_slow']} of {r['floor_n']} over {SLOW_S * 1e3:.0f} ms", flush=True)

@@ -158,7 +158,9 @@ def test_pages_are_faulted_in_ahead_of_the_writer(monkeypatch):
     assert len(calls) >= 4 * 12  # four arrays per job, a job every ~256 rows from 1024 rows on
     for rows, cap, n_at_call, start, stop in calls:
         assert rows == cap and start < stop <= cap  # the current arrays only, within their capacity
-        assert stop > n_at_call  # ahead of the writer
+    # ahead of the writer when it runs: scheduled ahead, but the builder thread may start a job
+    # late here (behind a merge, at a lower priority), where the lead is 512 rows (16384 in use)
+    assert sum(stop > n_at_call for _, _, n_at_call, _, stop in calls) >= 0.75 * len(calls)
     for name in ("q", "x", "origin", "added_at"):
         assert np.array_equal(getattr(db, name), getattr(ref, name)), name
     _check_all(db, ref, rng, n_queries=20)
@@ -200,6 +202,79 @@ def test_matches_oracle_while_growing(background):
     assert len(db.index_layout["x"]) >= 2  # several trees + buffer were exercised
     _check_all(db, ref, rng, n_queries=30)
     db.close()
+
+
+def _trees(layout):
+    """(trees, buffer) of an index layout; checks that the ranges tile [0, n) in order."""
+    assert layout[0][0] == 0 and all(a[1] == b[0] for a, b in zip(layout, layout[1:]))
+    return layout[:-1], layout[-1]
+
+
+@pytest.mark.parametrize("fanout", [1, 4, 32])
+def test_layout_is_a_big_tree_a_tail_tree_and_the_buffer(fanout):
+    """Synchronous merges: after every insert at most two trees, the tail smaller than
+    1/fanout of the big one, the buffer shorter than buffer_size, and queries exact."""
+    rng = np.random.default_rng(11)
+    db, ref = _pair(buffer_size=16, fanout=fanout)
+    big_rebuilds, big = 0, None
+    for step in range(300):
+        m = 1 if step % 4 else int(rng.integers(2, 60))
+        q, x = rng.random((m, 3)), rng.random((m, 2))
+        db.add_batch(q, x)
+        ref.add_batch(q, x)
+        for space in ("x", "q"):
+            trees, (lo, hi) = _trees(db.index_layout[space])
+            assert len(trees) <= 2 and hi - lo < 16 and hi == len(db)
+            if len(trees) == 2:
+                assert fanout * (trees[1][1] - trees[1][0]) < trees[0][1] - trees[0][0]
+        if trees and trees[0] != big:
+            big, big_rebuilds = trees[0], big_rebuilds + 1
+        if step % 25 == 0:
+            _check_all(db, ref, rng, n_queries=3)
+    assert big_rebuilds >= 3  # the big tree was rebuilt several times
+    _check_all(db, ref, rng, n_queries=20)
+
+
+def test_small_merges_go_on_above_a_big_merge_in_flight():
+    """The big builder is held (a long rebuild): the tail keeps absorbing the buffer above the
+    big merge's range, queries stay exact, and the layout settles to two trees when it lands."""
+    rng = np.random.default_rng(12)
+    db, ref = _pair(background=True, buffer_size=32, fanout=2)
+    release = threading.Event()
+    for step in range(200):
+        q, x = rng.random((8, 3)), rng.random((8, 2))
+        db.add_batch(q, x)
+        ref.add_batch(q, x)
+        if step == 20:
+            db.wait_idle()
+            db._big_builder.submit(release.wait)  # the next big merge queues behind this
+        if step % 20 == 0:
+            _check_all(db, ref, rng, n_queries=3)
+    assert db._xi._pending_big  # a big merge is waiting for the held builder
+    assert db._builder.wait_idle(timeout=10)  # small merges ran meanwhile
+    trees, (lo, hi) = _trees(db.index_layout["x"])
+    assert len(trees) == 3 and hi - lo < 32  # old big, old tail (being merged), new tail; short buffer
+    _check_all(db, ref, rng, n_queries=10)
+    release.set()
+    assert db.wait_idle(timeout=30)
+    for space in ("x", "q"):
+        trees, _ = _trees(db.index_layout[space])
+        assert len(trees) <= 2
+    _check_all(db, ref, rng, n_queries=20)
+    db.close()
+
+
+def test_builder_threads_run_at_a_lower_priority():
+    import os
+
+    from kin_learner.index import BUILDER_NICE, Builder
+    b = Builder()
+    seen = []
+    b.submit(lambda: seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
+    assert b.wait_idle(timeout=5)
+    b.close()
+    assert seen[0] >= BUILDER_NICE
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) < BUILDER_NICE  # not the caller's
 
 
 def test_duplicates_and_ties_older_first():
@@ -315,15 +390,19 @@ def test_background_merges_and_wait_idle_leave_no_threads():
         ref.add_batch(q, q[:, :2])
         p = rng.random(3)
         _same(db.nearest_q(p, 3), ref.nearest_q(p, 3))  # while merges are in flight
-    assert db.wait_idle(timeout=30) and not db._builder.busy
+    assert db.wait_idle(timeout=30) and not db._builder.busy and not db._big_builder.busy
     layout = db.index_layout["q"]
     assert layout[-1][1] == len(db) and layout[-1][1] - layout[-1][0] < 128
     assert [r[0] for r in layout[1:]] == [r[1] for r in layout[:-1]]  # contiguous ranges
-    thread = db._builder._thread  # lingering after the last merge (other tests' may linger too)
-    db.close()  # stops it
-    assert db._builder._thread is None and (thread is None or not thread.is_alive())
-    db.add_batch(rng.random((300, 3)), rng.random((300, 2)))  # after close: merges run inline
-    assert db._builder._thread is None
+    threads = [b._thread for b in (db._builder, db._big_builder)]  # lingering after their last merge
+    db.close()  # stops them
+    for b, thread in zip((db._builder, db._big_builder), threads):
+        assert b._thread is None and (thread is None or not thread.is_alive())
+    q = rng.random((3000, 3))
+    db.add_batch(q, q[:, :2])  # after close: merges (small and big) run inline
+    ref.add_batch(q, q[:, :2])
+    assert db._builder._thread is None and db._big_builder._thread is None
+    _same(db.nearest_q(p, 3), ref.nearest_q(p, 3))
     with SampleDatabase(2) as db2:
         db2.add([0, 0], [0, 0])
 

@@ -1,4 +1,4 @@
-"""kin_common.memory: the allocator setting every node process applies, and page pre-faulting."""
+"""kin_common.memory: the allocator settings every node process applies, and page pre-faulting."""
 
 import mmap
 import platform
@@ -7,13 +7,14 @@ import sys
 import numpy as np
 import pytest
 
-from kin_common.memory import fix_mmap_threshold, populate
+from kin_common.memory import fix_mmap_threshold, limit_arenas, node_allocator_settings, populate
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc only")
 def test_mmap_threshold_is_pinned_on_glibc():
     assert fix_mmap_threshold() is True
     assert fix_mmap_threshold(256 * 1024) is True and fix_mmap_threshold() is True  # settable again
+    assert limit_arenas() is True and node_allocator_settings() is True
 
 
 def _rss() -> int:

@@ -9,6 +9,13 @@ the freed ones stay resident as fragments among small long-lived allocations (DD
 Python objects): measured on the soak, the heap's free-but-resident bytes grew ~100 B/sample
 while the bytes in use stayed flat. Fixing the threshold (which also turns the dynamic
 adjustment off) returns every large buffer to the OS when it is freed.
+
+glibc also gives threads that allocate at the same time arenas of their own (up to 8 per core),
+and each keeps its freed small blocks resident. A learner has the executor, DDS and two index
+builder threads; capped at two arenas, the bench's database holds 130-155 instead of 177-197
+bytes per sample at 1e5 samples (measured three times each, in fresh processes).
+`node_allocator_settings()` applies both; every node process (kin_common.runner) and the
+benchmarks call it first.
 """
 
 from __future__ import annotations
@@ -18,7 +25,9 @@ import mmap
 import sys
 
 M_MMAP_THRESHOLD = -3  # glibc malloc.h
+M_ARENA_MAX = -8
 MMAP_THRESHOLD = 128 * 1024  # glibc's default, kept fixed
+ARENA_MAX = 2  # the GIL serialises most allocating threads anyway; builder C++ code is the rest
 
 
 def _libc_function(name: str, argtypes: tuple, restype):
@@ -35,10 +44,27 @@ def _libc_function(name: str, argtypes: tuple, restype):
     return f
 
 
+def _mallopt(param: int, value: int) -> bool:
+    mallopt = _libc_function("mallopt", (ctypes.c_int, ctypes.c_int), ctypes.c_int)
+    return mallopt is not None and mallopt(param, value) == 1
+
+
 def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD) -> bool:
     """Pin glibc's mmap threshold (no-op elsewhere). True if it was set."""
-    mallopt = _libc_function("mallopt", (ctypes.c_int, ctypes.c_int), ctypes.c_int)
-    return mallopt is not None and mallopt(M_MMAP_THRESHOLD, threshold) == 1
+    return _mallopt(M_MMAP_THRESHOLD, threshold)
+
+
+def limit_arenas(count: int = ARENA_MAX) -> bool:
+    """Cap glibc's malloc arenas (no-op elsewhere); arenas already made are kept. True if set."""
+    return _mallopt(M_ARENA_MAX, count)
+
+
+def node_allocator_settings() -> bool:
+    """The allocator settings of a long-running node process (module docstring). True if both
+    were set."""
+    threshold = fix_mmap_threshold()
+    arenas = limit_arenas()
+    return threshold and arenas
 
 
 # madvise(MADV_POPULATE_WRITE) (Linux >= 5.14) maps pages writable without changing their

@@ -21,7 +21,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from kin_common.errors import KinError
-from kin_common.memory import fix_mmap_threshold
+from kin_common.memory import node_allocator_settings
 
 EXIT_USAGE = 2
 EXECUTORS = ("events", "single_threaded")
@@ -57,7 +57,7 @@ def shut_down(context: Context, executor, nodes: list[Node]) -> None:
 def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None) -> int:
     """Create the node with its own Context and spin it until shutdown. Returns the exit code."""
     argv = sys.argv if argv is None else argv
-    fix_mmap_threshold()  # a node runs for hours: freed large buffers must go back to the OS
+    node_allocator_settings()  # a node runs for hours: freed buffers must go back to the OS
     context = Context()
     try:
         rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)

@@ -5,7 +5,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from kin_common.memory import fix_mmap_threshold
+from kin_common.memory import node_allocator_settings
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
 from kin_learner.store import SampleStore
@@ -18,7 +18,7 @@ def rss() -> int:
 
 
 def main(arm_path: str, n: int, every: int) -> None:
-    fix_mmap_threshold()  # the allocator settings of a node process (kin_common.runner.run_node)
+    node_allocator_settings()  # the allocator settings of a node process (kin_common.runner.run_node)
     arm = load_arm(arm_path)
     model = make_model("wnn", arm.dof, arm.limits)
     babbler = GoalBabbler.for_arm(model, arm, seed=0, sigma=0.2, sigma_delta_ratio=1.0)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -303,19 +304,22 @@ class SampleDatabase(_Samples):
 
     Keyword-only tuning (defaults are what the benchmark measured): background=False builds
     index trees synchronously on the writer's thread (deterministic, for tests); buffer_size is
-    how many newest samples are scanned by brute force before a merge; fanout bounds how much
-    bigger an older tree may be than what is merged into it (fewer trees vs. more rebuilding).
+    how many newest samples are scanned by brute force before a merge; the big tree is rebuilt
+    once the tail tree reaches 1/fanout of it (less rebuilding vs. a cheaper tail).
     """
 
     def __init__(self, dof: int, task_dim: int = 2, capacity: int = 1024, *,
-                 background: bool = True, buffer_size: int = 256, fanout: int = 8):
+                 background: bool = True, buffer_size: int = 256, fanout: int = 32):
         self._pregrow: dict | None = None
         self._populated = 0  # rows [0, this) of the arrays are pre-faulted or written
         self.grown_ahead = 0  # growths that swapped in arrays copied ahead (diagnostics, tests)
         super().__init__(dof, task_dim, capacity)
         self._builder = Builder(background)
-        self._xi = ForestIndex(task_dim, self._builder, buffer_size=buffer_size, fanout=fanout)
-        self._qi = ForestIndex(dof, self._builder, buffer_size=buffer_size, fanout=fanout)
+        # big merges (up to the whole database) get their own thread, so the tail's merges
+        # (and the arrays' growth jobs) never queue behind one
+        self._big_builder = Builder(background)
+        self._xi, self._qi = (ForestIndex(dim, self._builder, buffer_size=buffer_size, fanout=fanout,
+                                          big_builder=self._big_builder) for dim in (task_dim, dof))
 
     def _appended(self) -> None:
         self._xi.sync(self._x, self._n)
@@ -412,9 +416,19 @@ class SampleDatabase(_Samples):
         return (self._xi if space == "x" else self._qi).query_batch(P, k, min_index)
 
     def wait_idle(self, timeout: float | None = None) -> bool:
-        return self._builder.wait_idle(timeout)
+        # a job on either builder may submit to the other: done when both are idle at once
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            for b in (self._big_builder, self._builder):
+                if not b.wait_idle(None if end is None else max(0.0, end - time.monotonic())):
+                    return False
+            if not (self._big_builder.busy or self._builder.busy):
+                return True
 
     def close(self) -> None:
+        self.wait_idle()
+        # a big merge submitted by a late small merge then runs inline on the small builder
+        self._big_builder.close()
         self._builder.close()
 
     @property

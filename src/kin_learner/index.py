@@ -1,17 +1,24 @@
 """Incremental exact k-nearest-neighbour index over a growing point set (pure numpy/scipy).
 
-Design: a log-structured forest.
+Design: a big tree, a tail tree and a buffer.
 
 * Points are the rows [0, n) of a growable array owned by the caller (the sample database);
   a row never changes once written, so everything below may keep views into it.
 * The newest rows [covered, n) form a small brute-force *buffer*.
-* The older rows [0, covered) are covered by a few static `cKDTree`s over contiguous, disjoint
-  insertion ranges, oldest (largest) first. When the buffer reaches `buffer_size`, a background
-  job merges the buffer with every newer tree that is not more than `fanout` times bigger than
-  what is being merged, builds one cKDTree over the union range and swaps it in atomically
-  (one reference assignment under a lock). Queries meanwhile use the old trees plus the buffer,
-  so there is never a rebuild-everything pause on the writer's thread: cKDTree construction
-  releases the GIL.
+* The older rows [0, covered) are covered by static `cKDTree`s over contiguous, disjoint
+  insertion ranges: a *big* tree over [0, a) and a *tail* tree over [a, covered). When the
+  buffer reaches `buffer_size`, a background job rebuilds the tail with it (a small merge);
+  once the tail reaches 1/`fanout` of the big tree, another thread rebuilds everything covered
+  into a new big tree (a big merge) while small merges go on above it. Each new tree is swapped
+  in atomically (one reference assignment under a lock); queries meanwhile use the old trees
+  plus the buffer, so there is never a rebuild-everything pause on the writer's thread:
+  cKDTree construction releases the GIL, and the builder threads run at a lower priority
+  (nice `BUILDER_NICE`) so that on a small machine they take the cores the writer leaves.
+* Why two trees and not a log-structured forest (one tree per size class, as before): a
+  tree lookup has a fixed cost of ~4 us whatever its size, and with two searches per inverse
+  query the forest's 3-4 trees at 1e6 samples cost more than rebuilding the big tree more often
+  (measured: median inverse query 72 -> ~50 us at 1e6; building work n / (2 fanout buffer_size)
+  + fanout points per sample, ~60 at 1e6, on background threads).
 * Because trees cover contiguous index ranges, `min_index` skips whole trees and over-queries
   only the one straddling it.
 
@@ -21,7 +28,7 @@ are compared and returned are recomputed with `distances()` (the formula the bru
 uses), and ties are resolved by index, including ties that straddle the k-th place (a
 tie-certification check falls back to a radius query that returns all tied points).
 
-Speed: a cKDTree k-NN query costs ~12-15 us of fixed Python overhead, a radius query ~5 us. For
+Speed: a cKDTree k-NN query costs ~12-15 us of fixed Python overhead, a radius query ~4 us. For
 queries without `accept`, the index therefore first tries radius queries on every tree with a
 radius predicted from recent k-th neighbour distances (normalised by point density); if fewer
 than k points come back inside the certified radius it falls back to the general path, which
@@ -31,6 +38,7 @@ k-NN-queries the largest tree and radius-queries the rest with the k-th distance
 from __future__ import annotations
 
 import math
+import os
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -108,6 +116,19 @@ def topk(d: np.ndarray, idx: np.ndarray, k: int):
     return d[order], idx[order]
 
 
+BUILDER_NICE = 10  # the builder threads' nice value: index merges yield the cores to the writer
+
+
+def _lower_priority() -> None:
+    """Give the calling thread nice BUILDER_NICE (Linux: threads are scheduled on their own).
+    Raising a nice value needs no privilege; where it fails the thread keeps its priority."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), BUILDER_NICE))
+    except (AttributeError, OSError):
+        pass
+
+
 class Builder:
     """One background worker thread running index merge jobs in submission order.
 
@@ -139,6 +160,7 @@ class Builder:
         job()  # closed / synchronous mode
 
     def _run(self) -> None:
+        _lower_priority()
         while True:
             with self._cv:
                 self._running = False
@@ -204,12 +226,16 @@ class _Tree:
 class ForestIndex:
     """Exact k-NN over rows [0, n) of a caller-owned array, with background merges.
 
+    Layout (module docstring): a big tree, a tail tree and the buffer; three trees while a big
+    merge is in flight. Small merges (tail + buffer) run on `builder`, big merges on
+    `big_builder`. Building work per sample: about n / (2 fanout buffer_size) + fanout points.
+
     Thread model: one writer calls sync(); queries may come from any thread (they read one
-    consistent snapshot); merge jobs run on `builder`.
+    consistent snapshot); merge jobs run on the builders (the same one unless two are given).
     """
 
     def __init__(self, dim: int, builder: Builder | None = None, *, buffer_size: int = 256,
-                 fanout: int = 8):
+                 fanout: int = 32, big_builder: Builder | None = None):
         if not isinstance(buffer_size, int) or buffer_size < 1:
             raise ValueError(f"buffer_size: got {buffer_size!r}; allowed: an int >= 1")
         if not isinstance(fanout, int) or fanout < 1:
@@ -217,19 +243,23 @@ class ForestIndex:
         self.dim = dim
         self.buffer_size, self.fanout = buffer_size, fanout
         self._builder = builder if builder is not None else Builder()
+        self._big_builder = big_builder if big_builder is not None else self._builder
         self._lock = threading.RLock()
         self._data = np.empty((0, dim))
         self._n = 0
         self._trees: tuple[_Tree, ...] = ()
         self._covered = 0
         self._view = (self._trees, 0, self._data, 0)
-        self._pending = False
+        self._pending = False  # a small merge is queued or running
+        self._barrier = 0  # small merges cover rows >= this: the big tree's (or big merge's) stop
+        self._pending_big = False
         # radius prediction: log(k-th distance) - log(k / n_candidates) / dim, smoothed
         # predicted radius: aim at about 16 + 4k points inside it (k expected at the typical
         # k-th distance), so a miss (fewer than k inside) is rare even where density varies
         self._log_safety = [0.0] + [math.log((16 + 4 * k) / k) / dim for k in range(1, 65)]
         self._guess: dict[int, float] = {}
         self.misses = 0  # queries whose predicted radius did not certify k points
+        self._hits = 0  # queries it did certify (every 8th one updates the guess)
         self.merges = 0
 
     # -- writer side ---------------------------------------------------------------------------
@@ -242,29 +272,47 @@ class ForestIndex:
 
     def _maybe_schedule(self) -> None:
         # lock held
-        if self._pending or self._n - self._covered < self.buffer_size:
+        trees, covered = self._trees, self._covered
+        # a big merge starts only between small merges, so its range [0, covered) never
+        # overlaps one in flight; small merges scheduled after it stay above its stop
+        if (not self._pending_big and not self._pending and len(trees) >= 2
+                and self.fanout * (covered - trees[0].stop) >= trees[0].size):
+            self._pending_big, self._barrier = True, covered
+            view = self._data[:covered]
+            self._big_builder.submit(lambda s=covered, v=view: self._merge(0, s, v, big=True))
+        # (a synchronous builder has run that merge, and what it scheduled, by now: re-read)
+        trees, covered, n = self._trees, self._covered, self._n
+        if self._pending or n - covered < self.buffer_size:
             return
-        n, trees = self._n, list(self._trees)
-        acc = n - self._covered
-        while trees and trees[-1].size <= self.fanout * acc:
-            acc += trees.pop().size
-        start = n - acc
+        # the buffer and every tail tree above the barrier become one tree
+        start = min([t.start for t in trees if t.start >= self._barrier], default=covered)
         view = self._data[start:n]
         self._pending = True
-        self._builder.submit(lambda: self._merge(start, n, view))
+        self._builder.submit(lambda a=start, b=n, v=view: self._merge(a, b, v, big=False))
 
-    def _merge(self, start: int, stop: int, view: np.ndarray) -> None:
+    def _merge(self, start: int, stop: int, view: np.ndarray, big: bool) -> None:
         try:
             kd = cKDTree(view, **_TREE_OPTS)  # releases the GIL while building
         except BaseException:
             with self._lock:
-                self._pending = False
+                if big:
+                    self._pending_big = False
+                    self._barrier = self._trees[0].stop if self._trees else 0
+                else:
+                    self._pending = False
             raise
         with self._lock:
-            self._trees = tuple(t for t in self._trees if t.stop <= start) + (_Tree(start, stop, kd),)
-            self._covered = stop
-            self._view = (self._trees, stop, self._data, self._n)
-            self._pending = False
+            new = _Tree(start, stop, kd)
+            if big:  # replaces the trees below stop; the tail above it stays
+                self._trees = (new,) + tuple(t for t in self._trees if t.start >= stop)
+                self._pending_big = False
+            else:  # replaces the trees above start
+                self._trees = tuple(t for t in self._trees if t.stop <= start) + (new,)
+                self._pending = False
+            if not self._pending_big:
+                self._barrier = self._trees[0].stop
+            self._covered = self._trees[-1].stop
+            self._view = (self._trees, self._covered, self._data, self._n)
             self.merges += 1
             self._maybe_schedule()
 
@@ -313,13 +361,15 @@ class ForestIndex:
     def _query_guess(self, p, k, m, trees, covered, data, n, g):
         """Radius queries with a predicted radius; None if it did not certify k points.
 
-        Hot path (most queries): one cKDTree radius query per tree (~5 us each) plus one scan
-        of the buffer; written with as few numpy calls as possible."""
+        Hot path (most queries): one cKDTree radius query per tree (~4 us each) plus one scan
+        of the buffer, with as few numpy calls as possible. Trees return their hits sorted
+        and cover ascending disjoint ranges, and the buffer comes last, so the candidates are
+        in index order: the first minimum (argmin) and a stable sort then break distance ties
+        towards the smaller index, as the oracle does, with no tie check of their own."""
         rb = math.exp(g + self._log_safety[k] + math.log(k / (n - m)) / self.dim)
-        rc = _down(rb)  # every point with exact distance <= rc is certainly found
         parts = []
         for t in trees:
-            loc = t.kd.query_ball_point(p, rb, return_sorted=False)
+            loc = t.kd.query_ball_point(p, rb, return_sorted=True)
             if loc:
                 ids = np.fromiter(loc, np.int64, len(loc))
                 if t.start:
@@ -336,23 +386,22 @@ class ForestIndex:
             if gi.size == 0:  # the radius found only rows older than min_index
                 return None
         d = distances(data.take(gi, axis=0), p)
+        rc = rb * (1.0 - _REL) - _ABS  # _down(rb): every point with exact distance <= rc is found
         if k == 1:
             j = d.argmin()
-            dj = d[j]
-            if not dj <= rc:
+            if not d[j] <= rc:
                 return None
-            tied = d == dj
-            if np.count_nonzero(tied) > 1:
-                j = np.flatnonzero(tied)[gi[tied].argmin()]
             res = d[j : j + 1], gi[j : j + 1]
         else:
             sel = (d <= rc).nonzero()[0]
             if sel.size < k:
                 return None
-            d, gi = d[sel], gi[sel]
-            order = np.lexsort((gi, d))[:k]
-            res = d[order], gi[order]
-        self._learn(k, n - m, float(res[0][-1]))
+            d = d[sel]
+            order = d.argsort(kind="stable")[:k]
+            res = d[order], gi[sel[order]]
+        self._hits += 1
+        if not self._hits & 7:  # the guess tracks density, which changes slowly: sample it
+            self._learn(k, n - m, float(res[0][-1]))
         return res
 
     def _query_general(self, p, k, m, accept, trees, covered, data, n):
