@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from kin_common import origins
 from kin_learner import database as database_module
 from kin_learner.database import BruteForceDatabase, SampleDatabase
-from kin_learner.index import distances
+from kin_learner.index import distances, topk
 
 
 def _pair(dof=3, task_dim=2, **kw):
@@ -235,36 +235,52 @@ def test_layout_is_a_big_tree_a_tail_tree_and_the_buffer(fanout):
     _check_all(db, ref, rng, n_queries=20)
 
 
-def test_small_merges_go_on_above_a_big_merge_in_flight():
-    """The big builder is held (a long rebuild): the tail keeps absorbing the buffer above the
-    big merge's range, queries stay exact, and the layout settles to two trees when it lands."""
-    rng = np.random.default_rng(12)
-    db, ref = _pair(background=True, buffer_size=32, fanout=2)
-    release = threading.Event()
-    for step in range(200):
-        q, x = rng.random((8, 3)), rng.random((8, 2))
-        db.add_batch(q, x)
-        ref.add_batch(q, x)
-        if step == 20:
-            db.wait_idle()
-            db._big_builder.submit(release.wait)  # the next big merge queues behind this
-        if step % 20 == 0:
-            _check_all(db, ref, rng, n_queries=3)
-    assert db._xi._pending_big  # a big merge is waiting for the held builder
-    assert db._builder.wait_idle(timeout=10)  # small merges ran meanwhile
-    trees, (lo, hi) = _trees(db.index_layout["x"])
-    assert len(trees) == 3 and hi - lo < 32  # old big, old tail (being merged), new tail; short buffer
-    _check_all(db, ref, rng, n_queries=10)
-    release.set()
-    assert db.wait_idle(timeout=30)
-    for space in ("x", "q"):
-        trees, _ = _trees(db.index_layout[space])
-        assert len(trees) <= 2
-    _check_all(db, ref, rng, n_queries=20)
-    db.close()
+class _ShuffledBuilder:
+    """A builder whose jobs run only when the test says, in the order it picks."""
+
+    background = True
+
+    def __init__(self):
+        self.jobs = []
+
+    def submit(self, job):
+        self.jobs.append(job)
+
+    def run_one(self, rng):
+        self.jobs.pop(int(rng.integers(len(self.jobs))))()
 
 
-def test_builder_threads_run_at_a_lower_priority():
+@pytest.mark.parametrize("seed", range(6))
+def test_merges_finishing_in_any_order_keep_the_index_exact(seed):
+    """Big and small merges in flight together, finishing in random order and late: every
+    query meanwhile equals the oracle's, and the layout settles to two trees and a buffer."""
+    from kin_learner.index import ForestIndex
+    rng = np.random.default_rng(seed)
+    builder = _ShuffledBuilder()
+    idx = ForestIndex(2, builder, buffer_size=8, fanout=8)
+    data = np.empty((4000, 2))
+    n, most_trees = 0, 0
+    for step in range(400):
+        m = int(rng.integers(1, 12))
+        data[n : n + m] = rng.integers(0, 6, (m, 2)) / 5  # a coarse grid: many exact ties
+        n += m
+        idx.sync(data, n)
+        while builder.jobs and rng.random() < 0.3:
+            builder.run_one(rng)
+        most_trees = max(most_trees, len(idx.layout) - 1)
+        for _ in range(2):
+            p, k, lo = rng.random(2), int(rng.integers(1, 6)), int(rng.integers(0, n))
+            ids = np.arange(lo, n)
+            want = topk(distances(data[lo:n], p), ids, k)
+            _same(idx.query(p, k, lo), want)
+    assert most_trees == 3  # a big merge was in flight beside a newer tail
+    while builder.jobs:
+        builder.run_one(rng)
+    trees, (lo, hi) = _trees(idx.layout)
+    assert len(trees) <= 2 and hi - lo < 8 and hi == n
+
+
+def test_builder_thread_runs_at_a_lower_priority():
     import os
 
     from kin_learner.index import BUILDER_NICE, Builder
@@ -390,18 +406,17 @@ def test_background_merges_and_wait_idle_leave_no_threads():
         ref.add_batch(q, q[:, :2])
         p = rng.random(3)
         _same(db.nearest_q(p, 3), ref.nearest_q(p, 3))  # while merges are in flight
-    assert db.wait_idle(timeout=30) and not db._builder.busy and not db._big_builder.busy
+    assert db.wait_idle(timeout=30) and not db._builder.busy
     layout = db.index_layout["q"]
     assert layout[-1][1] == len(db) and layout[-1][1] - layout[-1][0] < 128
     assert [r[0] for r in layout[1:]] == [r[1] for r in layout[:-1]]  # contiguous ranges
-    threads = [b._thread for b in (db._builder, db._big_builder)]  # lingering after their last merge
-    db.close()  # stops them
-    for b, thread in zip((db._builder, db._big_builder), threads):
-        assert b._thread is None and (thread is None or not thread.is_alive())
+    thread = db._builder._thread  # lingering after the last merge (other tests' may linger too)
+    db.close()  # stops it
+    assert db._builder._thread is None and (thread is None or not thread.is_alive())
     q = rng.random((3000, 3))
     db.add_batch(q, q[:, :2])  # after close: merges (small and big) run inline
     ref.add_batch(q, q[:, :2])
-    assert db._builder._thread is None and db._big_builder._thread is None
+    assert db._builder._thread is None
     _same(db.nearest_q(p, 3), ref.nearest_q(p, 3))
     with SampleDatabase(2) as db2:
         db2.add([0, 0], [0, 0])

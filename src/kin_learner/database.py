@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -315,11 +314,8 @@ class SampleDatabase(_Samples):
         self.grown_ahead = 0  # growths that swapped in arrays copied ahead (diagnostics, tests)
         super().__init__(dof, task_dim, capacity)
         self._builder = Builder(background)
-        # big merges (up to the whole database) get their own thread, so the tail's merges
-        # (and the arrays' growth jobs) never queue behind one
-        self._big_builder = Builder(background)
-        self._xi, self._qi = (ForestIndex(dim, self._builder, buffer_size=buffer_size, fanout=fanout,
-                                          big_builder=self._big_builder) for dim in (task_dim, dof))
+        self._xi, self._qi = (ForestIndex(dim, self._builder, buffer_size=buffer_size, fanout=fanout)
+                              for dim in (task_dim, dof))
 
     def _appended(self) -> None:
         self._xi.sync(self._x, self._n)
@@ -416,19 +412,9 @@ class SampleDatabase(_Samples):
         return (self._xi if space == "x" else self._qi).query_batch(P, k, min_index)
 
     def wait_idle(self, timeout: float | None = None) -> bool:
-        # a job on either builder may submit to the other: done when both are idle at once
-        end = None if timeout is None else time.monotonic() + timeout
-        while True:
-            for b in (self._big_builder, self._builder):
-                if not b.wait_idle(None if end is None else max(0.0, end - time.monotonic())):
-                    return False
-            if not (self._big_builder.busy or self._builder.busy):
-                return True
+        return self._builder.wait_idle(timeout)
 
     def close(self) -> None:
-        self.wait_idle()
-        # a big merge submitted by a late small merge then runs inline on the small builder
-        self._big_builder.close()
         self._builder.close()
 
     @property

@@ -8,17 +8,21 @@ Design: a big tree, a tail tree and a buffer.
 * The older rows [0, covered) are covered by static `cKDTree`s over contiguous, disjoint
   insertion ranges: a *big* tree over [0, a) and a *tail* tree over [a, covered). When the
   buffer reaches `buffer_size`, a background job rebuilds the tail with it (a small merge);
-  once the tail reaches 1/`fanout` of the big tree, another thread rebuilds everything covered
-  into a new big tree (a big merge) while small merges go on above it. Each new tree is swapped
+  once the tail reaches 1/`fanout` of the big tree, the next job rebuilds everything covered
+  into a new big tree (a big merge), and small merges scheduled meanwhile stay above its
+  range. Each new tree is swapped
   in atomically (one reference assignment under a lock); queries meanwhile use the old trees
   plus the buffer, so there is never a rebuild-everything pause on the writer's thread:
-  cKDTree construction releases the GIL, and the builder threads run at a lower priority
-  (nice `BUILDER_NICE`) so that on a small machine they take the cores the writer leaves.
+  cKDTree construction releases the GIL, and the builder thread runs at a lower priority
+  (nice `BUILDER_NICE`) so that on a small machine it takes the core the writer leaves. (One
+  builder thread, not one per kind of merge: on 2 cores a second one doubled the writer's
+  steps over 5 ms at 1e6 samples, 5 -> 12-13 in two runs each.)
 * Why two trees and not a log-structured forest (one tree per size class, as before): a
   tree lookup has a fixed cost of ~4 us whatever its size, and with two searches per inverse
   query the forest's 3-4 trees at 1e6 samples cost more than rebuilding the big tree more often
-  (measured: median inverse query 72 -> ~50 us at 1e6; building work n / (2 fanout buffer_size)
-  + fanout points per sample, ~60 at 1e6, on background threads).
+  (bench_models at 1e6, the forest against this in the same session: median inverse query
+  77-101 -> 55-61 us; building work n / (2 fanout buffer_size) + fanout points per sample,
+  ~60 at 1e6, on the builder thread).
 * Because trees cover contiguous index ranges, `min_index` skips whole trees and over-queries
   only the one straddling it.
 
@@ -227,15 +231,15 @@ class ForestIndex:
     """Exact k-NN over rows [0, n) of a caller-owned array, with background merges.
 
     Layout (module docstring): a big tree, a tail tree and the buffer; three trees while a big
-    merge is in flight. Small merges (tail + buffer) run on `builder`, big merges on
-    `big_builder`. Building work per sample: about n / (2 fanout buffer_size) + fanout points.
+    merge is in flight. Building work per sample: about n / (2 fanout buffer_size) + fanout points.
 
     Thread model: one writer calls sync(); queries may come from any thread (they read one
-    consistent snapshot); merge jobs run on the builders (the same one unless two are given).
+    consistent snapshot); merge jobs run on `builder`, in any order (a builder runs them in
+    submission order; the index does not depend on it).
     """
 
     def __init__(self, dim: int, builder: Builder | None = None, *, buffer_size: int = 256,
-                 fanout: int = 32, big_builder: Builder | None = None):
+                 fanout: int = 32):
         if not isinstance(buffer_size, int) or buffer_size < 1:
             raise ValueError(f"buffer_size: got {buffer_size!r}; allowed: an int >= 1")
         if not isinstance(fanout, int) or fanout < 1:
@@ -243,7 +247,6 @@ class ForestIndex:
         self.dim = dim
         self.buffer_size, self.fanout = buffer_size, fanout
         self._builder = builder if builder is not None else Builder()
-        self._big_builder = big_builder if big_builder is not None else self._builder
         self._lock = threading.RLock()
         self._data = np.empty((0, dim))
         self._n = 0
@@ -279,7 +282,7 @@ class ForestIndex:
                 and self.fanout * (covered - trees[0].stop) >= trees[0].size):
             self._pending_big, self._barrier = True, covered
             view = self._data[:covered]
-            self._big_builder.submit(lambda s=covered, v=view: self._merge(0, s, v, big=True))
+            self._builder.submit(lambda s=covered, v=view: self._merge(0, s, v, big=True))
         # (a synchronous builder has run that merge, and what it scheduled, by now: re-read)
         trees, covered, n = self._trees, self._covered, self._n
         if self._pending or n - covered < self.buffer_size:
