@@ -156,7 +156,7 @@ def test_pages_are_faulted_in_ahead_of_the_writer(monkeypatch):
     db.wait_idle()
     assert db._q.shape[0] >= 8192 and ahead >= 7  # growths happened; pages were ahead of the writer
     assert len(calls) >= 4 * 12  # four arrays per job, a job every ~256 rows from 1024 rows on
-    for rows, cap, n_at_call, start, stop in calls:
+    for rows, cap, _, start, stop in calls:
         assert rows == cap and start < stop <= cap  # the current arrays only, within their capacity
     # ahead of the writer when it runs: scheduled ahead, but the builder thread may start a job
     # late here (behind a merge, at a lower priority), where the lead is 512 rows (16384 in use)
@@ -206,7 +206,7 @@ def test_matches_oracle_while_growing(background):
 
 def _trees(layout):
     """(trees, buffer) of an index layout; checks that the ranges tile [0, n) in order."""
-    assert layout[0][0] == 0 and all(a[1] == b[0] for a, b in zip(layout, layout[1:]))
+    assert layout[0][0] == 0 and all(a[1] == b[0] for a, b in zip(layout, layout[1:], strict=False))
     return layout[:-1], layout[-1]
 
 
@@ -260,7 +260,7 @@ def test_merges_finishing_in_any_order_keep_the_index_exact(seed):
     idx = ForestIndex(2, builder, buffer_size=8, fanout=8)
     data = np.empty((4000, 2))
     n, most_trees = 0, 0
-    for step in range(400):
+    for _step in range(400):
         m = int(rng.integers(1, 12))
         data[n : n + m] = rng.integers(0, 6, (m, 2)) / 5  # a coarse grid: many exact ties
         n += m
