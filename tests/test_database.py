@@ -135,14 +135,20 @@ def test_pages_are_faulted_in_ahead_of_the_writer(monkeypatch):
     every growth; every row stays what was added and the index exact."""
     monkeypatch.setattr(SampleDatabase, "_PREGROW_MIN", 1024)
     monkeypatch.setattr(SampleDatabase, "_AHEAD", 512)  # 12 KiB of q rows: whole pages
-    calls = []
+    calls, jobs = [], []
 
     def spy(a, start, stop):
         calls.append((a.shape[0], db._q.shape[0], len(db), start, stop))
         return real_populate(a, start, stop)
 
+    def job_spy(self, start, stop):  # what is scheduled, and when
+        jobs.append((len(self), start, stop))
+        return real_job(self, start, stop)
+
     real_populate = database_module.populate
+    real_job = SampleDatabase._populate_job
     monkeypatch.setattr(database_module, "populate", spy)
+    monkeypatch.setattr(SampleDatabase, "_populate_job", job_spy)
     rng = np.random.default_rng(8)
     db, ref = _pair(background=True, capacity=1024, buffer_size=64, fanout=4)
     ahead = 0
@@ -158,9 +164,9 @@ def test_pages_are_faulted_in_ahead_of_the_writer(monkeypatch):
     assert len(calls) >= 4 * 12  # four arrays per job, a job every ~256 rows from 1024 rows on
     for rows, cap, _, start, stop in calls:
         assert rows == cap and start < stop <= cap  # the current arrays only, within their capacity
-    # ahead of the writer when it runs: scheduled ahead, but the builder thread may start a job
-    # late here (behind a merge, at a lower priority), where the lead is 512 rows (16384 in use)
-    assert sum(stop > n_at_call for _, _, n_at_call, _, stop in calls) >= 0.75 * len(calls)
+    # scheduled ahead of the writer (when a job runs depends on the machine: not checked)
+    assert len(jobs) >= 12 and all(stop > n_at_submit for n_at_submit, _, stop in jobs)
+    assert {(start, stop) for *_, start, stop in calls} <= {(start, stop) for _, start, stop in jobs}
     for name in ("q", "x", "origin", "added_at"):
         assert np.array_equal(getattr(db, name), getattr(ref, name)), name
     _check_all(db, ref, rng, n_queries=20)
@@ -278,19 +284,6 @@ def test_merges_finishing_in_any_order_keep_the_index_exact(seed):
         builder.run_one(rng)
     trees, (lo, hi) = _trees(idx.layout)
     assert len(trees) <= 2 and hi - lo < 8 and hi == n
-
-
-def test_builder_thread_runs_at_a_lower_priority():
-    import os
-
-    from kin_learner.index import BUILDER_NICE, Builder
-    b = Builder()
-    seen = []
-    b.submit(lambda: seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
-    assert b.wait_idle(timeout=5)
-    b.close()
-    assert seen[0] >= BUILDER_NICE
-    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) < BUILDER_NICE  # not the caller's
 
 
 def test_duplicates_and_ties_older_first():
@@ -414,7 +407,7 @@ def test_background_merges_and_wait_idle_leave_no_threads():
     db.close()  # stops it
     assert db._builder._thread is None and (thread is None or not thread.is_alive())
     q = rng.random((3000, 3))
-    db.add_batch(q, q[:, :2])  # after close: merges (small and big) run inline
+    db.add_batch(q, q[:, :2])  # after close: merges run inline, on this thread
     ref.add_batch(q, q[:, :2])
     assert db._builder._thread is None
     _same(db.nearest_q(p, 3), ref.nearest_q(p, 3))

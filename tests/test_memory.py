@@ -2,19 +2,30 @@
 
 import mmap
 import platform
+import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from kin_common.memory import fix_mmap_threshold, limit_arenas, node_allocator_settings, populate
+from kin_common.memory import fix_mmap_threshold, populate
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc only")
 def test_mmap_threshold_is_pinned_on_glibc():
     assert fix_mmap_threshold() is True
     assert fix_mmap_threshold(256 * 1024) is True and fix_mmap_threshold() is True  # settable again
-    assert limit_arenas() is True and node_allocator_settings() is True
+
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc only")
+def test_node_allocator_settings_are_accepted_on_glibc():
+    """mallopt accepts them (it does not say whether a later thread got an arena of its own:
+    the effect is measured by bench/bench_models.py's bytes per sample). In a child process,
+    so that the arena cap does not carry over into this one."""
+    code = ("from kin_common.memory import limit_arenas, node_allocator_settings as s; "
+            "raise SystemExit(0 if limit_arenas(1) and s() else 1)")
+    assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
 
 
 def _rss() -> int:

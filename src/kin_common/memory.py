@@ -11,9 +11,9 @@ while the bytes in use stayed flat. Fixing the threshold (which also turns the d
 adjustment off) returns every large buffer to the OS when it is freed.
 
 glibc also gives threads that allocate at the same time arenas of their own (up to 8 per core),
-and each keeps its freed small blocks resident. A learner has the executor, DDS and two index
-builder threads; capped at two arenas, the bench's database holds 130-155 instead of 177-197
-bytes per sample at 1e5 samples (measured three times each, in fresh processes).
+and each keeps its freed small blocks resident. A learner has the executor, DDS and an index
+builder thread. The bench's database at 1e5 samples, three fresh processes each: 177-197 bytes
+per sample with neither setting, 130-155 with two arenas only, 152-170 with both.
 `node_allocator_settings()` applies both; every node process (kin_common.runner) and the
 benchmarks call it first.
 """

@@ -13,16 +13,17 @@ Design: a big tree, a tail tree and a buffer.
   range. Each new tree is swapped
   in atomically (one reference assignment under a lock); queries meanwhile use the old trees
   plus the buffer, so there is never a rebuild-everything pause on the writer's thread:
-  cKDTree construction releases the GIL, and the builder thread runs at a lower priority
-  (nice `BUILDER_NICE`) so that on a small machine it takes the core the writer leaves. (One
-  builder thread, not one per kind of merge: on 2 cores a second one doubled the writer's
-  steps over 5 ms at 1e6 samples, 5 -> 12-13 in two runs each.)
-* Why two trees and not a log-structured forest (one tree per size class, as before): a
-  tree lookup has a fixed cost of ~4 us whatever its size, and with two searches per inverse
-  query the forest's 3-4 trees at 1e6 samples cost more than rebuilding the big tree more often
-  (bench_models at 1e6, the forest against this in the same session: median inverse query
-  77-101 -> 55-61 us; building work n / (2 fanout buffer_size) + fanout points per sample,
-  ~60 at 1e6, on the builder thread).
+  cKDTree construction releases the GIL. (One builder thread, not one per kind of merge: on
+  2 cores a second one doubled the writer's steps over 5 ms at 1e6 samples, 5 -> 12-13 in two
+  runs each. A lower priority for it did not help, 5 and 10 against 12 and 3, and risks the
+  writer waiting for a preempted builder that holds the GIL.) While a big merge runs, small
+  merges queue behind it and the buffer grows past `buffer_size`.
+* Why two trees and not a log-structured forest (one tree per size class, as before): every
+  tree lookup has a fixed cost of ~4 us (all a 3000-point tree costs; 8-11 us in a 1e6 one),
+  and with two searches per inverse query the forest's 3-4 trees at 1e6 samples cost more than
+  rebuilding the big tree more often (bench_models at 1e6, the forest then this, one after the
+  other: median inverse query 72 -> 50 us; building work n / (2 fanout buffer_size) + fanout
+  points per sample, ~80 on average from 5e5 to 1e6 against the forest's ~20).
 * Because trees cover contiguous index ranges, `min_index` skips whole trees and over-queries
   only the one straddling it.
 
@@ -42,7 +43,6 @@ k-NN-queries the largest tree and radius-queries the rest with the k-th distance
 from __future__ import annotations
 
 import math
-import os
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -120,19 +120,6 @@ def topk(d: np.ndarray, idx: np.ndarray, k: int):
     return d[order], idx[order]
 
 
-BUILDER_NICE = 10  # the builder threads' nice value: index merges yield the cores to the writer
-
-
-def _lower_priority() -> None:
-    """Give the calling thread nice BUILDER_NICE (Linux: threads are scheduled on their own).
-    Raising a nice value needs no privilege; where it fails the thread keeps its priority."""
-    try:
-        tid = threading.get_native_id()
-        os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), BUILDER_NICE))
-    except (AttributeError, OSError):
-        pass
-
-
 class Builder:
     """One background worker thread running index merge jobs in submission order.
 
@@ -164,7 +151,6 @@ class Builder:
         job()  # closed / synchronous mode
 
     def _run(self) -> None:
-        _lower_priority()
         while True:
             with self._cv:
                 self._running = False
@@ -230,8 +216,9 @@ class _Tree:
 class ForestIndex:
     """Exact k-NN over rows [0, n) of a caller-owned array, with background merges.
 
-    Layout (module docstring): a big tree, a tail tree and the buffer; three trees while a big
-    merge is in flight. Building work per sample: about n / (2 fanout buffer_size) + fanout points.
+    Layout (module docstring): a big tree, a tail tree and the buffer (three trees if a small
+    merge finishes before a big one in flight, which a Builder never does but the index allows).
+    Building work per sample: about n / (2 fanout buffer_size) + fanout points.
 
     Thread model: one writer calls sync(); queries may come from any thread (they read one
     consistent snapshot); merge jobs run on `builder`, in any order (a builder runs them in
