@@ -21,8 +21,8 @@ Design: a big tree, a tail tree and a buffer.
 * Why two trees and not a log-structured forest (one tree per size class, as before): every
   tree lookup has a fixed cost of ~4 us (all a 3000-point tree costs; 8-11 us in a 1e6 one),
   and with two searches per inverse query the forest's 3-4 trees at 1e6 samples cost more than
-  rebuilding the big tree more often (bench_models at 1e6, the forest then this, one after the
-  other: median inverse query 72 -> 50 us; building work n / (2 fanout buffer_size) + fanout
+  rebuilding the big tree more often (bench_models at 1e6, median inverse query over the last
+  tenth of the growth: 76-82 us -> 65-70 us, three runs each; building work n / (2 fanout buffer_size) + fanout
   points per sample, ~80 on average from 5e5 to 1e6 against the forest's ~20).
 * Because trees cover contiguous index ranges, `min_index` skips whole trees and over-queries
   only the one straddling it.
