@@ -16,10 +16,9 @@ goal), amortised insert (us), worst single insert+query while growing (ms), resi
 sample (bytes, RSS delta of a fresh subprocess that fills the backend, so C++ tree memory counts).
 For ours, a second median is taken over the queries of the last tenth of the growth (merges
 in flight, every layout the index passes through), and the steps over 5 ms while growing are
-set beside a noise floor: the same query loop
-with no inserts, run as long, in the same process. The process runs with a node's settings
-(gc.freeze() after start-up, malloc's mmap threshold pinned and arenas capped;
-kin_common.runner), the memory children too.
+set beside a noise floor: the same query loop with no inserts, run as long, in the same
+process. The process runs with a node's settings (gc.freeze() after start-up, malloc's mmap
+threshold pinned and arenas capped; kin_common.runner), the memory children too.
 Where a baseline is too slow to run on every insert or query at a size, it is measured on a
 limited number of steps; the count is printed in brackets.
 """

@@ -10,10 +10,9 @@ Design: a big tree, a tail tree and a buffer.
   buffer reaches `buffer_size`, a background job rebuilds the tail with it (a small merge);
   once the tail reaches 1/`fanout` of the big tree, the next job rebuilds everything covered
   into a new big tree (a big merge), and small merges scheduled meanwhile stay above its
-  range. Each new tree is swapped
-  in atomically (one reference assignment under a lock); queries meanwhile use the old trees
-  plus the buffer, so there is never a rebuild-everything pause on the writer's thread:
-  cKDTree construction releases the GIL. (One builder thread, not one per kind of merge: on
+  range. Each new tree is swapped in atomically (one reference assignment under a lock);
+  queries meanwhile use the old trees plus the buffer, so there is never a rebuild-everything
+  pause on the writer's thread: cKDTree construction releases the GIL. (One builder thread, not one per kind of merge: on
   2 cores a second one doubled the writer's steps over 5 ms at 1e6 samples, 5 -> 12-13 in two
   runs each. A lower priority for it did not help, 5 and 10 against 12 and 3, and risks the
   writer waiting for a preempted builder that holds the GIL.) While a big merge runs, small
@@ -22,8 +21,9 @@ Design: a big tree, a tail tree and a buffer.
   tree lookup has a fixed cost of ~4 us (all a 3000-point tree costs; 8-11 us in a 1e6 one),
   and with two searches per inverse query the forest's 3-4 trees at 1e6 samples cost more than
   rebuilding the big tree more often (bench_models at 1e6, median inverse query over the last
-  tenth of the growth: 76-82 us -> 65-70 us, three runs each; building work n / (2 fanout buffer_size) + fanout
-  points per sample, ~80 on average from 5e5 to 1e6 against the forest's ~20).
+  tenth of the growth: 76-82 us -> 65-70 us, three runs each; building work
+  n / (2 fanout buffer_size) + fanout points per sample, ~80 on average from 5e5 to 1e6
+  against the forest's ~20).
 * Because trees cover contiguous index ranges, `min_index` skips whole trees and over-queries
   only the one straddling it.
 
@@ -241,8 +241,7 @@ class ForestIndex:
         self._covered = 0
         self._view = (self._trees, 0, self._data, 0)
         self._pending = False  # a small merge is queued or running
-        self._barrier = 0  # small merges cover rows >= this: the big tree's (or big merge's) stop
-        self._pending_big = False
+        self._big_stop: int | None = None  # the range [0, this) of a big merge queued or running
         # radius prediction: log(k-th distance) - log(k / n_candidates) / dim, smoothed
         # predicted radius: aim at about 16 + 4k points inside it (k expected at the typical
         # k-th distance), so a miss (fewer than k inside) is rare even where density varies
@@ -265,17 +264,18 @@ class ForestIndex:
         trees, covered = self._trees, self._covered
         # a big merge starts only between small merges, so its range [0, covered) never
         # overlaps one in flight; small merges scheduled after it stay above its stop
-        if (not self._pending_big and not self._pending and len(trees) >= 2
+        if (self._big_stop is None and not self._pending and len(trees) >= 2
                 and self.fanout * (covered - trees[0].stop) >= trees[0].size):
-            self._pending_big, self._barrier = True, covered
+            self._big_stop = covered
             view = self._data[:covered]
             self._builder.submit(lambda s=covered, v=view: self._merge(0, s, v, big=True))
         # (a synchronous builder has run that merge, and what it scheduled, by now: re-read)
         trees, covered, n = self._trees, self._covered, self._n
         if self._pending or n - covered < self.buffer_size:
             return
-        # the buffer and every tail tree above the barrier become one tree
-        start = min([t.start for t in trees if t.start >= self._barrier], default=covered)
+        # the buffer and every tail tree above the big tree (or the big merge's range) become one
+        barrier = self._big_stop if self._big_stop is not None else trees[0].stop if trees else 0
+        start = min([t.start for t in trees if t.start >= barrier], default=covered)
         view = self._data[start:n]
         self._pending = True
         self._builder.submit(lambda a=start, b=n, v=view: self._merge(a, b, v, big=False))
@@ -286,8 +286,7 @@ class ForestIndex:
         except BaseException:
             with self._lock:
                 if big:
-                    self._pending_big = False
-                    self._barrier = self._trees[0].stop if self._trees else 0
+                    self._big_stop = None
                 else:
                     self._pending = False
             raise
@@ -295,12 +294,10 @@ class ForestIndex:
             new = _Tree(start, stop, kd)
             if big:  # replaces the trees below stop; the tail above it stays
                 self._trees = (new,) + tuple(t for t in self._trees if t.start >= stop)
-                self._pending_big = False
+                self._big_stop = None
             else:  # replaces the trees above start
                 self._trees = tuple(t for t in self._trees if t.stop <= start) + (new,)
                 self._pending = False
-            if not self._pending_big:
-                self._barrier = self._trees[0].stop
             self._covered = self._trees[-1].stop
             self._view = (self._trees, self._covered, self._data, self._n)
             self.merges += 1
@@ -376,7 +373,7 @@ class ForestIndex:
             if gi.size == 0:  # the radius found only rows older than min_index
                 return None
         d = distances(data.take(gi, axis=0), p)
-        rc = rb * (1.0 - _REL) - _ABS  # _down(rb): every point with exact distance <= rc is found
+        rc = _down(rb)  # every point with exact distance <= rc is certainly found
         if k == 1:
             j = d.argmin()
             if not d[j] <= rc:
