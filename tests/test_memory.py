@@ -18,14 +18,70 @@ def test_mmap_threshold_is_pinned_on_glibc():
 
 
 
+# Run in a child process (the settings are process-wide and stay): with or without the node
+# settings, it prints what the allocator did. malloc/free through ctypes, so that Python's own
+# allocator is not in between.
+_ALLOCATOR_PROBE = r"""
+import ctypes, mmap, sys, threading
+from kin_common.memory import node_allocator_settings
+libc = ctypes.CDLL(None)
+libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
+if sys.argv[1] == "node" and not node_allocator_settings():
+    raise SystemExit("node_allocator_settings() returned False")
+
+def rss():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * mmap.PAGESIZE
+
+if sys.argv[2] == "retained":  # MiB still resident after a large block is freed, the 2nd time
+    def cycle(size=8 << 20):
+        p = libc.malloc(size)
+        ctypes.memset(p, 1, size)
+        libc.free(p)
+    cycle()  # glibc's dynamic threshold rises to this block's size when it is freed
+    base = rss()
+    cycle()
+    print((rss() - base) >> 20)
+else:  # arenas in use while 6 threads each hold a block at the same time
+    barrier = threading.Barrier(6)
+    def hold():
+        p = libc.malloc(1000)
+        barrier.wait()
+        libc.free(p)
+    threads = [threading.Thread(target=hold) for _ in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    buf, size = ctypes.c_char_p(), ctypes.c_size_t()
+    libc.open_memstream.restype = ctypes.c_void_p
+    libc.malloc_info.argtypes = [ctypes.c_int, ctypes.c_void_p]
+    libc.fclose.argtypes = [ctypes.c_void_p]
+    fp = libc.open_memstream(ctypes.byref(buf), ctypes.byref(size))
+    libc.malloc_info(0, fp)
+    libc.fclose(fp)
+    print(buf.value.decode().count("<heap nr="))
+"""
+
+
+def _probe(settings: str, what: str) -> int:
+    out = subprocess.run([sys.executable, "-c", _ALLOCATOR_PROBE, settings, what], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    return int(out.stdout)
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc only")
-def test_node_allocator_settings_are_accepted_on_glibc():
-    """mallopt accepts them (it does not say whether a later thread got an arena of its own:
-    the effect is measured by bench/bench_models.py's bytes per sample). In a child process,
-    so that the arena cap does not carry over into this one."""
-    code = ("from kin_common.memory import limit_arenas, node_allocator_settings as s; "
-            "raise SystemExit(0 if limit_arenas(1) and s() else 1)")
-    assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
+def test_node_settings_return_freed_large_blocks_to_the_os():
+    assert _probe("default", "retained") >= 4  # glibc's default: the second 8 MiB stays in the heap
+    assert _probe("node", "retained") <= 1  # pinned threshold: mmap'd and unmapped on free
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc only")
+def test_node_settings_cap_malloc_arenas_at_two():
+    assert _probe("default", "arenas") >= 4  # glibc's default: an arena per thread (up to 8 per core)
+    assert _probe("node", "arenas") <= 2
 
 
 def _rss() -> int:

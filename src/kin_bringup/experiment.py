@@ -11,10 +11,9 @@ import copy
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
 from kin_bringup.schema import Field, check_mapping
 from kin_common.errors import ConfigError
+from kin_common.validate import load_yaml
 from kin_sim.arm import Arm, load_arm
 
 MODELS = ("nn", "wnn", "nswnn", "llm")
@@ -251,11 +250,5 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
 
 
 def load_experiment(path: str | Path, **overrides) -> Experiment:
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError("config", str(path), "a path to an existing experiment YAML (see configs/experiments/)")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise ConfigError("config", str(path), f"valid YAML ({str(e).splitlines()[0]})") from None
+    data, p = load_yaml(path, "config", "experiment YAML (see configs/experiments/)")
     return experiment_from_dict(data, p.resolve(), overrides)

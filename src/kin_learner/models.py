@@ -18,6 +18,7 @@ import numpy as np
 
 from kin_common import origins
 from kin_common.errors import ConfigError
+from kin_common.validate import finite_rows
 from kin_learner.database import SampleDatabase
 
 __all__ = [
@@ -270,22 +271,22 @@ class MemoryModel:
 
     # -- prediction -------------------------------------------------------------------------
     def inverse(self, x) -> np.ndarray:
-        X = self._rows(x, self.task_dim, "x", single=True)
+        X = finite_rows(x, self.task_dim, "x", single=True)
         self._require_samples()
         return np.clip(self._inverse_one(X[0]), self.limits[:, 0], self.limits[:, 1])
 
     def inverse_batch(self, X) -> np.ndarray:
-        X = self._rows(X, self.task_dim, "X")
+        X = finite_rows(X, self.task_dim, "X")
         self._require_samples()
         if X.shape[0] == 0:
             return np.empty((0, self.dof))
         return np.clip(self._inverse(X), self.limits[:, 0], self.limits[:, 1])
 
     def forward(self, q) -> np.ndarray:
-        return self.forward_batch(self._rows(q, self.dof, "q", single=True))[0]
+        return self.forward_batch(finite_rows(q, self.dof, "q", single=True))[0]
 
     def forward_batch(self, Q) -> np.ndarray:
-        Q = self._rows(Q, self.dof, "Q")
+        Q = finite_rows(Q, self.dof, "Q")
         self._require_samples()
         if Q.shape[0] == 0:
             return np.empty((0, self.task_dim))
@@ -309,19 +310,6 @@ class MemoryModel:
         raise NotImplementedError
 
     # -- helpers ----------------------------------------------------------------------------
-    @staticmethod
-    def _rows(a, dim: int, name: str, single: bool = False) -> np.ndarray:
-        arr = np.asarray(a, dtype=float)
-        if single:
-            if arr.shape != (dim,):
-                raise ValueError(f"{name}: got shape {arr.shape}; allowed: ({dim},)")
-            arr = arr[None]
-        elif arr.ndim != 2 or arr.shape[1] != dim:
-            raise ValueError(f"{name}: got shape {arr.shape}; allowed: (n, {dim})")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name}: got non-finite values; allowed: finite numbers only")
-        return arr
-
     def _require_samples(self) -> None:
         if len(self.database) == 0:
             raise EmptyModelError(f"{self.name}: the model holds no samples; add one (e.g. the home posture) first")

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from kin_common.errors import ConfigError
+from kin_common.validate import load_yaml
 
 TASK_DIM = 2  # planar arms: the end effector is (x, y); z is always 0
 
@@ -196,11 +196,5 @@ def arm_from_dict(data: dict, source: str | None = None) -> Arm:
 
 def load_arm(path: str | Path) -> Arm:
     """Load and validate an arm description from YAML."""
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError("arm", str(path), "a path to an existing arm YAML file (see configs/arms/)")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise ConfigError("arm", str(path), f"valid YAML ({e.__class__.__name__}: {e})") from None
+    data, p = load_yaml(path, "arm", "arm YAML file (see configs/arms/)")
     return arm_from_dict(data, source=str(p))

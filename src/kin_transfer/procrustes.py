@@ -23,6 +23,7 @@ import numpy as np
 from sklearn.exceptions import NotFittedError
 
 from kin_common.errors import ConfigError, KinError
+from kin_common.validate import finite_rows
 from kin_sim.arm import TASK_DIM
 
 DEFAULT_EIG_RTOL = 1e-9  # eigenvalues below rtol * largest are treated as zero (rank deficiency)
@@ -84,13 +85,7 @@ def _as_2d(a, name: str) -> np.ndarray:
 
 def _check_points(z, n_features: int, name: str = "source_points") -> np.ndarray:
     arr = np.asarray(z, dtype=float)
-    if arr.ndim == 1:
-        arr = arr[None, :]
-    if arr.ndim != 2 or arr.shape[1] != n_features:
-        raise ValueError(f"{name}: got shape {np.shape(z)}; allowed: (n, {n_features}) as in fit")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: contains NaN or inf")
-    return arr
+    return finite_rows(arr[None] if arr.ndim == 1 else arr, n_features, name, hint=" as in fit")
 
 
 def check_eig_rtol(eig_rtol) -> float:
