@@ -1,6 +1,7 @@
 """kin_common.memory: the allocator settings every node process applies, and page pre-faulting."""
 
 import mmap
+import os
 import platform
 import subprocess
 import sys
@@ -66,8 +67,10 @@ else:  # arenas in use while 6 threads each hold a block at the same time
 
 
 def _probe(settings: str, what: str) -> int:
+    # glibc's defaults for the control: no malloc settings from the environment
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_") and k != "GLIBC_TUNABLES"}
     out = subprocess.run([sys.executable, "-c", _ALLOCATOR_PROBE, settings, what], capture_output=True,
-                         text=True, timeout=60)
+                         text=True, timeout=60, env=env)
     assert out.returncode == 0, out.stderr
     return int(out.stdout)
 
