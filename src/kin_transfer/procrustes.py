@@ -85,7 +85,9 @@ def _as_2d(a, name: str) -> np.ndarray:
 
 def _check_points(z, n_features: int, name: str = "source_points") -> np.ndarray:
     arr = np.asarray(z, dtype=float)
-    return finite_rows(arr[None] if arr.ndim == 1 else arr, n_features, name, hint=" as in fit")
+    if arr.shape == (n_features,):  # one point
+        arr = arr[None]
+    return finite_rows(arr, n_features, name, hint=" as in fit")
 
 
 def check_eig_rtol(eig_rtol) -> float:
