@@ -384,8 +384,20 @@ def test_property_matches_oracle(n, dof, levels, buffer_size, fanout, seed, k, m
 def test_distance_formula_matches_numpy_norm():
     rng = np.random.default_rng(6)
     for d in range(1, 8):
-        pts, p = rng.normal(size=(100, d)), rng.normal(size=d)
-        np.testing.assert_array_equal(distances(pts, p), np.linalg.norm(pts - p, axis=1))
+        for m in (1, 100, 257, 3000):  # both ways of computing it (few rows / many rows)
+            pts, p = rng.normal(size=(m, d)) * 10.0 ** rng.integers(-3, 4, size=(m, 1)), rng.normal(size=d)
+            np.testing.assert_array_equal(distances(pts, p), np.linalg.norm(pts - p, axis=1))
+
+
+def test_distance_formula_is_the_same_whatever_the_batch_shape():
+    rng = np.random.default_rng(16)
+    for d in (2, 3):
+        pts, P = rng.normal(size=(400, d)), rng.normal(size=(7, d))
+        batch = distances(pts[None], P[:, None, :])  # 2800 rows at once: the column-wise way
+        for r in range(7):
+            row = distances(pts, P[r])  # 400 rows: column-wise; 50-row slices: broadcast
+            np.testing.assert_array_equal(batch[r], row)
+            np.testing.assert_array_equal(np.concatenate([distances(pts[i : i + 50], P[r]) for i in range(0, 400, 50)]), row)
 
 
 # -- background builder ----------------------------------------------------------------------------

@@ -64,6 +64,9 @@ _EMPTY_I = np.empty(0, dtype=np.int64)
 _TREE_OPTS = dict(leafsize=32, compact_nodes=False, copy_data=False)
 
 
+_COLUMNWISE_ROWS = 256  # from here on, one column at a time is faster (bench: 1.8x at 4000 rows)
+
+
 def distances(pts: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Euclidean distances of the rows of pts (..., m, d) to p (d,) or (..., 1, d).
 
@@ -71,7 +74,18 @@ def distances(pts: np.ndarray, p: np.ndarray) -> np.ndarray:
     are summed column by column, left to right, so every row's value comes from the same IEEE
     operations whatever the batch shape and ties are decided identically everywhere. (For
     d < 8 this is bit-identical to np.linalg.norm(axis=-1), which sums sequentially there too.)
+    Two ways to the same numbers: few rows, one broadcast subtraction (fewer numpy calls); many
+    rows, one column at a time (a broadcast over rows of 2-3 values runs a tiny inner loop per
+    row: 6 us for 1000 x 3).
     """
+    if pts.size > _COLUMNWISE_ROWS * pts.shape[-1]:
+        s = pts[..., 0] - p[..., 0]
+        s *= s
+        for j in range(1, pts.shape[-1]):
+            c = pts[..., j] - p[..., j]
+            c *= c
+            s += c
+        return np.sqrt(s, out=s)
     diff = pts - p
     diff *= diff
     s = diff[..., 0].copy() if diff.shape[-1] == 1 else diff[..., 0] + diff[..., 1]
