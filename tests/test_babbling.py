@@ -205,7 +205,8 @@ def test_prefetching_changes_no_command(model_name, params):
     for name in ("q", "x", "origin", "added_at"):
         assert np.array_equal(getattr(plain, name), getattr(fetched, name)), name
     assert served > 500  # 9 of 10 sub-targets are known one step ahead
-    if model_name in ("wnn", "nswnn") and params.get("inverse_mode") is None and params.get("apply_to") is None:
-        assert fetched.prefetch_hits > 900  # two searches per command, most served from the prefetch
+    if model_name in ("wnn", "nswnn", "llm") and params.get("inverse_mode") is None and params.get("apply_to") is None:
+        # two searches per command, most served from the prefetch (llm: its first round's)
+        assert fetched.prefetch_hits > 900
     else:
         assert fetched.prefetch_hits == 0  # nothing to prefetch for this model or mode

@@ -524,27 +524,49 @@ class LocalLinearModel(MemoryModel):
         return coef[0] + J @ (q_c - q_mean), J  # b = prediction at q_c (m,)
 
     def _inverse(self, X):
+        _, near = self._knn("x", X, 1)
+        out = np.empty((X.shape[0], self.dof))
+        for row, (goal, i0) in enumerate(zip(X, near[:, 0], strict=True)):
+            out[row] = self._solve(goal, i0)
+        return out
+
+    def _inverse_one(self, x):
+        # the single-row search (the one prefetch_inverse answers ahead); same index, same q
+        _, near = self.database.nearest_x(x, 1)
+        return self._solve(x, near[0])
+
+    def prefetch_inverse(self, x, q_expected=None) -> None:
+        # the first round's searches: the task-space hit and its motor neighbourhood, and the
+        # commanded q's neighbourhood in case the coming sample becomes the hit. Later rounds
+        # start where the first one's step lands, which is not known ahead.
+        if not len(self):
+            return
+        db = self.database
+        _, near = db.prefetch_x(x, 1)  # the database checks the points
+        if near.size:
+            db.prefetch_q(db.q[near[0]], self._k)
+        if q_expected is not None:
+            db.prefetch_q(q_expected, self._k)
+
+    def _solve(self, goal: np.ndarray, i0) -> np.ndarray:
+        """The damped-least-squares rounds from the q of sample i0 towards goal."""
         db, lo, hi = self.database, self.limits[:, 0], self.limits[:, 1]
         lam2 = self._params["damping"] ** 2
         max_step = self._params["max_step"]
-        out = np.empty((X.shape[0], self.dof))
-        _, near = self._knn("x", X, 1)
-        for row, (goal, i0) in enumerate(zip(X, near[:, 0], strict=True)):
-            q_c = db.q[i0].copy()
-            for _ in range(self._params["iterations"]):
-                fit = self._fit(q_c)
-                if fit is None:
-                    break
-                b, J = fit
-                dq = self._dls_step(J, goal - b, q_c, lam2)
-                norm = np.linalg.norm(dq)
-                if norm > max_step:
-                    dq *= max_step / norm
-                q_c = np.clip(q_c + dq, lo, hi)
-                if norm < 1e-6:  # converged: the remaining rounds would not move q
-                    break
-            out[row] = q_c
-        return out
+        q_c = db.q[i0].copy()
+        for _ in range(self._params["iterations"]):
+            fit = self._fit(q_c)
+            if fit is None:
+                break
+            b, J = fit
+            dq = self._dls_step(J, goal - b, q_c, lam2)
+            norm = np.linalg.norm(dq)
+            if norm > max_step:
+                dq *= max_step / norm
+            q_c = np.clip(q_c + dq, lo, hi)
+            if norm < 1e-6:  # converged: the remaining rounds would not move q
+                break
+        return q_c
 
     def _dls_step(self, J, residual, q_c, lam2):
         """Damped-least-squares step; joints at a limit that it would push outward are frozen
