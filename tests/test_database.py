@@ -393,7 +393,7 @@ def test_distance_formula_is_the_same_whatever_the_batch_shape():
     rng = np.random.default_rng(16)
     for d in (2, 3):
         pts, P = rng.normal(size=(400, d)), rng.normal(size=(7, d))
-        batch = distances(pts[None], P[:, None, :])  # 2800 rows at once: the column-wise way
+        batch = distances(pts[None], P[:, None, :])  # all (7, 400) at once, column-wise
         for r in range(7):
             row = distances(pts, P[r])  # 400 rows: column-wise; 50-row slices: broadcast
             np.testing.assert_array_equal(batch[r], row)
