@@ -18,7 +18,6 @@ def test_mmap_threshold_is_pinned_on_glibc():
     assert fix_mmap_threshold(256 * 1024) is True and fix_mmap_threshold() is True  # settable again
 
 
-
 # Run in a child process (the settings are process-wide and stay): with or without the node
 # settings, it prints what the allocator did. malloc/free through ctypes, so that Python's own
 # allocator is not in between.
