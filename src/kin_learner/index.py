@@ -12,11 +12,12 @@ Design: a big tree, a tail tree and a buffer.
   into a new big tree (a big merge), and small merges scheduled meanwhile stay above its
   range. Each new tree is swapped in atomically (one reference assignment under a lock);
   queries meanwhile use the old trees plus the buffer, so there is never a rebuild-everything
-  pause on the writer's thread: cKDTree construction releases the GIL. (One builder thread, not one per kind of merge: on
-  2 cores a second one doubled the writer's steps over 5 ms at 1e6 samples, 5 -> 12-13 in two
-  runs each. A lower priority for it did not help, 5 and 10 against 12 and 3, and risks the
-  writer waiting for a preempted builder that holds the GIL.) While a big merge runs, small
-  merges queue behind it and the buffer grows past `buffer_size`.
+  pause on the writer's thread: cKDTree construction releases the GIL. (One builder thread,
+  not one per kind of merge: on 2 cores a second one doubled the writer's steps over 5 ms at
+  1e6 samples, 5 -> 12-13 in two runs each. A lower priority for it did not help, 5 and 10
+  against 12 and 3, and risks the writer waiting for a preempted builder that holds the GIL.)
+  While a big merge runs, small merges queue behind it and the buffer grows past
+  `buffer_size`.
 * Why two trees and not a log-structured forest (one tree per size class, as before): every
   tree lookup has a fixed cost of ~4 us (all a 3000-point tree costs; 8-11 us in a 1e6 one),
   and with two searches per inverse query the forest's 3-4 trees at 1e6 samples cost more than

@@ -310,6 +310,16 @@ class MemoryModel:
         raise NotImplementedError
 
     # -- helpers ----------------------------------------------------------------------------
+    def _prefetch_hit_and_neighbourhoods(self, x, q_expected, k: int, min_index: int = 0) -> None:
+        """Prefetch the nearest task-space sample to x and the k-neighbourhood of its q, and the
+        k-neighbourhood of q_expected (if given): in case the coming sample becomes the hit."""
+        db = self.database
+        _, near = db.prefetch_x(x, 1, min_index)  # the database checks the points
+        if near.size:
+            db.prefetch_q(db.q[near[0]], k, min_index)
+        if q_expected is not None:
+            db.prefetch_q(q_expected, k, min_index)
+
     def _require_samples(self) -> None:
         if len(self.database) == 0:
             raise EmptyModelError(f"{self.name}: the model holds no samples; add one (e.g. the home posture) first")
@@ -416,13 +426,7 @@ class WNNModel(MemoryModel):
         if self._params["inverse_mode"] != "motor_neighbourhood" or not len(self) or \
                 self._params.get("apply_to", "all") != "all":  # (building that mask costs O(n))
             return
-        cand = self._candidates()
-        db, k = self.database, self._params["k"]
-        _, near = db.prefetch_x(x, 1, cand.min_index)  # the database checks the points
-        if near.size:
-            db.prefetch_q(db.q[near[0]], k, cand.min_index)
-        if q_expected is not None:
-            db.prefetch_q(q_expected, k, cand.min_index)
+        self._prefetch_hit_and_neighbourhoods(x, q_expected, self._params["k"], self._candidates().min_index)
 
     def _forward(self, Q):
         dist, idx = self._knn("q", Q, self._params["k"], self._candidates())
@@ -539,14 +543,8 @@ class LocalLinearModel(MemoryModel):
         # the first round's searches: the task-space hit and its motor neighbourhood, and the
         # commanded q's neighbourhood in case the coming sample becomes the hit. Later rounds
         # start where the first one's step lands, which is not known ahead.
-        if not len(self):
-            return
-        db = self.database
-        _, near = db.prefetch_x(x, 1)  # the database checks the points
-        if near.size:
-            db.prefetch_q(db.q[near[0]], self._k)
-        if q_expected is not None:
-            db.prefetch_q(q_expected, self._k)
+        if len(self):
+            self._prefetch_hit_and_neighbourhoods(x, q_expected, self._k)
 
     def _solve(self, goal: np.ndarray, i0) -> np.ndarray:
         """The damped-least-squares rounds from the q of sample i0 towards goal."""
