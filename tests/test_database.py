@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from kin_common import origins
 from kin_learner import database as database_module
 from kin_learner.database import BruteForceDatabase, SampleDatabase
-from kin_learner.index import distances, topk
+from kin_learner.index import ForestIndex, distances, topk
 
 
 def _pair(dof=3, task_dim=2, **kw):
@@ -260,7 +260,6 @@ class _ShuffledBuilder:
 def test_merges_finishing_in_any_order_keep_the_index_exact(seed):
     """Big and small merges in flight together, finishing in random order and late: every
     query meanwhile equals the oracle's, and the layout settles to two trees and a buffer."""
-    from kin_learner.index import ForestIndex
     rng = np.random.default_rng(seed)
     builder = _ShuffledBuilder()
     idx = ForestIndex(2, builder, buffer_size=8, fanout=8)
