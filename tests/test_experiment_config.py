@@ -121,3 +121,12 @@ def test_command_line_overrides_are_checked():
     with pytest.raises(ConfigError) as e:
         load_experiment("configs/experiments/two_link.yaml", runs=0)
     assert e.value.key == "--runs" and e.value.source == "command line"
+
+
+@pytest.mark.parametrize("cores, expected", [(1, 1), (2, 2), (32, 16)])
+def test_parallel_defaults_to_the_cores_at_most_16(monkeypatch, cores, expected):
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: set(range(cores)))
+    exp = experiment_from_dict(GOOD, Path("x.yaml").resolve())
+    assert exp.parallel == expected and exp.resolved()["parallel"] == expected  # the resolved value is recorded
+    assert experiment_from_dict(with_("parallel", 3), Path("x.yaml").resolve()).parallel == 3  # the config overrides
+    assert experiment_from_dict(with_("parallel", 3), Path("x.yaml").resolve(), {"parallel": 1}).parallel == 1

@@ -20,7 +20,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--runs", type=int, help="runs per condition (overrides the config)")
     p.add_argument("--seed", type=int, help="seed of run 0 (run k uses seed + k)")
     p.add_argument("--samples", type=int, help="own samples per run (overrides the config)")
-    p.add_argument("--parallel", type=int, help="runs side by side (each on its own ROS domain)")
+    p.add_argument("--parallel", type=int, help="runs side by side, each on its own ROS domain "
+                   "(default: the config's `parallel`, else one per core, at most 16)")
     p.add_argument("--out", help="results folder (default results/<experiment name>)")
 
     p = command(sub, "plot", _plot, "redraw the plots of a results folder")

@@ -8,6 +8,7 @@ name the key, the value and what is allowed.
 from __future__ import annotations
 
 import copy
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,6 +18,17 @@ from kin_common.validate import load_yaml
 from kin_sim.arm import Arm, load_arm
 
 MODELS = ("nn", "wnn", "nswnn", "llm")
+MAX_PARALLEL = 16
+
+
+def default_parallel() -> int:
+    """One run per core this process may use, at most MAX_PARALLEL (each run is three or more
+    node processes, but a babbling run keeps about one core busy: learner and simulator alternate)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, MAX_PARALLEL))
 
 TOP = {
     "name": Field(str, help="experiment name (results folder, summary.json)"),
@@ -27,7 +39,8 @@ TOP = {
     "eval_every": Field(int, 100, lo=1, hi=1_000_000),
     "runs": Field(int, 10, lo=1, hi=1000),
     "seed": Field(int, 0, lo=0, hi=2**31 - 1),
-    "parallel": Field(int, 2, lo=1, hi=16, help="runs side by side, each on its own ROS domain"),
+    "parallel": Field(int, None, lo=1, hi=MAX_PARALLEL, nullable=True,
+                      help="runs side by side, each on its own ROS domain (null: one per core)"),
     "threshold_m": Field(float, 0.01, lo=1e-6, hi=1.0),
     "grid": Field(dict, None, nullable=True),
     "sim": Field(dict, None, nullable=True),
@@ -241,7 +254,8 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
         on_node_death=top["on_node_death"], max_restarts=top["max_restarts"], faults=faults, hosts=hosts,
         name=top["name"], description=top["description"], path=path, target_arm_path=target_path,
         source_arm_path=source_path, target_arm=target_arm, source_arm=source_arm, samples=top["samples"],
-        eval_every=top["eval_every"], runs=top["runs"], seed=top["seed"], parallel=top["parallel"],
+        eval_every=top["eval_every"], runs=top["runs"], seed=top["seed"],
+        parallel=default_parallel() if top["parallel"] is None else top["parallel"],
         threshold_m=top["threshold_m"], grid=check_mapping("grid", top["grid"], GRID, src),
         sim=check_mapping("sim", top["sim"], SIM, src), babbling=check_mapping("babbling", top["babbling"], BABBLING, src),
         source=source, timeouts=check_mapping("timeouts", top["timeouts"], TIMEOUTS, src),
