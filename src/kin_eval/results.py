@@ -12,6 +12,7 @@ Non-finite numbers are written as null (JSON has no NaN) and read back as NaN.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import warnings
@@ -22,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from kin_common.files import write_atomic, write_json_atomic
 from kin_eval.metrics import Evaluation
 
 SUMMARY_FILE = "summary.json"
@@ -116,10 +118,8 @@ def write_results(results_dir: str | Path, experiment: str, curves: Sequence[Run
 
 
 def write_summary(path: str | Path, summary: dict[str, Any]) -> Path:
-    path = Path(path)
     # allow_nan=False: a NaN slipping through would make the file unreadable by strict parsers.
-    path.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    return path
+    return write_json_atomic(path, summary, allow_nan=False)
 
 
 def _results_file(path: str | Path, name: str) -> Path:
@@ -151,16 +151,15 @@ def load_summary(path: str | Path) -> dict[str, Any]:
 def write_curves(path: str | Path, curves: Sequence[RunCurve]) -> Path:
     """curves.csv: one row per condition, run and evaluation point (columns CURVE_COLUMNS);
     NaN is written as an empty cell."""
-    path = Path(path)
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(CURVE_COLUMNS)
-        for c in curves:
-            for e in c.evaluations:
-                d = e.to_dict()
-                row = {"condition": c.condition, "run": c.run, "seed": c.seed, **d}
-                w.writerow(["" if row[k] is None else (repr(row[k]) if isinstance(row[k], float) else row[k]) for k in CURVE_COLUMNS])
-    return path
+    f = io.StringIO(newline="")
+    w = csv.writer(f)
+    w.writerow(CURVE_COLUMNS)
+    for c in curves:
+        for e in c.evaluations:
+            d = e.to_dict()
+            row = {"condition": c.condition, "run": c.run, "seed": c.seed, **d}
+            w.writerow(["" if row[k] is None else (repr(row[k]) if isinstance(row[k], float) else row[k]) for k in CURVE_COLUMNS])
+    return write_atomic(path, f.getvalue())
 
 
 def load_curves(path: str | Path) -> list[RunCurve]:
