@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -210,3 +211,19 @@ def test_prefetching_changes_no_command(model_name, params):
         assert fetched.prefetch_hits > 900
     else:
         assert fetched.prefetch_hits == 0  # nothing to prefetch for this model or mode
+
+
+def test_uniform_goals_are_bit_identical_to_the_three_generator_babbler():
+    """goals="uniform" (the default) draws from the same three streams as before the interest
+    generator was spawned beside them: these commands were recorded with that babbler."""
+    b = GoalBabbler(Recorder([0.1, 0.5]), ARM.home, ARM.limits, BOX, seed=7, sigma=0.2, sigma_delta_ratio=1.0,
+                    p_home=0.1)
+    assert b.goals == "uniform" and b.interest is None
+    qs = []
+    for _ in range(300):
+        qs.append(b.next_command())
+        b.observe(qs[-1], ARM.fk(qs[-1]))
+    assert qs[1].tolist() == [-0.06199270606408708, 0.8926867022824512]
+    assert qs[-1].tolist() == [0.49696684231354815, 0.42091089003072046]
+    digest = hashlib.sha256(np.array(qs).tobytes()).hexdigest()
+    assert digest == "dc18ad952a131f537c84f155846a3b215669af5b6e828219b3466ad0e5427e0a"

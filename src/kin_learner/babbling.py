@@ -16,8 +16,14 @@ q_t = clip(inverse(x*_t) + A x*_t + b). The noise (A, b) takes one normalised Ga
 after every observation. With probability p_home a movement instead returns to q_home on a
 straight joint-space line, without noise.
 
-Determinism: all randomness comes from three generators spawned from `seed` (goals, noise,
-home decisions). A command is planned once (the first next_command() after an observe(), which
+Goals: `goals="uniform"` draws them uniformly in the task box (Rolf 2011); `goals="interest"`
+draws them from a competence-progress interest model over regions of the box
+(kin_learner.interest, SAGG-RIAC in spirit) that scores every sub-target of a goal movement by
+how close the robot got to it.
+
+Determinism: all randomness comes from four generators spawned from `seed` (goals, noise,
+home decisions, interest goals; the fourth is spawned after the first three, so their streams and
+`goals="uniform"` babbling are what they were before it existed). A command is planned once (the first next_command() after an observe(), which
 may draw a new goal) and handed out again until it is observed; the noise walks and the state
 advance in observe(). Inverse queries made on the model by an evaluator between steps do not
 affect any of it (the models themselves are pure).
@@ -30,10 +36,12 @@ from collections.abc import Callable
 import numpy as np
 
 from kin_common.errors import ConfigError
+from kin_learner.interest import InterestModel
 
-__all__ = ["GoalBabbler"]
+__all__ = ["GOALS", "GoalBabbler"]
 
 _HOME, _GOAL, _RETURN = "home", "goal", "return"  # kinds of movement
+GOALS = ("uniform", "interest")  # how goals are chosen
 
 
 def _number(name: str, value, low: float, low_open: bool = False) -> float:
@@ -56,6 +64,9 @@ class GoalBabbler:
       sigma: std of the exploration-noise entries (rad per m for A, rad for b).
       sigma_delta_ratio: step of the noise walk relative to sigma.
       p_home: probability that a movement returns home instead of heading to a goal.
+      goals: "uniform" or "interest" (active goal selection, kin_learner.interest).
+      regions, window, uniform_share: the interest model's cells per task axis, competences
+        kept per region, share of uniform goals (used with goals="interest").
     """
 
     def __init__(
@@ -69,6 +80,10 @@ class GoalBabbler:
         sigma: float = 0.05,
         sigma_delta_ratio: float = 0.1,
         p_home: float = 0.0,
+        goals: str = "uniform",
+        regions: int = 6,
+        window: int = 12,
+        uniform_share: float = 0.2,
     ):
         lim = np.array(limits, dtype=float)
         if lim.ndim != 2 or lim.shape[1] != 2 or np.any(lim[:, 0] > lim[:, 1]):
@@ -89,14 +104,19 @@ class GoalBabbler:
         self.p_home = _number("p_home", p_home, 0.0)
         if self.p_home > 1:
             raise ConfigError("p_home", p_home, "a probability in [0, 1]")
+        if goals not in GOALS:
+            raise ConfigError("goals", goals, " or ".join(GOALS))
         self.model = model
         self.limits, self.home, self.bounds = lim, home, box
         self.seed, self.n_subtargets = int(seed), int(n_subtargets)
         self.dof, self.task_dim = d, box.shape[0]
-        goal_ss, noise_ss, home_ss = np.random.SeedSequence(self.seed).spawn(3)
+        goal_ss, noise_ss, home_ss, interest_ss = np.random.SeedSequence(self.seed).spawn(4)
         self._goal_rng = np.random.default_rng(goal_ss)
         self._noise_rng = np.random.default_rng(noise_ss)
         self._home_rng = np.random.default_rng(home_ss)
+        self.goals = goals
+        self.interest = None if goals == "uniform" else InterestModel(
+            box, np.random.default_rng(interest_ss), regions=regions, window=window, uniform_share=uniform_share)
         # E(x) = A x + b, entries ~ N(0, sigma^2).
         self.A = self._noise_rng.normal(0.0, self.sigma, (d, self.task_dim))
         self.b = self._noise_rng.normal(0.0, self.sigma, d)
@@ -163,7 +183,8 @@ class GoalBabbler:
                 self._kind, self._start, self.goal = _RETURN, self.q_last.copy(), None
             else:
                 self._kind, self._start = _GOAL, self.x_last.copy()
-                self.goal = self._goal_rng.uniform(self.bounds[:, 0], self.bounds[:, 1])
+                self.goal = (self._goal_rng.uniform(self.bounds[:, 0], self.bounds[:, 1]) if self.interest is None
+                             else self.interest.sample())
         frac = (self._step + 1) / self.n_subtargets
         if self._kind == _RETURN:
             return self._start + frac * (self.home - self._start), None
@@ -180,6 +201,8 @@ class GoalBabbler:
         if q.shape != (self.dof,) or x.shape != (self.task_dim,):
             raise ValueError(f"q_executed, x_reached: got shapes {q.shape}, {x.shape}; allowed: ({self.dof},), ({self.task_dim},)")
         index = self.model.update(q, x)
+        if self.interest is not None and self._pending_target is not None:
+            self.interest.record(self._pending_target, x)
         self.q_last, self.x_last = q, x
         self._pending = self._pending_target = None
         self.n_observed += 1
@@ -211,6 +234,7 @@ class GoalBabbler:
             "n_observed": self.n_observed, "q_last": arr(self.q_last), "x_last": arr(self.x_last),
             "kind": self._kind, "start": arr(self._start), "goal": arr(self.goal), "step": self._step,
             "pending": arr(self._pending), "pending_target": arr(self._pending_target),
+            "interest": None if self.interest is None else self.interest.state_dict(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -226,6 +250,8 @@ class GoalBabbler:
         self._kind, self._start, self.goal = state["kind"], arr(state["start"]), arr(state["goal"])
         self._step = int(state["step"])
         self._pending, self._pending_target = arr(state["pending"]), arr(state["pending_target"])
+        if self.interest is not None and state.get("interest") is not None:
+            self.interest.load_state_dict(state["interest"])
 
     def resume_from(self, q_last, x_last, n_observed: int = 0) -> None:
         """Continue after a restart whose model was restored from a store: the next movement
