@@ -74,6 +74,10 @@ BABBLING = {
     "sigma": Field(float, 0.05, lo=0.0, hi=10.0),
     "sigma_delta_ratio": Field(float, 0.1, lo=0.0, hi=10.0),
     "p_home": Field(float, 0.0, lo=0.0, hi=1.0),
+    "goals": Field(str, "uniform", choices=("uniform", "interest"), help="uniform in the task box, or active (competence progress)"),
+    "regions": Field(int, 6, lo=1, hi=1000, help="goals: interest - regions per task-space axis"),
+    "window": Field(int, 12, lo=2, hi=100_000, help="goals: interest - competences kept per region"),
+    "uniform_share": Field(float, 0.2, lo=0.0, hi=1.0, help="goals: interest - share of uniform goals"),
 }
 SOURCE = {
     "samples": Field(int, 5000, lo=1, hi=10_000_000, help="own samples the source babbles before transfer"),

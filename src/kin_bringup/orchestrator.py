@@ -320,7 +320,9 @@ class Orchestrator:
                "run_id": run_id, "eval_every": eval_every, "transfer_at": transfer_at,
                "transfer_timeout_s": t["transfer_s"], "reply_timeout_s": t["reply_s"],
                "babbling.T": b["T"], "babbling.sigma": b["sigma"],
-               "babbling.sigma_delta_ratio": b["sigma_delta_ratio"], "babbling.p_home": b["p_home"]}
+               "babbling.sigma_delta_ratio": b["sigma_delta_ratio"], "babbling.p_home": b["p_home"],
+               "babbling.goals": b["goals"], "babbling.regions": b["regions"], "babbling.window": b["window"],
+               "babbling.uniform_share": b["uniform_share"]}
         for k, v in params.items():
             out[f"{model}.{k}"] = 0 if v is None else v
         return out

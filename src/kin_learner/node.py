@@ -33,7 +33,7 @@ from kin_common.diagnostics import Counters, DiagnosticsPublisher
 from kin_common.lockstep import MAX_ABS, LockstepClient
 from kin_common.params import declare
 from kin_common.runner import run_node
-from kin_learner.babbling import GoalBabbler
+from kin_learner.babbling import GOALS, GoalBabbler
 from kin_learner.models import MODEL_PARAMS, make_model
 from kin_learner.store import SampleStore
 from kin_sim.arm import load_arm
@@ -61,6 +61,10 @@ class LearnerNode(Node):
         sigma = declare(self, "babbling.sigma", 0.05, "exploration noise std", lo=0.0, hi=10.0)
         ratio = declare(self, "babbling.sigma_delta_ratio", 0.1, "noise walk step / sigma", lo=0.0, hi=10.0)
         p_home = declare(self, "babbling.p_home", 0.0, "probability of a return home per movement", lo=0.0, hi=1.0)
+        goals = declare(self, "babbling.goals", "uniform", "goal selection", choices=GOALS)
+        regions = declare(self, "babbling.regions", 6, "interest goals: regions per task axis", lo=1, hi=1000)
+        window = declare(self, "babbling.window", 12, "interest goals: competences kept per region", lo=2, hi=100_000)
+        uniform_share = declare(self, "babbling.uniform_share", 0.2, "interest goals: share of uniform goals", lo=0.0, hi=1.0)
         reply_timeout = declare(self, "reply_timeout_s", 2.0, "simulator reply timeout (s)", lo=0.01, hi=600.0)
         retries = declare(self, "retries", 2, "resends of a command before it counts as lost", lo=0, hi=1000)
         store_path = declare(self, "store", "", "SQLite sample store ('' for none); reopened on restart")
@@ -82,7 +86,8 @@ class LearnerNode(Node):
         restored = self._restore()
         # A resumed learner gets a fresh exploration stream; the data and the model are what persist.
         self.babbler = GoalBabbler.for_arm(self.model, self.arm, seed=seed + restored, n_subtargets=n_sub,
-                                           sigma=sigma, sigma_delta_ratio=ratio, p_home=p_home)
+                                           sigma=sigma, sigma_delta_ratio=ratio, p_home=p_home, goals=goals,
+                                           regions=regions, window=window, uniform_share=uniform_share)
         if restored:  # the arm is where the last own sample left it, not at a transferred point
             last_own = int(np.flatnonzero(self.model.database.origin == origins.OWN)[-1])
             self.babbler.resume_from(self.model.database.q[last_own], self.model.database.x[last_own],
