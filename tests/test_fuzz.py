@@ -14,9 +14,10 @@ against an oracle written from the documented contract (not from the node's code
     valid rows, all finite, right shapes; transfer node: only well-formed, finite clouds kept);
   * every rejection the node can detect is counted, in the right counter.
 
-Bugs this fuzzing found (now fixed) are pinned by the regression tests at the end of the file;
-the generators still keep values within +-1e6 and field names ASCII, as the regressions cover
-the rest.
+The message generators and the oracles live in kin_common.fuzz (shared with the endurance run,
+bench/bench_fuzz.py); here hypothesis makes their choices (HypothesisChoices). Bugs this fuzzing
+found (now fixed) are pinned by the regression tests at the end of the file; the generators keep
+values within +-1e6 and field names ASCII, as the regressions cover the rest.
 
 Deterministic by default (CI); KIN_FUZZ_RANDOM=1 explores new examples on every run.
 """
@@ -25,15 +26,11 @@ from __future__ import annotations
 
 import math
 import os
-import re
-import struct
 from collections import OrderedDict
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pytest
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped, Pose, PoseArray
 from hypothesis import HealthCheck, Phase, given, settings
@@ -42,11 +39,20 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState, PointCloud2, PointField
 from std_msgs.msg import UInt64
 from std_srvs.srv import Trigger
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
 import kin_learner.node as learner_module
-from kin_common import origins, qos
-from kin_common.cloud import SampleBatch, to_cloud
+from kin_common import fuzz, origins, qos
+from kin_common.fuzz import (
+    Tally,
+    counting,
+    decode_rows,
+    delta,
+    key,
+    to_time,
+    valid_cloud,
+    well_formed,
+)
 from kin_common.lockstep import LockstepClient
 from kin_eval.metrics import evaluate
 from kin_eval.node import EvaluatorNode
@@ -62,7 +68,6 @@ ARM = str(Path("configs/arms/two_link.yaml").resolve())
 SRC = str(Path("configs/arms/three_link_source.yaml").resolve())
 TGT = str(Path("configs/arms/three_link_target.yaml").resolve())
 arm2 = load_arm(ARM)
-NAN, INF = math.nan, math.inf
 WAIT = 10.0  # s; generous deadline for one batch (a batch normally takes milliseconds)
 
 
@@ -80,36 +85,8 @@ def P(**kw):
     return [Parameter(k, value=v) for k, v in kw.items()]
 
 
-def stamp(sec: int, nanosec: int) -> Time:
-    return Time(sec=sec, nanosec=nanosec)
-
-
-def key(t: Time) -> tuple[int, int]:
-    return (t.sec, t.nanosec)
-
-
-def delta(counters, before: dict) -> dict:
-    now = counters.as_dict()
-    return {k: now.get(k, 0) - before.get(k, 0) for k in now}
-
-
-@dataclass
-class Tally:
-    node: str
-    messages: int = 0
-    rejected: int = 0
-    clamped: int = 0
-    extra: dict = field(default_factory=dict)
-
-    def line(self) -> str:
-        more = "".join(f", {k} {v}" for k, v in self.extra.items())
-        return (f"fuzz: {self.node} {self.messages} messages, 0 crashes, rejected {self.rejected}, "
-                f"clamped {self.clamped}{more}")
-
-
 # -- strategies ------------------------------------------------------------------------------
-SPECIAL = st.sampled_from([NAN, INF, -INF, 1e308, -1e308, -0.0, 0.0, 5e-324, math.pi / 2,
-                           -math.pi / 2, math.nextafter(math.pi / 2, 4.0), 1e-300])
+SPECIAL = st.sampled_from(fuzz.SPECIAL)
 IN_LIMITS = st.floats(-math.pi / 2, math.pi / 2)
 ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True)
 JOINT_VALUE = st.one_of(IN_LIMITS, IN_LIMITS, st.floats(-10, 10), SPECIAL, ANY_FLOAT)
@@ -117,10 +94,39 @@ JOINT_VALUE = st.one_of(IN_LIMITS, IN_LIMITS, st.floats(-10, 10), SPECIAL, ANY_F
 # (|v| > ~1e150, whose squares overflow) are excluded: see test_known_bug_huge_finite_goal.
 MODERATE = st.floats(-1e6, 1e6)
 ROW_VALUE = st.one_of(st.floats(-2, 2), st.floats(-2, 2), MODERATE,
-                      st.sampled_from([NAN, INF, -INF, -0.0, 5e-324, 1e6, -1e6]))  # +-1e6: the learner's MAX_ABS
-STAMP = st.tuples(st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1))
+                      st.sampled_from(fuzz.ROW_SPECIAL))  # +-1e6: the learner's MAX_ABS
 # UTF-8 text without NUL (a NUL would be cut in transit and change the message's meaning).
-TEXT = st.text(st.characters(codec="utf-8", exclude_characters="\x00"), max_size=8)
+CHARS = st.characters(codec="utf-8", exclude_characters="\x00")
+TEXT = st.text(CHARS, max_size=8)
+REALS = {"in_limits": IN_LIMITS, "joint": JOINT_VALUE, "moderate": MODERATE, "row": ROW_VALUE,
+         "goal": st.one_of(st.floats(-2, 2), MODERATE, st.just(-0.0)), "any": ANY_FLOAT}
+assert set(REALS) == set(fuzz.REAL_KINDS)
+
+
+class HypothesisChoices:
+    """kin_common.fuzz.Choices drawn from hypothesis: the generators' choices become part of the
+    example (deterministic by default, replayable with the printed blob)."""
+
+    def __init__(self, data):
+        self.data = data
+
+    def integer(self, lo, hi):
+        return self.data.draw(st.integers(lo, hi))
+
+    def boolean(self):
+        return self.data.draw(st.booleans())
+
+    def choice(self, seq):
+        return self.data.draw(st.sampled_from(list(seq)))
+
+    def real(self, kind):
+        return self.data.draw(REALS[kind])
+
+    def text(self, alphabet=None, max_size=8):
+        return self.data.draw(TEXT if alphabet is None and max_size == 8 else st.text(alphabet or CHARS, max_size=max_size))
+
+    def binary(self, min_size, max_size):
+        return self.data.draw(st.binary(min_size=min_size, max_size=max_size))
 
 
 def pick(data, seq, label: str):
@@ -134,55 +140,7 @@ def _limits_clip(q, arm):
 
 
 # -- simulator ---------------------------------------------------------------------------------
-def counting(cls, **counters):
-    """A subclass of cls whose callbacks count their calls before running: counters maps a method
-    name to the attribute that counts it (tests wait on these to know a message was handled)."""
-    def wrap(name, attr):
-        def method(self, *args, **kwargs):
-            setattr(self, attr, getattr(self, attr) + 1)
-            return getattr(super(sub, self), name)(*args, **kwargs)
-        return method
-    body = {attr: 0 for attr in counters.values()}
-    body.update({name: wrap(name, attr) for name, attr in counters.items()})
-    sub = type(f"Fuzz{cls.__name__}", (cls,), body)
-    return sub
-
-
 FuzzSim = counting(SimulatorNode, _on_command="seen")
-
-
-def command_names():
-    j = list(arm2.joint_names)
-    return st.one_of(
-        st.just([]), st.just([]), st.just(j), st.permutations(j).map(list),
-        st.lists(st.sampled_from(j + ["joint2", "", "Joint0", "joint0 "]), max_size=4),  # wrong, duplicates
-        st.lists(TEXT, max_size=3),
-    )
-
-
-def command_positions():
-    return st.one_of(
-        st.lists(JOINT_VALUE, min_size=2, max_size=2), st.lists(JOINT_VALUE, min_size=2, max_size=2),
-        st.lists(JOINT_VALUE, max_size=5), st.just([]),
-        st.integers(3, 3000).map(lambda n: [0.1] * n),  # oversized
-    )
-
-
-def sim_oracle(names: list[str], positions: list[float]):
-    """(verdict, q executed or None) per the simulator's contract: size, then names, then
-    finiteness; out-of-limit commands are clamped *and executed*."""
-    d, joints = arm2.dof, list(arm2.joint_names)
-    if len(positions) != d:
-        return "rejected_wrong_size", None
-    q = np.array(positions, dtype=float)
-    if names:
-        if len(names) != d or sorted(names) != sorted(joints):
-            return "rejected_wrong_names", None
-        q = q[[names.index(n) for n in joints]]
-    if not np.all(np.isfinite(q)):
-        return "rejected_non_finite", None
-    c = _limits_clip(q, arm2)
-    return ("clamped" if np.any(c != q) else "ok"), c
 
 
 @pytest.fixture
@@ -208,10 +166,11 @@ def test_fuzz_simulator_joint_command(sim_graph, data):
     # drawing (e.g. an overrun) then leaves no message in flight to confuse the next one.
     batch = []
     for _ in range(data.draw(st.integers(1, 25), label="batch")):
-        names = data.draw(command_names(), label="names")
-        positions = data.draw(command_positions(), label="positions")
+        c = HypothesisChoices(data)
+        names = fuzz.command_names(c, list(arm2.joint_names))
+        positions = fuzz.command_positions(c, arm2.dof)
         old = pick(data, g["history"], "old_stamp")
-        s = old if data.draw(st.booleans(), label="reuse_stamp") else data.draw(STAMP, label="stamp")  # duplicate or new
+        s = old if data.draw(st.booleans(), label="reuse_stamp") else fuzz.stamp(c)  # duplicate or new
         batch.append((names, positions, s, data.draw(st.lists(ANY_FLOAT, max_size=3), label="velocity")))
     # proof of life: a valid command ends every batch and must be answered
     batch.append(([], arm2.sample_q(np.random.default_rng(g["sent"]), 1)[0].tolist(), (7, g["sent"]), []))
@@ -220,7 +179,7 @@ def test_fuzz_simulator_joint_command(sim_graph, data):
     repeats = 0
     for names, positions, s, velocity in batch:
         msg = JointState(name=names, position=positions, velocity=velocity)  # velocity: ignored by contract
-        msg.header.stamp = stamp(*s)
+        msg.header.stamp = to_time(s)
         g["pub"].publish(msg)
         g["sent"] += 1
         g["history"].append(s)
@@ -229,7 +188,7 @@ def test_fuzz_simulator_joint_command(sim_graph, data):
             repeats += 1
             expected_replies.append((s, cache[k]))
             continue
-        verdict, q = sim_oracle(names, positions)
+        verdict, q = fuzz.sim_oracle(arm2, names, positions)
         expected_counts[verdict] = expected_counts.get(verdict, 0) + 1
         if q is not None:
             expected_replies.append((s, q))
@@ -262,136 +221,6 @@ def test_fuzz_simulator_joint_command(sim_graph, data):
     t.clamped += expected_counts.get("clamped", 0)
 
 
-# -- sample clouds ---------------------------------------------------------------------------
-FIELD_TYPES = list(range(0, 10))
-
-
-def cloud_layout(dof: int) -> dict[str, tuple[int, int, int]]:
-    """The documented sample-cloud layout: name -> (offset, datatype, count)."""
-    out, off = {}, 0
-    for name in ["x", "y", "z"] + [f"q{i}" for i in range(dof)]:
-        out[name] = (off, PointField.FLOAT64, 1)
-        off += 8
-    out["index"] = (off, PointField.UINT32, 1)
-    out["origin"] = (off + 4, PointField.UINT8, 1)
-    return out
-
-
-def cloud_itemsize(dof: int) -> int:
-    return 8 * (3 + dof) + 5
-
-
-def well_formed(msg: PointCloud2, dof: int) -> bool:
-    """Independent oracle: is `msg` a well-formed sample cloud of `dof` joints?"""
-    names = [f.name for f in msg.fields]
-    joint_fields = sorted((n for n in names if re.fullmatch(r"q[0-9]+", n)), key=lambda n: int(n[1:]))
-    if joint_fields != [f"q{i}" for i in range(dof)]:
-        return False
-    got = {f.name: (f.offset, f.datatype, f.count) for f in msg.fields}  # the last field of a name counts
-    if any(got.get(n) != want for n, want in cloud_layout(dof).items()):
-        return False
-    n = msg.width * msg.height
-    return not msg.is_bigendian and msg.point_step == cloud_itemsize(dof) and len(msg.data) == n * cloud_itemsize(dof)
-
-
-def decode_rows(msg: PointCloud2, dof: int, max_abs: float = math.inf):
-    """(q, x, valid mask) of a well-formed cloud, decoded independently with struct. Valid: every
-    value of q and x finite and below max_abs in magnitude (the learner's rule is MAX_ABS, and
-    MODERATE reaches +-1e6 exactly: an oracle that only checked finiteness disagreed with it
-    there, about once in a few runs; the transfer node checks finiteness only)."""
-    n, size = msg.width * msg.height, cloud_itemsize(dof)
-    raw = bytes(msg.data)
-    rows = [struct.unpack_from(f"<{3 + dof}d", raw, i * size) for i in range(n)]
-    a = np.array(rows, dtype=float).reshape(n, 3 + dof)
-    q, x = a[:, 3:], a[:, :2]
-
-    def valid(v):
-        return np.all(np.isfinite(v) & (np.abs(v) < max_abs), axis=1)
-    return q, x, valid(q) & valid(x)  # z is not part of a sample
-
-
-@st.composite
-def clouds(draw, dof: int, max_rows: int = 12):
-    """Sample clouds, valid or broken in one or more ways."""
-    n = draw(st.integers(0, max_rows))
-    q = np.array(draw(st.lists(st.lists(ROW_VALUE, min_size=dof, max_size=dof), min_size=n, max_size=n)), float).reshape(n, dof)
-    x = np.array(draw(st.lists(st.lists(ROW_VALUE, min_size=2, max_size=2), min_size=n, max_size=n)), float).reshape(n, 2)
-    index = np.array(draw(st.lists(st.integers(0, 2**32 - 1), min_size=n, max_size=n)), dtype=np.uint32)
-    origin = np.array(draw(st.lists(st.integers(0, 255), min_size=n, max_size=n)), dtype=np.uint8)
-    msg = to_cloud(SampleBatch(q, x, index, origin), frame_id=draw(TEXT))
-    if draw(st.booleans()):  # a non-finite or huge z: not part of a sample, must not matter
-        data = bytearray(msg.data)
-        for i in range(n):
-            struct.pack_into("<d", data, i * cloud_itemsize(dof) + 16, draw(ANY_FLOAT))
-        msg.data = bytes(data)
-    for _ in range(draw(st.integers(0, 3))):
-        kind = draw(st.sampled_from([
-            "drop_field", "rename_field", "retype_field", "move_field", "recount_field", "extra_field",
-            "extra_joint", "duplicate_field", "truncate", "extend", "random_data", "width", "height",
-            "huge_width", "swap_wh", "point_step", "row_step", "bigendian", "dense", "random_fields"]))
-        fields = list(msg.fields)
-        if kind in ("drop_field", "rename_field", "retype_field", "move_field", "recount_field") and fields:
-            i = draw(st.integers(0, len(fields) - 1))
-            f = fields[i]
-            if kind == "drop_field":
-                del fields[i]
-            elif kind == "rename_field":
-                fields[i] = PointField(name=draw(st.one_of(TEXT, st.sampled_from(["Q0", "q", "q00", "x ", "q01"]))),
-                                       offset=f.offset, datatype=f.datatype, count=f.count)
-            elif kind == "retype_field":
-                fields[i] = PointField(name=f.name, offset=f.offset, datatype=draw(st.sampled_from(FIELD_TYPES)), count=f.count)
-            elif kind == "move_field":
-                fields[i] = PointField(name=f.name, offset=draw(st.integers(0, 2**32 - 1)), datatype=f.datatype, count=f.count)
-            else:
-                fields[i] = PointField(name=f.name, offset=f.offset, datatype=f.datatype, count=draw(st.integers(0, 2**32 - 1)))
-        elif kind == "extra_field":  # harmless unless it shadows a sample field (ASCII names only: see xfail)
-            fields.append(PointField(name=draw(st.text("abcdefghijklmnopqrstuvwxyz_0123456789", max_size=6)),
-                                     offset=draw(st.integers(0, 64)), datatype=draw(st.sampled_from(FIELD_TYPES)),
-                                     count=draw(st.integers(0, 3))))
-        elif kind == "extra_joint":
-            fields.append(PointField(name=f"q{draw(st.integers(0, 12))}", offset=8 * (3 + dof), datatype=PointField.FLOAT64, count=1))
-        elif kind == "duplicate_field" and fields:
-            f = draw(st.sampled_from(fields))
-            fields.append(PointField(name=f.name, offset=draw(st.sampled_from([f.offset, f.offset + 1])),
-                                     datatype=f.datatype, count=f.count))
-        elif kind == "truncate":
-            msg.data = bytes(msg.data)[: draw(st.integers(0, max(0, len(msg.data) - 1)))]
-        elif kind == "extend":
-            msg.data = bytes(msg.data) + draw(st.binary(min_size=1, max_size=64))
-        elif kind == "random_data":
-            msg.data = draw(st.binary(max_size=200))
-        elif kind == "width":
-            msg.width = draw(st.integers(0, 40))
-        elif kind == "height":
-            msg.height = draw(st.integers(0, 5))
-        elif kind == "huge_width":
-            msg.width = draw(st.sampled_from([2**32 - 1, 2**31, 10**9]))
-            msg.height = draw(st.sampled_from([1, 2**32 - 1]))
-        elif kind == "swap_wh":
-            msg.width, msg.height = msg.height, msg.width
-        elif kind == "point_step":
-            msg.point_step = draw(st.integers(0, 2**32 - 1))
-        elif kind == "row_step":  # not part of the layout check; must not matter
-            msg.row_step = draw(st.integers(0, 2**32 - 1))
-        elif kind == "bigendian":
-            msg.is_bigendian = True
-        elif kind == "dense":  # informational only
-            msg.is_dense = draw(st.booleans())
-        elif kind == "random_fields":
-            fields = [PointField(name=draw(st.one_of(st.sampled_from(["x", "y", "z", "q0", "q1", "q2", "index", "origin"]),
-                                                     st.text("xyzqindexorg0123456789", max_size=6))),
-                                 offset=draw(st.integers(0, 80)), datatype=draw(st.sampled_from(FIELD_TYPES)),
-                                 count=draw(st.integers(0, 2)))
-                      for _ in range(draw(st.integers(0, 8)))]
-        msg.fields = fields
-    return msg
-
-
-def valid_cloud(arm, n: int, seed: int, origin: int = origins.OWN) -> PointCloud2:
-    q = arm.sample_q(np.random.default_rng(seed), n)
-    return to_cloud(SampleBatch(q, arm.fk(q), np.arange(n), np.full(n, origin)))
-
-
 # -- learner: transferred_samples ---------------------------------------------------------
 FuzzLearner = counting(LearnerNode, _on_transferred="seen_transferred", _on_request="seen_requests")
 
@@ -399,18 +228,10 @@ FuzzLearner = counting(LearnerNode, _on_transferred="seen_transferred", _on_requ
 def check_learner_database(learner, store_path: Path, robot: str = "arm", run: str = "fuzz"):
     """Every row of the model database and of the SQLite store is finite, well shaped, and the
     store holds exactly the database."""
-    db = learner.model.database
-    assert db.q.shape == (len(db), arm2.dof) and db.x.shape == (len(db), 2)
-    assert np.all(np.isfinite(db.q)) and np.all(np.isfinite(db.x))
-    assert set(np.unique(db.origin)) <= {origins.OWN, origins.TRANSFERRED}
     with SampleStore(store_path, run=run, robot=robot) as s:
         rows = s.load()
-    assert rows["idx"].tolist() == list(range(len(db)))
-    if len(db) == 0:  # an empty store loads as (0, 0) arrays
-        return
-    assert rows["q"].shape == db.q.shape and rows["x"].shape == db.x.shape
-    assert np.array_equal(rows["q"], db.q) and np.array_equal(rows["x"], db.x)
-    assert np.array_equal(rows["origin"], db.origin) and np.array_equal(rows["added_at"], db.added_at)
+    problems = fuzz.store_problems(learner.model.database, rows, arm2.dof)
+    assert not problems, problems
 
 
 def trigger(ros, client) -> Trigger.Response:
@@ -444,7 +265,7 @@ def test_fuzz_learner_transferred_samples(transferred_graph, data):
     ros, learner = g["ros"], g["learner"]
     t = g["tally"]
     for _ in range(data.draw(st.integers(1, 8), label="batch")):
-        msg = data.draw(clouds(arm2.dof), label="cloud")
+        msg = fuzz.cloud(HypothesisChoices(data), arm2.dof)
         before = learner.counters.as_dict()
         n_db = len(learner.model.database)
         own = learner.own_count
@@ -496,26 +317,6 @@ def test_fuzz_learner_transferred_samples(transferred_graph, data):
 
 
 # -- learner: inverse/request --------------------------------------------------------------
-@st.composite
-def pose_arrays(draw):
-    kind = draw(st.sampled_from(["ok", "ok", "ok", "empty", "bad", "many"]))
-    if kind == "empty":
-        goals = []
-    elif kind == "many":
-        goals = [[0.5, 0.1]] * draw(st.integers(100, 2000))
-    else:
-        value = ROW_VALUE if kind == "bad" else st.one_of(st.floats(-2, 2), MODERATE, st.just(-0.0))
-        goals = draw(st.lists(st.lists(value, min_size=2, max_size=2), min_size=1, max_size=12))
-    msg = PoseArray(poses=[Pose() for _ in goals])
-    for p, (gx, gy) in zip(msg.poses, goals, strict=True):
-        p.position.x, p.position.y = gx, gy
-        p.position.z = draw(st.one_of(st.just(0.0), ANY_FLOAT))  # not part of a planar goal
-        p.orientation.w = draw(st.one_of(st.just(1.0), ANY_FLOAT))
-    msg.header.stamp = stamp(*draw(STAMP))
-    msg.header.frame_id = draw(TEXT)
-    return msg, np.array(goals, dtype=float).reshape(-1, 2)
-
-
 @pytest.fixture
 def request_graph(ros, tmp_path):
     ros.add(SimulatorNode(context=ros.context, namespace="/arm", parameter_overrides=P(arm=ARM)))
@@ -542,17 +343,18 @@ def test_fuzz_learner_inverse_request(request_graph, data):
     n_replies, seen = len(replies), learner.seen_requests
     expected = []  # (stamp, goals) of the requests that must be answered
     rejected = 0
-    batch = [data.draw(pose_arrays(), label="request") for _ in range(data.draw(st.integers(1, 15), label="batch"))]
+    c = HypothesisChoices(data)
+    batch = [fuzz.pose_array(c) for _ in range(data.draw(st.integers(1, 15), label="batch"))]
     n = len(batch)  # < EVENTS depth (50): none dropped
     goals = np.array([[0.8, 0.3], [0.5, -0.6]])  # proof of life
     msg = PoseArray(poses=[Pose() for _ in goals])
     for p, (gx, gy) in zip(msg.poses, goals, strict=True):
         p.position.x, p.position.y = gx, gy
-    msg.header.stamp = stamp(99, n)
+    msg.header.stamp = to_time((99, n))
     batch.append((msg, goals))
     for msg, goals in batch:
         g["pub"].publish(msg)
-        if goals.shape[0] == 0 or not np.all(np.isfinite(goals)):
+        if fuzz.request_rejected(goals):
             rejected += 1
         else:
             expected.append((key(msg.header.stamp), goals))
@@ -601,16 +403,10 @@ def lockstep_graph(ros, tmp_path, monkeypatch):
 
 
 def state_msg(s, positions):
-    m = JointState(name=list(arm2.joint_names), position=list(positions))
-    m.header.stamp = stamp(*s)
-    return m
+    return fuzz.state_msg(s, arm2.joint_names, positions)
 
 
-def ee_msg(s, xyz):
-    m = PointStamped()
-    m.header.stamp = stamp(*s)
-    m.point.x, m.point.y, m.point.z = xyz
-    return m
+ee_msg = fuzz.ee_msg
 
 
 @fuzz_settings(40)
@@ -627,23 +423,20 @@ def test_fuzz_learner_simulator_replies(lockstep_graph, data):
     own, seen = learner.own_count, lock.seen
     unmatched = matched_bad = 0
     batch = []  # (topic, stamp, content, counted as); drawn in full before anything is published
+    c = HypothesisChoices(data)
     for _ in range(data.draw(st.integers(0, 12), label="batch")):
         kind = data.draw(st.sampled_from(["unmatched", "stale", "bad_state", "bad_ee"]), label="kind")
         if kind in ("unmatched", "stale"):
             old = pick(data, g["done"] or [(0, 0)], "old_stamp")
-            s = data.draw(STAMP, label="stamp") if kind == "unmatched" else old
+            s = fuzz.stamp(c) if kind == "unmatched" else old
             if data.draw(st.booleans(), label="topic"):
                 batch.append(("state", s, data.draw(st.lists(JOINT_VALUE, max_size=4), label="q"), "unmatched"))
             else:
                 batch.append(("ee", s, data.draw(st.tuples(ANY_FLOAT, ANY_FLOAT, ANY_FLOAT), label="x"), "unmatched"))
         elif kind == "bad_state":  # the awaited stamp, but wrong size or non-finite
-            q = data.draw(st.one_of(st.lists(JOINT_VALUE, max_size=1), st.integers(3, 3000).map(lambda k: [0.1] * k),
-                                    st.lists(st.one_of(IN_LIMITS, st.sampled_from([NAN, INF, -INF])), min_size=2, max_size=2)
-                                    .filter(lambda v: not np.all(np.isfinite(v)))), label="q")
-            batch.append(("state", pending, q, "rejected"))
+            batch.append(("state", pending, fuzz.bad_state_positions(c, arm2.dof), "rejected"))
         else:
-            xy = data.draw(st.tuples(ROW_VALUE, ROW_VALUE).filter(lambda v: not np.all(np.isfinite(v))), label="xy")
-            batch.append(("ee", pending, (*xy, 0.0), "rejected"))
+            batch.append(("ee", pending, (*fuzz.bad_ee_xy(c), 0.0), "rejected"))
     z = data.draw(ANY_FLOAT, label="z")
     for topic, s, content, verdict in batch:
         if verdict == "unmatched" and s == pending:
@@ -699,9 +492,7 @@ def eval_graph(ros):
 
 
 def trajectory(s, rows) -> JointTrajectory:
-    m = JointTrajectory(joint_names=list(arm2.joint_names), points=[JointTrajectoryPoint(positions=list(r)) for r in rows])
-    m.header.stamp = stamp(*s)
-    return m
+    return fuzz.trajectory(s, rows, arm2.joint_names)
 
 
 @fuzz_settings(30)
@@ -719,22 +510,18 @@ def test_fuzz_evaluator_checkpoint_and_replies(eval_graph, data):
     before = ev.counters.as_dict()
     seen_r = ev.seen_replies
     # Everything is drawn up front, whatever the graph's state, so the draws never depend on it.
+    c = HypothesisChoices(data)
     stray = []  # replies nobody asked for (nothing is pending between batches): unmatched
     for _ in range(data.draw(st.integers(0, 4), label="unmatched")):
         old = pick(data, g["old_stamps"], "old_stamp")
-        stray.append(old if data.draw(st.booleans(), label="reuse_stamp") else data.draw(STAMP, label="stamp"))
+        stray.append(old if data.draw(st.booleans(), label="reuse_stamp") else fuzz.stamp(c))
     plan = []  # checkpoints: 0, huge, new, repeated (already evaluated, or repeated within this batch)
     for _ in range(data.draw(st.integers(1, 4), label="checkpoints")):
         reuse = pick(data, sorted(g["known"]) or [0], "old_checkpoint")
         n = data.draw(st.one_of(st.sampled_from([0, 1, 2**64 - 1, 2**63]), st.integers(0, 2**64 - 1)), label="checkpoint")
         n = reuse if data.draw(st.booleans(), label="repeat") else n
-        bad = []  # matched but malformed replies
-        for _ in range(data.draw(st.integers(0, 4), label="bad")):
-            kind = data.draw(st.sampled_from(["no_points", "few", "many", "narrow", "wide"]), label="kind")
-            size = data.draw(st.integers(1, 3 * n_goals), label="size")
-            bad.append({"no_points": [], "few": [[0.0, 0.0]] * (1 + size % (n_goals - 1)),
-                        "many": [[0.0, 0.0]] * (n_goals + size), "narrow": [[0.1] * (size % 2)] * n_goals,
-                        "wide": [[0.1] * (3 + size)] * n_goals}[kind])
+        bad = [fuzz.bad_reply_rows(c, n_goals, arm2.dof)  # matched but malformed replies
+               for _ in range(data.draw(st.integers(0, 4), label="bad"))]
         # The answer: right shape, values anywhere (a non-finite answer is a goal not reached).
         answer = np.array(data.draw(st.lists(st.lists(JOINT_VALUE, min_size=2, max_size=2), min_size=n_goals,
                                              max_size=n_goals), label="answer"), dtype=float)
@@ -835,7 +622,7 @@ def test_fuzz_transfer_databases(transfer_graph, data):
         if i == 0:  # proof of life first, then garbage: a valid source database is taken
             topic, msg = "/source/database", valid_cloud(tr.source_arm, data.draw(st.integers(1, 20)), i)
         else:
-            msg = data.draw(clouds(dof), label="cloud")
+            msg = fuzz.cloud(HypothesisChoices(data), dof)
         before = tr.counters.as_dict()
         prev_source = tr.source_db
         seen = tr.seen
@@ -856,8 +643,7 @@ def test_fuzz_transfer_databases(transfer_graph, data):
         assert d["rejected_clouds"] == 0
         t.extra["accepted"] += 1
         if topic == "/source/database":
-            own = np.frombuffer(bytes(msg.data), dtype=np.uint8).reshape(-1, cloud_itemsize(dof))[:, -1] == origins.OWN \
-                if len(msg.data) else np.zeros(0, bool)
+            own = fuzz.cloud_origins(msg, dof) == origins.OWN
             assert np.array_equal(tr.source_db.q, q[own]) and np.array_equal(tr.source_db.x, x[own])
             assert np.all(np.isfinite(tr.source_db.q)) and np.all(np.isfinite(tr.source_db.x))
         else:
