@@ -15,7 +15,7 @@ from pathlib import Path
 from kin_bringup.schema import Field, check_mapping
 from kin_common.errors import ConfigError
 from kin_common.validate import load_yaml
-from kin_sim.arm import Arm, load_arm
+from kin_sim.arm import Arm, arm_from_dict
 
 MODELS = ("nn", "wnn", "nswnn", "llm")
 MAX_PARALLEL = 16
@@ -51,6 +51,10 @@ TOP = {
     "max_restarts": Field(int, 3, lo=0, hi=100, help="restarts per run with on_node_death: restart"),
     "faults": Field(list, None, nullable=True, help="fault injection: nodes the orchestrator kills (SIGKILL)"),
     "hosts": Field(dict, None, nullable=True, help="where each robot's nodes run (command prefix + environment)"),
+    "baseline": Field(str, None, nullable=True,
+                      help="condition the others are compared with, seed by seed (summary.json: paired)"),
+    "arms": Field(dict, None, nullable=True,
+                  help="written into config.yaml: the arm descriptions as read; on load they must match the files"),
     "conditions": Field(dict),
 }
 HOSTS = {"source": Field(dict, None, nullable=True), "target": Field(dict, None, nullable=True)}
@@ -96,7 +100,9 @@ CONDITION = {
     "params": Field(dict, None, nullable=True),
     "transfer": Field(dict, None, nullable=True),
     "label": Field(str, None, nullable=True),
+    "baseline": Field(str, None, nullable=True, help="this condition's baseline (default: the top-level baseline)"),
 }
+ARMS = {"target": Field(dict, None, nullable=True), "source": Field(dict, None, nullable=True)}
 TRANSFER = {
     "method": Field(str, "lpa", choices=("lpa", "pa")),
     "at": Field(int, 900, lo=1, hi=10_000_000, help="T_guided: target samples used as correspondences"),
@@ -120,6 +126,7 @@ class Condition:
     params: dict
     transfer: dict | None
     label: str
+    baseline: str | None = None  # the condition it is compared with (never itself)
 
     @property
     def uses_transfer(self) -> bool:
@@ -152,21 +159,33 @@ class Experiment:
     hosts: dict = field(default_factory=dict)
     conditions: dict[str, Condition] = field(default_factory=dict)
     raw: dict = field(default_factory=dict)
+    baseline: str | None = None
+    target_arm_data: dict = field(default_factory=dict)  # the arm YAML content as read
+    source_arm_data: dict | None = None
 
     @property
     def needs_source(self) -> bool:
         return any(c.uses_transfer for c in self.conditions.values())
 
+    @property
+    def baselines(self) -> dict[str, str]:
+        """{condition: its baseline} for the conditions that have one."""
+        return {n: c.baseline for n, c in self.conditions.items() if c.baseline}
+
     def resolved(self) -> dict:
-        """The config with every default filled in (written as results/config.yaml)."""
+        """The config with every default filled in (written as results/config.yaml). It carries
+        the arm descriptions themselves under `arms` (the paths stay as where they came from),
+        so the folder says what ran without the arm files; loaded again, `arms` must match them."""
         out = copy.deepcopy(self.raw)
         out["target_arm"] = str(self.target_arm_path)
         out["source_arm"] = str(self.source_arm_path) if self.source_arm_path else None
+        out["arms"] = {"target": copy.deepcopy(self.target_arm_data), "source": copy.deepcopy(self.source_arm_data)}
+        out["baseline"] = self.baseline
         for key in ("samples", "eval_every", "runs", "seed", "parallel", "threshold_m", "grid", "sim",
                     "babbling", "source", "timeouts", "on_node_death", "max_restarts", "faults", "hosts"):
             out[key] = getattr(self, key)
-        out["conditions"] = {n: {"model": c.model, "params": c.params, "transfer": c.transfer, "label": c.label}
-                             for n, c in self.conditions.items()}
+        out["conditions"] = {n: {"model": c.model, "params": c.params, "transfer": c.transfer, "label": c.label,
+                                 "baseline": c.baseline} for n, c in self.conditions.items()}
         return out
 
 
@@ -208,12 +227,19 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
         if v is not None:
             top[k] = check_value(f"--{k}", v, TOP[k], "command line")
     target_path = _resolve_path(top["target_arm"], path, "target_arm", src)
-    target_arm = load_arm(target_path)
+    target_data, target_arm = _load_arm(target_path)
     source_path = _resolve_path(top["source_arm"], path, "source_arm", src) if top["source_arm"] else None
-    source_arm = load_arm(source_path) if source_path else None
+    source_data, source_arm = _load_arm(source_path) if source_path else (None, None)
+    if top["arms"] is not None:  # a config.yaml run again: its arms must be the files' arms
+        arms = check_mapping("arms", top["arms"], ARMS, src)
+        _check_same_arm("arms.target", arms["target"], target_arm, target_path, src)
+        _check_same_arm("arms.source", arms["source"], source_arm, source_path, src)
     conds_raw = top["conditions"]
     if not conds_raw:
         raise ConfigError("conditions", conds_raw, "at least one condition", src)
+    names = [str(n) for n in conds_raw]
+    if top["baseline"] is not None and top["baseline"] not in names:
+        raise ConfigError("baseline", top["baseline"], "one of the conditions: " + ", ".join(names), src)
     conditions: dict[str, Condition] = {}
     for name, body in conds_raw.items():
         p = f"conditions.{name}"
@@ -229,7 +255,12 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
             transfer["params"] = _check_mapping(f"{p}.transfer", transfer["method"], transfer["params"] or {}, src)
             if transfer["corruption"] is not None:
                 transfer["corruption"] = check_mapping(f"{p}.transfer.corruption", transfer["corruption"], CORRUPTION, src)
-        conditions[str(name)] = Condition(str(name), c["model"], params, transfer, c["label"] or str(name))
+        baseline = c["baseline"]
+        if baseline is not None and (baseline not in names or baseline == str(name)):
+            raise ConfigError(f"{p}.baseline", baseline, "another condition: " + ", ".join(n for n in names if n != str(name)), src)
+        if baseline is None and top["baseline"] != str(name):
+            baseline = top["baseline"]
+        conditions[str(name)] = Condition(str(name), c["model"], params, transfer, c["label"] or str(name), baseline)
     source = check_mapping("source", top["source"], SOURCE, src)
     if source_arm is not None:
         _check_model("source", source["model"], source["params"] or {}, source_arm, src)
@@ -263,8 +294,28 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
         threshold_m=top["threshold_m"], grid=check_mapping("grid", top["grid"], GRID, src),
         sim=check_mapping("sim", top["sim"], SIM, src), babbling=check_mapping("babbling", top["babbling"], BABBLING, src),
         source=source, timeouts=check_mapping("timeouts", top["timeouts"], TIMEOUTS, src),
-        conditions=conditions, raw=data,
+        conditions=conditions, raw=data, baseline=top["baseline"], target_arm_data=target_data,
+        source_arm_data=source_data,
     )
+
+
+def _load_arm(path: Path) -> tuple[dict, Arm]:
+    """The arm YAML's content (kept for config.yaml) and the arm it describes."""
+    data, p = load_yaml(path, "arm", "arm YAML file (see configs/arms/)")
+    return data, arm_from_dict(data, source=str(p))
+
+
+def _check_same_arm(key: str, recorded: dict | None, arm: Arm | None, path: Path | None, src: str) -> None:
+    if recorded is None and arm is None:
+        return
+    if recorded is None or arm is None:
+        raise ConfigError(key, recorded, f"the arm that {key.split('.')[1]}_arm names ({path or 'none'})", src)
+    have = arm_from_dict(recorded, source=f"{src}: {key}").to_dict()
+    diff = sorted(k for k, v in arm.to_dict().items() if have.get(k) != v)
+    if diff:
+        raise ConfigError(key, {k: recorded.get(k) for k in diff},
+                          f"the description in {path} (that file differs in {', '.join(diff)}; "
+                          "drop the key arms to use the file as it is)", src)
 
 
 def load_experiment(path: str | Path, **overrides) -> Experiment:

@@ -1,4 +1,6 @@
-"""Plots of a results folder: reaching_rate.png, mean_error.png, workspace.png.
+"""Plots of a results folder: reaching_rate.png, mean_error.png, paired_difference.png (when
+a condition has a baseline), workspace.png. Every PNG is written atomically; all of them are
+drawn from the folder's own files (summary.json, workspace.json), never from arm files.
 
 Figures are built with matplotlib.figure.Figure directly (Agg canvas, no pyplot): no display
 is needed and no global figure state is kept, so nodes and tests can call these freely.
@@ -11,6 +13,7 @@ save_workspace_data() into workspace.json:
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from dataclasses import dataclass
@@ -21,6 +24,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from kin_common import origins
+from kin_common.files import write_atomic
 from kin_eval.grid import ReachableRegion, reachable_region
 from kin_eval.results import SUMMARY_FILE, load_summary
 from kin_sim.arm import Arm, arm_from_dict
@@ -28,6 +32,7 @@ from kin_sim.arm import Arm, arm_from_dict
 REACHING_RATE_PNG = "reaching_rate.png"
 MEAN_ERROR_PNG = "mean_error.png"
 WORKSPACE_PNG = "workspace.png"
+PAIRED_PNG = "paired_difference.png"
 WORKSPACE_FILE = "workspace.json"
 DPI = 120
 
@@ -46,6 +51,27 @@ def _fmt_m(value: float) -> str:
     return f"{value * 100:g} cm" if value < 1 else f"{value:g} m"
 
 
+def _colour(i: int, n: int):
+    """The colour of the i-th of n conditions, the same in every plot (the default cycle has
+    10 colours: more conditions would share them, so tab20 then)."""
+    if n > 10:
+        import matplotlib
+
+        return matplotlib.colormaps["tab20"](i % 20)
+    return f"C{i}"
+
+
+def png_bytes(fig: Figure) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI)
+    return buf.getvalue()
+
+
+def save_png(fig: Figure, path: str | Path) -> Path:
+    """fig as a PNG at path, written atomically (a reader never sees half an image)."""
+    return write_atomic(path, png_bytes(fig))
+
+
 def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = None) -> Figure:
     """Learning curves of one metric ("reaching_rate" or "mean_error_m"): per condition the
     mean over runs (a line labelled with the condition) and a +-std band."""
@@ -56,15 +82,11 @@ def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = 
     ax = fig.add_subplot()
     positive = True
     n_cond = len(summary["conditions"])
-    if n_cond > 10:  # the default cycle has 10 colours: more conditions would share them
-        import matplotlib
-
-        ax.set_prop_cycle(color=[matplotlib.colormaps["tab20"](i % 20) for i in range(n_cond)])
-    for name, cond in summary["conditions"].items():
+    for i, (name, cond) in enumerate(summary["conditions"].items()):
         x = np.asarray(cond["samples"], dtype=float)
         mean = np.asarray(cond[metric]["mean"], dtype=float)
         std = np.asarray(cond[metric]["std"], dtype=float)
-        (line,) = ax.plot(x, mean, marker="o", markersize=3, label=name)
+        (line,) = ax.plot(x, mean, marker="o", markersize=3, label=name, color=_colour(i, n_cond))
         lo, hi = mean - std, mean + std
         if metric == "reaching_rate":
             lo, hi = np.clip(lo, 0, 1), np.clip(hi, 0, 1)
@@ -86,7 +108,53 @@ def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = 
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     if path is not None:
-        fig.savefig(path, dpi=DPI)
+        save_png(fig, path)
+    return fig
+
+
+_PAIRED_LABELS = {
+    "reaching_rate": "Δ reaching rate (condition − baseline)",
+    "mean_error_m": "Δ mean error (m; below 0: smaller than the baseline's)",
+}
+
+
+def has_paired(summary: dict[str, Any]) -> bool:
+    return any(c.get("paired") and c["paired"].get("samples") for c in summary["conditions"].values())
+
+
+def plot_paired(summary: dict[str, Any], path: str | Path | None = None) -> Figure:
+    """Paired difference curves: per condition with a baseline, the mean difference to it over
+    seeds (a line) and its 95 % confidence band, one panel per metric, and the zero line.
+    Points without an interval (one pair, or every pair the same) have no band."""
+    metrics = [m for m in _PAIRED_LABELS if any(m in (c.get("paired") or {}) for c in summary["conditions"].values())]
+    fig = Figure(figsize=(6.5 * max(1, len(metrics)), 4.5), layout="constrained")
+    axes = fig.subplots(1, max(1, len(metrics)), squeeze=False)[0]
+    n_cond = len(summary["conditions"])
+    conf = 0.95
+    for ax, metric in zip(axes, metrics, strict=False):
+        ax.axhline(0.0, color="0.3", linewidth=1)
+        for i, (name, cond) in enumerate(summary["conditions"].items()):
+            paired = cond.get("paired")
+            if not paired or metric not in paired or not paired.get("samples"):
+                continue
+            conf = paired.get("confidence", conf)
+            x = np.asarray(paired["samples"], dtype=float)
+            entry = paired[metric]
+            mean, lo, hi = (np.array([math.nan if v is None else v for v in entry[k]], dtype=float)
+                            for k in ("mean_diff", "ci_low", "ci_high"))
+            colour = _colour(i, n_cond)
+            ax.plot(x, mean, marker="o", markersize=3, color=colour, label=f"{name} − {paired['baseline']}")
+            ok = np.isfinite(lo) & np.isfinite(hi)
+            ax.fill_between(x, np.where(ok, lo, 0), np.where(ok, hi, 0), where=ok, color=colour, alpha=0.2,
+                            linewidth=0)
+        ax.set_xlabel("samples (own database size)")
+        ax.set_ylabel(_PAIRED_LABELS[metric])
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    fig.suptitle(f"{summary.get('experiment', '')}: paired difference to the baseline, mean and "
+                 f"{100 * conf:g}% CI over seeds")
+    if path is not None:
+        save_png(fig, path)
     return fig
 
 
@@ -130,7 +198,7 @@ def plot_workspace(
     ax.set_title(title + (f"\n{label}" if label else ""), fontsize="medium")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize="small", markerscale=2)
     if path is not None:
-        fig.savefig(path, dpi=DPI)
+        save_png(fig, path)
     return fig
 
 
@@ -153,9 +221,7 @@ def save_workspace_data(results_dir: str | Path, arm: Arm, grid: np.ndarray, x: 
         "label": label,
         "samples": {"x": np.asarray(x, dtype=float).reshape(-1, 2).tolist(), "origin": np.asarray(origin, dtype=int).reshape(-1).tolist()},
     }
-    path = d / WORKSPACE_FILE
-    path.write_text(json.dumps(data, allow_nan=False))
-    return path
+    return write_atomic(d / WORKSPACE_FILE, json.dumps(data, allow_nan=False))
 
 
 def load_workspace_data(path: str | Path) -> WorkspaceData:
@@ -174,13 +240,17 @@ def load_workspace_data(path: str | Path) -> WorkspaceData:
 
 def plot_results(results_dir: str | Path) -> list[Path]:
     """Redraw every plot of a results folder from its files; returns the PNGs written.
-    workspace.png is drawn only if workspace.json is there."""
+    paired_difference.png is drawn only if a condition has a baseline, workspace.png only if
+    workspace.json is there."""
     d = Path(results_dir)
     summary = load_summary(d / SUMMARY_FILE)
     written = []
     for metric, name in (("reaching_rate", REACHING_RATE_PNG), ("mean_error_m", MEAN_ERROR_PNG)):
         plot_curves(summary, metric, d / name)
         written.append(d / name)
+    if has_paired(summary):
+        plot_paired(summary, d / PAIRED_PNG)
+        written.append(d / PAIRED_PNG)
     if (d / WORKSPACE_FILE).is_file():
         w = load_workspace_data(d / WORKSPACE_FILE)
         plot_workspace(w.arm, w.grid, w.x, w.origin, d / WORKSPACE_PNG, label=w.label)

@@ -1,10 +1,18 @@
 """The results folder of an experiment: summary.json, curves.csv, and the final table.
 
-summary.json follows the contract schema; per condition it adds two keys:
+summary.json follows the contract schema; per condition it adds these keys:
 - "runs_per_point": how many runs have an evaluation at each sample count. Runs of unequal
   length (an interrupted run) are aligned on sample counts; mean and std at a point are over
   the runs that have it, and the run's per_run entries are null where it has none.
 - "seeds": the seed of each run, in the order of per_run.
+- "paired" (only for a condition that has a baseline, see kin_eval.paired): the baseline's
+  name, the sample counts and seeds both conditions have, and per metric the mean paired
+  difference (condition minus baseline) with its 95 % t interval, n and the paired t-test p:
+  {"baseline": NAME, "confidence": 0.95, "test": str, "samples": [...], "seeds": [...],
+   "reaching_rate": {"mean_diff": [...], "ci_low": [...], "ci_high": [...], "n": [...], "p": [...]},
+   "mean_error_m": {...}}
+At the top level "provenance" (optional) is a short record of what produced the folder (the
+full one is provenance.json).
 std is the population standard deviation (ddof=0) over those runs (0 for a single run).
 Non-finite numbers are written as null (JSON has no NaN) and read back as NaN.
 """
@@ -25,6 +33,7 @@ import numpy as np
 
 from kin_common.files import write_atomic, write_json_atomic
 from kin_eval.metrics import Evaluation
+from kin_eval.paired import paired_section
 
 SUMMARY_FILE = "summary.json"
 CURVES_FILE = "curves.csv"
@@ -82,10 +91,14 @@ def condition_summary(curves: Sequence[RunCurve]) -> dict[str, Any]:
     return out
 
 
-def build_summary(experiment: str, curves: Sequence[RunCurve], wall_time_s: float, runs: int | None = None, threshold_m: float | None = None) -> dict[str, Any]:
+def build_summary(experiment: str, curves: Sequence[RunCurve], wall_time_s: float, runs: int | None = None,
+                  threshold_m: float | None = None, baselines: dict[str, str] | None = None,
+                  provenance: dict[str, Any] | None = None) -> dict[str, Any]:
     """The summary.json dict. Conditions keep the order of first appearance in `curves`;
     within a condition runs are ordered by run number. `runs` defaults to the most runs any
-    condition has; `threshold_m` to the (single) threshold of the evaluations."""
+    condition has; `threshold_m` to the (single) threshold of the evaluations. `baselines`
+    ({condition: baseline condition}) adds each such condition's "paired" entry (a baseline
+    without any finished run gives empty lists); `provenance` is stored as is."""
     by_condition: dict[str, list[RunCurve]] = {}
     for c in curves:
         by_condition.setdefault(c.condition, []).append(c)
@@ -96,22 +109,30 @@ def build_summary(experiment: str, curves: Sequence[RunCurve], wall_time_s: floa
         threshold_m = thresholds.pop() if thresholds else math.nan
     elif thresholds - {threshold_m}:
         raise ValueError(f"threshold_m: got {threshold_m} but the evaluations used {sorted(thresholds)}")
-    return {
+    conditions = {name: condition_summary(sorted(runs_, key=lambda c: c.run)) for name, runs_ in by_condition.items()}
+    for name, base in (baselines or {}).items():
+        if name in conditions and base != name:
+            conditions[name]["paired"] = paired_section(conditions[name], conditions.get(base) or condition_summary([]),
+                                                        base, METRICS)
+    out = {
         "experiment": str(experiment),
         "runs": int(runs if runs is not None else max((len(v) for v in by_condition.values()), default=0)),
         "threshold_m": _nan_to_none(float(threshold_m)),
         "wall_time_s": float(wall_time_s),
-        "conditions": {
-            name: condition_summary(sorted(runs_, key=lambda c: c.run)) for name, runs_ in by_condition.items()
-        },
+        "conditions": conditions,
     }
+    if provenance is not None:
+        out["provenance"] = provenance
+    return out
 
 
-def write_results(results_dir: str | Path, experiment: str, curves: Sequence[RunCurve], wall_time_s: float, runs: int | None = None) -> dict[str, Any]:
+def write_results(results_dir: str | Path, experiment: str, curves: Sequence[RunCurve], wall_time_s: float,
+                  runs: int | None = None, baselines: dict[str, str] | None = None,
+                  provenance: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write summary.json and curves.csv into results_dir (created if missing); returns the summary."""
     d = Path(results_dir)
     d.mkdir(parents=True, exist_ok=True)
-    summary = build_summary(experiment, curves, wall_time_s, runs)
+    summary = build_summary(experiment, curves, wall_time_s, runs, baselines=baselines, provenance=provenance)
     write_summary(d / SUMMARY_FILE, summary)
     write_curves(d / CURVES_FILE, curves)
     return summary
@@ -145,7 +166,23 @@ def load_summary(path: str | Path) -> dict[str, Any]:
                 raise ValueError(f"{p}: conditions.{name}.{metric}: got {m!r:.80}; allowed: mean and std lists as long as samples ({n})")
             m["mean"], m["std"] = _none_to_nan(m["mean"]), _none_to_nan(m["std"])
             m["per_run"] = [_none_to_nan(row) for row in m.get("per_run", [])]
+        if cond.get("paired") is not None:
+            _load_paired(cond["paired"], f"{p}: conditions.{name}.paired")
     return data
+
+
+def _load_paired(paired: Any, where: str) -> None:
+    if not isinstance(paired, dict) or not isinstance(paired.get("baseline"), str) or not isinstance(paired.get("samples"), list):
+        raise ValueError(f"{where}: got {paired!r:.80}; allowed: a mapping with baseline, samples and per-metric lists")
+    n = len(paired["samples"])
+    for metric, entry in paired.items():
+        if not isinstance(entry, dict):
+            continue
+        for key in ("mean_diff", "ci_low", "ci_high", "n", "p"):
+            if not isinstance(entry.get(key), list) or len(entry[key]) != n:
+                raise ValueError(f"{where}.{metric}.{key}: got {entry.get(key)!r:.80}; allowed: a list as long as samples ({n})")
+        for key in ("mean_diff", "ci_low", "ci_high", "p"):
+            entry[key] = _none_to_nan(entry[key])
 
 
 def write_curves(path: str | Path, curves: Sequence[RunCurve]) -> Path:
@@ -179,6 +216,32 @@ def load_curves(path: str | Path) -> list[RunCurve]:
 # -- the final table ------------------------------------------------------------------------
 
 TABLE_HEADERS = ("condition", "samples", "runs", "reaching rate", "mean error (m)")
+# with a baseline: the paired difference at the last sample count both conditions have
+PAIRED_HEADERS = ("baseline", "Δ reaching rate [95% CI]", "Δ mean error (m) [95% CI]")
+
+
+@dataclass(frozen=True)
+class PairedFinal:
+    """A condition's paired difference to its baseline at their last common sample count."""
+
+    baseline: str
+    samples: int | None  # None: no common sample count
+    n: int
+    rate_diff: float
+    rate_ci: tuple[float, float]
+    rate_p: float
+    error_diff: float
+    error_ci: tuple[float, float]
+    error_p: float
+
+
+def _signed(v: float, digits: int) -> str:
+    return "n/a" if not math.isfinite(v) else f"{v:+.{digits}f}"
+
+
+def _diff_cell(diff: float, ci: tuple[float, float], digits: int, n: int) -> str:
+    ci_text = f"[{_signed(ci[0], digits)}, {_signed(ci[1], digits)}]" if all(map(math.isfinite, ci)) else "[no CI]"
+    return f"{_signed(diff, digits)} {ci_text} (n={n})"
 
 
 @dataclass(frozen=True)
@@ -192,16 +255,49 @@ class TableRow:
     rate_std: float
     error_mean: float
     error_std: float
+    paired: PairedFinal | None = None
 
-    def cells(self) -> tuple[str, ...]:
-        """Strings for TABLE_HEADERS, e.g. for rich.table.Table.add_row(*row.cells())."""
-        return (
+    def cells(self, with_paired: bool = False) -> tuple[str, ...]:
+        """Strings for TABLE_HEADERS (+ PAIRED_HEADERS with with_paired), e.g. for
+        rich.table.Table.add_row(*row.cells())."""
+        out = (
             self.condition,
             str(self.samples),
             str(self.runs),
             f"{self.rate_mean:.3f} ± {self.rate_std:.3f}",
             f"{self.error_mean:.4f} ± {self.error_std:.4f}",
         )
+        if not with_paired:
+            return out
+        p = self.paired
+        if p is None:
+            return out + ("", "", "")
+        if p.samples is None:
+            return out + (p.baseline, "no common evaluation", "")
+        at = "" if p.samples == self.samples else f" @{p.samples}"
+        return out + (p.baseline + at, _diff_cell(p.rate_diff, p.rate_ci, 3, p.n), _diff_cell(p.error_diff, p.error_ci, 4, p.n))
+
+
+def table_headers(rows: Sequence[TableRow]) -> tuple[str, ...]:
+    """The headers for these rows: the paired columns only when some row has a baseline."""
+    return TABLE_HEADERS + (PAIRED_HEADERS if any(r.paired is not None for r in rows) else ())
+
+
+def _paired_final(paired: dict[str, Any]) -> PairedFinal:
+    nan = _none_to_nan
+    if not paired.get("samples"):
+        return PairedFinal(paired["baseline"], None, 0, math.nan, (math.nan, math.nan), math.nan, math.nan,
+                           (math.nan, math.nan), math.nan)
+    rr, me = paired.get("reaching_rate", {}), paired.get("mean_error_m", {})
+
+    def last(entry: dict, key: str) -> float:
+        return nan(entry[key])[-1] if entry.get(key) else math.nan
+
+    return PairedFinal(
+        baseline=paired["baseline"], samples=int(paired["samples"][-1]), n=int((rr.get("n") or [0])[-1]),
+        rate_diff=last(rr, "mean_diff"), rate_ci=(last(rr, "ci_low"), last(rr, "ci_high")), rate_p=last(rr, "p"),
+        error_diff=last(me, "mean_diff"), error_ci=(last(me, "ci_low"), last(me, "ci_high")), error_p=last(me, "p"),
+    )
 
 
 def final_table(summary: dict[str, Any]) -> list[TableRow]:
@@ -223,6 +319,7 @@ def final_table(summary: dict[str, Any]) -> list[TableRow]:
                 rate_std=nan(rr["std"])[-1],
                 error_mean=nan(me["mean"])[-1],
                 error_std=nan(me["std"])[-1],
+                paired=_paired_final(cond["paired"]) if cond.get("paired") else None,
             )
         )
     return rows
@@ -230,8 +327,10 @@ def final_table(summary: dict[str, Any]) -> list[TableRow]:
 
 def format_table(rows: Sequence[TableRow]) -> str:
     """A plain-text table (columns padded, a rule under the header)."""
-    grid = [TABLE_HEADERS] + [r.cells() for r in rows]
-    widths = [max(len(line[i]) for line in grid) for i in range(len(TABLE_HEADERS))]
+    headers = table_headers(rows)
+    with_paired = len(headers) > len(TABLE_HEADERS)
+    grid = [headers] + [r.cells(with_paired) for r in rows]
+    widths = [max(len(line[i]) for line in grid) for i in range(len(headers))]
 
     def line(cells: Sequence[str]) -> str:
         return " | ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
