@@ -42,6 +42,7 @@ class Evaluation:
     max_error_m: float = math.nan
     goals: int = 0
     invalid: int = 0  # goals without a finite reached position (counted as not reached)
+    coverage: float = math.nan  # share of the reachable workspace the own samples visited (kin_eval.coverage)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready dict; NaN becomes None (JSON has no NaN)."""

@@ -5,11 +5,15 @@ position is measured, never taken from the model) and publishes the result.
 Topics (relative to the robot namespace <r>):
   sub checkpoint        std_msgs/UInt64     the learner paused at this own-sample count (latched)
   pub inverse/request   PoseArray           the grid goals; sub inverse/reply JointTrajectory
-  pub evaluation        DiagnosticStatus    samples, reaching_rate, mean_error_m, threshold_m, model
+  sub samples           PointCloud2         the learner's new rows; the own ones (origin 0) give coverage
+  pub evaluation        DiagnosticStatus    samples, reaching_rate, mean_error_m, threshold_m, model,
+                                            coverage (share of the reachable 5 mm cells the first
+                                            `samples` own samples visited; nan if some were missed)
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -18,14 +22,17 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray
 from rclpy.context import Context
 from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import UInt64
 from trajectory_msgs.msg import JointTrajectory
 
-from kin_common import qos
+from kin_common import origins, qos
+from kin_common.cloud import CloudError, from_cloud
 from kin_common.diagnostics import Counters, DiagnosticsPublisher
 from kin_common.errors import ConfigError
 from kin_common.params import declare
 from kin_common.runner import run_node
+from kin_eval.coverage import coverage_cells
 from kin_eval.grid import load_grid, test_grid
 from kin_eval.metrics import Evaluation, evaluate
 from kin_sim.arm import load_arm
@@ -64,15 +71,19 @@ class EvaluatorNode(Node):
                 raise ConfigError("grid_file", grid_file, f"a grid of arm {self.arm.name!r}, not {arm_name!r}")
         else:
             self.goals = test_grid(self.arm, count)
+        self.cells = coverage_cells(self.arm)  # from the arm, not from the test grid
+        self._own_index: list[np.ndarray] = []  # own samples received: database index ...
+        self._own_cell: list[np.ndarray] = []  # ... and reachable cell (-1: none)
         self.world = ArmWorld(self.arm, mode="kinematic")
         self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
         self.counters = Counters("evaluations", "rejected_replies", "replies_unmatched", "request_timeouts", "gave_up",
-                                 "stale_replies")
+                                 "stale_replies", "rejected_sample_clouds", "coverage_incomplete")
         self.evaluations: list[Evaluation] = []
         self._request_pub = self.create_publisher(PoseArray, "inverse/request", qos.EVENTS)
         self._eval_pub = self.create_publisher(DiagnosticStatus, "evaluation", qos.EVENTS)
         self.create_subscription(JointTrajectory, "inverse/reply", self._on_reply, qos.EVENTS)
         self.create_subscription(UInt64, "checkpoint", self._on_checkpoint, qos.LATCHED)
+        self.create_subscription(PointCloud2, "samples", self._on_samples, qos.SAMPLES)
         self.diagnostics = DiagnosticsPublisher(self, self.counters, period)
         self._done_counts: set[int] = set()
         self._pending: tuple[tuple[int, int], int, float, int] | None = None  # stamp, samples, sent, tries
@@ -80,6 +91,30 @@ class EvaluatorNode(Node):
         self._last_ns = 0
         self.create_timer(0.1, self._check_timeout)
         self.get_logger().info(f"{len(self.goals)} test goals for {self.arm.name}")
+
+    def _on_samples(self, msg: PointCloud2) -> None:
+        try:
+            batch = from_cloud(msg, self.arm.dof)
+        except CloudError as e:
+            self.counters.inc("rejected_sample_clouds")
+            self.get_logger().warn(f"samples cloud rejected: {e}", throttle_duration_sec=1.0)
+            return
+        own = batch.origin == origins.OWN
+        self._own_index.append(batch.index[own])
+        self._own_cell.append(self.cells.cell_ids(batch.x[own]))
+
+    def coverage_at(self, samples: int) -> float:
+        """Coverage of the first `samples` own samples (by database index); NaN if fewer arrived."""
+        if self._own_index:  # in index order, once each (a restarted learner may send rows again)
+            index, first = np.unique(np.concatenate(self._own_index), return_index=True)
+            self._own_index, self._own_cell = [index], [np.concatenate(self._own_cell)[first]]
+        cell = self._own_cell[0] if self._own_cell else np.empty(0, dtype=np.int64)
+        if len(cell) < samples:
+            self.counters.inc("coverage_incomplete")
+            self.get_logger().warn(f"coverage at {samples} samples: only {len(cell)} own samples received; nan")
+            return float("nan")
+        seen = cell[:samples]
+        return float(len(np.unique(seen[seen >= 0]))) / self.cells.reachable
 
     def _on_checkpoint(self, msg: UInt64) -> None:
         # Every checkpoint gets a request, even one already evaluated: a learner restarted at an
@@ -142,6 +177,7 @@ class EvaluatorNode(Node):
             if np.all(np.isfinite(qi)):  # a non-finite answer counts as a goal not reached
                 reached[i] = self.world.execute(self.arm.clip(qi)).x
         ev = evaluate(self.goals, reached, samples=samples, model=self.label or "model", threshold_m=self.threshold)
+        ev = dataclasses.replace(ev, coverage=self.coverage_at(samples))
         self.evaluations.append(ev)
         self._done_counts.add(samples)
         self.counters.inc("evaluations")

@@ -1,0 +1,86 @@
+"""Workspace coverage: the share of the reachable workspace that the robot's own samples have
+visited, counted on square cells of COVERAGE_CELL_M (5 mm).
+
+The reachable cells come from the arm's kinematics like the test grid's (kin_eval.grid), never
+from the test grid itself: a cell is reachable if its centre is within half a cell diagonal of
+the reachable set, so every reachable point lies in a reachable cell (a cell the set only
+grazes may count although few samples can land in it: coverage errs on the low side). Cells
+deep inside the grid module's coarse reachable raster (two raster cells from its border) are
+taken as reachable; the others near it get the bounded IK solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from kin_eval.grid import _arm_key, _dilate, is_reachable, reachable_region
+from kin_sim.arm import Arm
+
+COVERAGE_CELL_M = 0.005
+
+
+@dataclass(frozen=True)
+class CoverageCells:
+    """Reachable cells of a square raster: mask[i, j] is the cell with lower corner
+    (x0 + j cell_m, y0 + i cell_m)."""
+
+    mask: np.ndarray  # (ny, nx) bool
+    x0: float
+    y0: float
+    cell_m: float
+
+    @property
+    def reachable(self) -> int:
+        return int(self.mask.sum())
+
+    def cell_ids(self, x: np.ndarray) -> np.ndarray:
+        """(n,) flat index of the reachable cell holding each point; -1 outside or unreachable."""
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        ny, nx = self.mask.shape
+        with np.errstate(invalid="ignore"):
+            j = np.floor((x[:, 0] - self.x0) / self.cell_m)
+            i = np.floor((x[:, 1] - self.y0) / self.cell_m)
+        inside = np.isfinite(i) & np.isfinite(j) & (j >= 0) & (j < nx) & (i >= 0) & (i < ny)
+        ids = np.full(len(x), -1, dtype=np.int64)
+        ii, jj = i[inside].astype(np.int64), j[inside].astype(np.int64)
+        ids[inside] = np.where(self.mask[ii, jj], ii * nx + jj, -1)
+        return ids
+
+
+_CELLS: dict[tuple, CoverageCells] = {}
+
+
+def coverage_cells(arm: Arm, cell_m: float = COVERAGE_CELL_M) -> CoverageCells:
+    """The reachable cells of `arm` at `cell_m` spacing. Cached per arm and cell size."""
+    if not cell_m > 0:
+        raise ValueError(f"cell_m: got {cell_m!r}; allowed: a size > 0 (m)")
+    key = (_arm_key(arm), float(cell_m))
+    if key in _CELLS:
+        return _CELLS[key]
+    region = reachable_region(arm)
+    x_lo, x_hi, y_lo, y_hi = region.extent
+    nx, ny = int(np.ceil((x_hi - x_lo) / cell_m - 1e-9)), int(np.ceil((y_hi - y_lo) / cell_m - 1e-9))
+    gx, gy = np.meshgrid(x_lo + (np.arange(nx) + 0.5) * cell_m, y_lo + (np.arange(ny) + 0.5) * cell_m)
+    centres = np.column_stack([gx.ravel(), gy.ravel()])
+    # Where each centre falls on the coarse raster.
+    ix = np.clip(np.floor((centres[:, 0] - x_lo) / region.cell_m).astype(int), 0, len(region.xs) - 1)
+    iy = np.clip(np.floor((centres[:, 1] - y_lo) / region.cell_m).astype(int), 0, len(region.ys) - 1)
+    near = _dilate(region.mask, 2)[iy, ix]
+    inner = ~_dilate(~region.mask, 2)[iy, ix]
+    mask = inner.copy()
+    edge = near & ~inner
+    mask[edge] = is_reachable(arm, centres[edge], tol=cell_m * np.sqrt(0.5))
+    cells = CoverageCells(mask.reshape(ny, nx), float(x_lo), float(y_lo), float(cell_m))
+    cells.mask.setflags(write=False)
+    _CELLS[key] = cells
+    return cells
+
+
+def coverage(cells: CoverageCells, x: np.ndarray) -> float:
+    """Share of the reachable cells holding at least one of the positions x (n, 2), in [0, 1]."""
+    if cells.reachable == 0:
+        return float("nan")
+    ids = cells.cell_ids(x)
+    return float(len(np.unique(ids[ids >= 0]))) / cells.reachable

@@ -1,0 +1,99 @@
+"""Workspace coverage: reachable 5 mm cells from the arm, the share the own samples visited, and
+the evaluator reporting it at every evaluation."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.parameter import Parameter
+
+from kin_common import qos
+from kin_eval.coverage import COVERAGE_CELL_M, coverage, coverage_cells
+from kin_eval.grid import is_reachable
+from kin_eval.metrics import Evaluation
+from kin_eval.node import EvaluatorNode, evaluation_from_status
+from kin_learner.babbling import GoalBabbler
+from kin_learner.models import make_model
+from kin_learner.node import LearnerNode
+from kin_sim.arm import load_arm
+from kin_sim.node import SimulatorNode
+
+ROOT = Path(__file__).resolve().parents[1]
+ARM = load_arm(ROOT / "configs/arms/two_link.yaml")
+
+
+def test_reachable_cells_match_the_arm():
+    cells = coverage_cells(ARM)
+    assert cells.cell_m == COVERAGE_CELL_M
+    # The workspace of the two-link arm (links 0.7, 0.5, both joints in [-pi/2, pi/2]) is the
+    # half disc of radius 1.2 minus the part closer than the elbow sweep allows: its area by
+    # a dense sample of the joint space, against the cells' area.
+    x = ARM.fk(ARM.sample_q(np.random.default_rng(0), 400_000))
+    filled = len(np.unique(np.floor(x / 0.005), axis=0)) * 0.005**2
+    assert cells.reachable * 0.005**2 == pytest.approx(filled, rel=0.05)
+    # every posture's end effector lies in a reachable cell
+    assert np.all(cells.cell_ids(x[:20_000]) >= 0)
+    # the centres of a random set of cells agree with the IK check
+    ny, nx = cells.mask.shape
+    rng = np.random.default_rng(1)
+    i, j = rng.integers(0, ny, 400), rng.integers(0, nx, 400)
+    centres = np.column_stack([cells.x0 + (j + 0.5) * cells.cell_m, cells.y0 + (i + 0.5) * cells.cell_m])
+    agree = cells.mask[i, j] == is_reachable(ARM, centres, tol=cells.cell_m * np.sqrt(0.5))
+    assert agree.mean() > 0.99
+
+
+def test_coverage_counts_distinct_reachable_cells():
+    cells = coverage_cells(ARM)
+    assert coverage(cells, np.empty((0, 2))) == 0.0
+    p = ARM.fk(ARM.home)
+    one = coverage(cells, p[None])
+    assert one == pytest.approx(1 / cells.reachable)
+    # the same cell twice, a point outside the workspace and a NaN add nothing
+    assert coverage(cells, np.array([p, p + 1e-4, [-5.0, 0.0], [np.nan, 0.0]])) == one
+    x = ARM.fk(ARM.sample_q(np.random.default_rng(2), 5000))
+    c = coverage(cells, x)
+    assert 0 < c < 1
+    assert coverage(cells, np.vstack([x, x[::-1]])) == c
+    assert coverage(cells, x[:1000]) < c
+
+
+def test_babbling_coverage_grows_with_samples():
+    model = make_model("llm", ARM.dof, ARM.limits)
+    b = GoalBabbler.for_arm(model, ARM, seed=0, sigma=0.2, sigma_delta_ratio=1.0)
+    cells = coverage_cells(ARM)
+    values = []
+    for _ in range(3):
+        b.run(ARM.fk, 300)
+        values.append(coverage(cells, model.database.x))
+    assert values[0] < values[1] < values[2]
+
+
+# -- through the graph ------------------------------------------------------------------------
+
+
+def params(**kw):
+    return [Parameter(k, value=v) for k, v in kw.items()]
+
+
+@pytest.mark.ros
+def test_evaluator_reports_the_coverage_of_the_first_own_samples(ros, tmp_path):
+    arm = str(ROOT / "configs/arms/two_link.yaml")
+    ros.add(SimulatorNode(context=ros.context, namespace="/arm", parameter_overrides=params(arm=arm)))
+    learner = ros.add(LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=params(
+        arm=arm, model="wnn", samples=300, eval_every=100, seed=3, autostart=True, samples_batch=70)))
+    ros.add(EvaluatorNode(context=ros.context, namespace="/arm", parameter_overrides=params(arm=arm, model_label="wnn")))
+    evals: list[Evaluation] = []
+    client = ros.node("client")
+    client.create_subscription(DiagnosticStatus, "/arm/evaluation", lambda m: evals.append(evaluation_from_status(m)),
+                               qos.EVENTS)
+    assert ros.spin_until(lambda: len(evals) == 3, timeout=60)
+    cells = coverage_cells(ARM)
+    x = learner.model.database.x
+    for ev in evals:
+        assert not math.isnan(ev.coverage)
+        assert ev.coverage == pytest.approx(coverage(cells, x[: ev.samples]), abs=1e-12)
+    assert evals[0].coverage < evals[2].coverage
