@@ -62,7 +62,7 @@ class Evaluation:
             if f.type == "int":
                 kwargs[f.name] = int(v)
             elif f.type == "float":
-                kwargs[f.name] = math.nan if v is None else float(v)
+                kwargs[f.name] = math.nan if v is None or v == "None" else float(v)  # "None": str(None) in a status
             else:
                 kwargs[f.name] = str(v)
         return cls(**kwargs)
