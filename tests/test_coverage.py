@@ -97,3 +97,18 @@ def test_evaluator_reports_the_coverage_of_the_first_own_samples(ros, tmp_path):
         assert not math.isnan(ev.coverage)
         assert ev.coverage == pytest.approx(coverage(cells, x[: ev.samples]), abs=1e-12)
     assert evals[0].coverage < evals[2].coverage
+
+
+def test_coverage_goes_into_summary_and_curves(tmp_path):
+    from kin_eval.results import RunCurve, load_curves, load_summary, write_results
+
+    curves = [RunCurve("llm", r, r, [Evaluation(n, 0.5, 0.01, 0.01, "llm", coverage=c)
+                                     for n, c in ((100, 0.1 + r / 100), (200, 0.2 + r / 100))]) for r in range(2)]
+    summary = write_results(tmp_path, "demo", curves, wall_time_s=1.0)
+    cov = summary["conditions"]["llm"]["coverage"]
+    assert cov["mean"] == pytest.approx([0.105, 0.205]) and cov["per_run"][1] == pytest.approx([0.11, 0.21])
+    assert load_summary(tmp_path)["conditions"]["llm"]["coverage"]["mean"] == pytest.approx([0.105, 0.205])
+    assert [e.coverage for e in load_curves(tmp_path)[1].evaluations] == [0.1 + 1 / 100, 0.2 + 1 / 100]
+    # evaluations without coverage (older results) leave the key out rather than a column of nulls
+    old = [RunCurve("wnn", 0, 0, [Evaluation(100, 0.5, 0.01, 0.01, "wnn")])]
+    assert "coverage" not in write_results(tmp_path / "old", "demo", old, wall_time_s=1.0)["conditions"]["wnn"]

@@ -143,7 +143,7 @@ def test_summary_round_trip_and_final_table_with_the_paired_columns(tmp_path):
     assert cells[5] == "scratch" and cells[6] == "+0.100 [no CI] (n=1)"
     assert rows[0].cells(True)[5:] == ("", "", "")
     text = format_table(rows)
-    assert "Δ reaching rate [95% CI]" in text and "+0.100 [no CI] (n=1)" in text
+    assert "Δ rate [95% CI]" in text and "+0.100 [no CI] (n=1)" in text
 
 
 def test_final_paired_cell_shows_the_interval():

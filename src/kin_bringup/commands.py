@@ -1,4 +1,4 @@
-"""Verbs that run things: `kin run`, `kin plot`, `kin learn`, `kin bench`."""
+"""Verbs that run things: `kin run`, `kin plot`, `kin report`, `kin learn`, `kin bench`."""
 
 from __future__ import annotations
 
@@ -25,6 +25,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--out", help="results folder (default results/<experiment name>)")
 
     p = command(sub, "plot", _plot, "redraw the plots of a results folder")
+    p.add_argument("results", help="a results folder written by `kin run`")
+
+    p = command(sub, "report", _report, "write RESULTS/report.html: one self-contained page (plots embedded)")
     p.add_argument("results", help="a results folder written by `kin run`")
 
     p = command(sub, "learn", _learn, "babble one arm through the node graph (simulator + learner processes)")
@@ -57,6 +60,19 @@ def _plot(args) -> int:
         raise ConfigError("results", str(d), "a results folder with a summary.json (written by kin run)")
     for p in plot_results(d):
         print(p)
+    return 0
+
+
+def _report(args) -> int:
+    from kin_eval.report import write_report
+
+    d = Path(args.results)
+    if not (d / "summary.json").is_file():
+        raise ConfigError("results", str(d), "a results folder with a summary.json (written by kin run)")
+    try:
+        print(write_report(d))
+    except ValueError as e:  # a damaged summary.json, config.yaml or transfer.json: one line naming it
+        raise ConfigError("results", str(d), f"a readable results folder ({e})") from None
     return 0
 
 

@@ -1,7 +1,9 @@
 """`kin run CONFIG`: a whole experiment through the node graph, then the results folder.
 
 Results folder (contract.md): summary.json, curves.csv, config.yaml (resolved), grid.csv,
-reaching_rate.png, mean_error.png, workspace.png (+ workspace.json, its data), samples/*.db
+reaching_rate.png, mean_error.png, paired_difference.png (with a baseline), workspace.png
+(+ workspace.json, its data), provenance.json (what produced it), report.html (one page with
+everything, written last), samples/*.db
 (one SQLite store per run), transfer.json (+ transfer/*.json per run), logs/ (every node's log),
 params/ (every node's ROS parameter file), failures.json when runs failed.
 """
@@ -28,8 +30,10 @@ from rich.table import Table
 
 from kin_bringup.experiment import Experiment, load_experiment
 from kin_bringup.orchestrator import Orchestrator, RunResult, RunSpec
+from kin_common.provenance import collect, short_provenance, write_provenance
 from kin_eval.plots import plot_results, save_workspace_data
-from kin_eval.results import TABLE_HEADERS, final_table, write_results
+from kin_eval.report import write_report
+from kin_eval.results import TABLE_HEADERS, final_table, table_headers, write_results
 
 
 def results_dir(exp: Experiment, out: str | None) -> Path:
@@ -80,6 +84,8 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
     folder = results_dir(exp, out)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.yaml").write_text(yaml.safe_dump(exp.resolved(), sort_keys=False))
+    record = collect()  # provenance.json before any run: a killed sweep still says what made it
+    write_provenance(folder, record, keep_earlier=False)
     t0 = time.monotonic()
     results: list[RunResult] = []
     total = exp.runs * len(exp.conditions)
@@ -136,12 +142,14 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
         return 130 if interrupted else 1
     order = list(exp.conditions)  # the table and the summary follow the config, not finishing order
     good.sort(key=lambda r: (order.index(r.spec.condition.name), r.spec.run))
-    summary = write_results(folder, exp.name, [r.curve for r in good], wall, runs=exp.runs)
+    summary = write_results(folder, exp.name, [r.curve for r in good], wall, runs=exp.runs,
+                            baselines=exp.baselines, provenance=short_provenance(record))
     from kin_eval.grid import load_grid
     _, grid = load_grid(folder / "grid.csv")
     _workspace(exp, folder, good, grid)
     tsum = _transfer_summary(folder, good)
     plot_results(folder)
+    write_report(folder, redraw=False)
     _print_table(console, summary, exp)
     if tsum is not None:
         share = tsum["share_within_0_01_m"]["mean"]
@@ -156,8 +164,10 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
 
 def _print_table(console: Console, summary: dict, exp: Experiment) -> None:
     table = Table(title=f"{exp.name}: final evaluation (mean ± std over runs)")
-    for col in TABLE_HEADERS:
-        table.add_column(col, justify="left" if col == "condition" else "right")
-    for row in final_table(summary):
-        table.add_row(*row.cells())
+    rows = final_table(summary)
+    headers = table_headers(rows)  # with a baseline: the final paired difference and its CI too
+    for col in headers:
+        table.add_column(col, justify="left" if col in ("condition", "baseline") else "right")
+    for row in rows:
+        table.add_row(*row.cells(len(headers) > len(TABLE_HEADERS)))
     console.print(table)

@@ -217,7 +217,7 @@ def load_curves(path: str | Path) -> list[RunCurve]:
 
 TABLE_HEADERS = ("condition", "samples", "runs", "reaching rate", "mean error (m)")
 # with a baseline: the paired difference at the last sample count both conditions have
-PAIRED_HEADERS = ("baseline", "Δ reaching rate [95% CI]", "Δ mean error (m) [95% CI]")
+PAIRED_HEADERS = ("baseline", "Δ rate [95% CI]", "Δ error (m) [95% CI]")
 
 
 @dataclass(frozen=True)
