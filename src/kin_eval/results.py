@@ -38,9 +38,10 @@ from kin_eval.paired import paired_section
 SUMMARY_FILE = "summary.json"
 CURVES_FILE = "curves.csv"
 METRICS = ("reaching_rate", "mean_error_m")
+OPTIONAL_METRICS = ("coverage",)  # summarised like METRICS; absent from older results folders
 CURVE_COLUMNS = (
     "condition", "run", "seed", "samples", "reaching_rate", "mean_error_m", "median_error_m",
-    "max_error_m", "threshold_m", "goals", "invalid", "model",
+    "max_error_m", "threshold_m", "goals", "invalid", "model", "coverage",
 )  # fmt: skip
 
 
@@ -66,7 +67,7 @@ def condition_summary(curves: Sequence[RunCurve]) -> dict[str, Any]:
     """The summary entry of one condition from its runs (aligned on sample counts)."""
     samples = sorted({e.samples for c in curves for e in c.evaluations})
     col = {s: i for i, s in enumerate(samples)}
-    tables = {m: np.full((len(curves), len(samples)), np.nan) for m in METRICS}
+    tables = {m: np.full((len(curves), len(samples)), np.nan) for m in METRICS + OPTIONAL_METRICS}
     present = np.zeros((len(curves), len(samples)), dtype=bool)
     for r, c in enumerate(curves):
         for e in c.evaluations:
@@ -74,10 +75,12 @@ def condition_summary(curves: Sequence[RunCurve]) -> dict[str, Any]:
             if present[r, j]:
                 raise ValueError(f"samples: got {e.samples} twice in run {c.run} of {c.condition!r}; allowed: one evaluation per sample count")
             present[r, j] = True
-            for m in METRICS:
+            for m in tables:
                 tables[m][r, j] = getattr(e, m)
     out: dict[str, Any] = {"samples": samples}
     for m, table in tables.items():
+        if m in OPTIONAL_METRICS and np.isnan(table).all():  # not measured (e.g. evaluations from before it)
+            continue
         with warnings.catch_warnings():  # a point where every run has NaN gives NaN, quietly
             warnings.simplefilter("ignore", RuntimeWarning)
             mean, std = np.nanmean(table, axis=0), np.nanstd(table, axis=0)
@@ -160,7 +163,7 @@ def load_summary(path: str | Path) -> dict[str, Any]:
         data["threshold_m"] = math.nan
     for name, cond in data["conditions"].items():
         n = len(cond.get("samples", []))
-        for metric in METRICS:
+        for metric in METRICS + tuple(m for m in OPTIONAL_METRICS if m in cond):
             m = cond.get(metric)
             if not isinstance(m, dict) or len(m.get("mean", ())) != n or len(m.get("std", ())) != n:
                 raise ValueError(f"{p}: conditions.{name}.{metric}: got {m!r:.80}; allowed: mean and std lists as long as samples ({n})")
