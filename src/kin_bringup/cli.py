@@ -27,6 +27,7 @@ COMMAND_MODULES: list[str] = [
     "kin_bringup.introspect",  # topics, nodes, echo, hz, sim, command
     "kin_bringup.record",  # record
     "kin_bringup.commands",  # run, plot, learn, bench
+    "kin_bringup.reproduce",  # reproduce
 ]
 
 EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
