@@ -239,3 +239,15 @@ def test_kin_plot_draws_the_difference_curves_only_with_a_baseline(tmp_path):
     write_results(tmp_path / "b", "demo", curves(), 1.0)
     assert tmp_path / "b" / plots.PAIRED_PNG not in plots.plot_results(tmp_path / "b")
     assert not (tmp_path / "b" / plots.PAIRED_PNG).exists()
+
+
+def test_coverage_is_paired_when_both_conditions_measured_it():
+    cov = {"scratch": 0.30, "lpa": 0.45}
+    with_cov = [RunCurve(c.condition, c.run, c.seed, [Evaluation(**{**e.__dict__, "coverage": cov[c.condition] + 0.01 * c.seed})
+                                                    for e in c.evaluations]) for c in curves()]
+    s = build_summary("demo", with_cov, 1.0, baselines={"lpa": "scratch"})
+    section = s["conditions"]["lpa"]["paired"]
+    assert section["coverage"]["mean_diff"] == [pytest.approx(0.15)] * 3  # same seed: the 0.01 * seed cancels
+    assert section["coverage"]["ci_low"][1] is None  # every pair the same
+    assert len(plots.plot_paired(s).axes) == 3
+    assert "coverage" not in build_summary("demo", curves(), 1.0, baselines={"lpa": "scratch"})["conditions"]["lpa"]["paired"]

@@ -1,5 +1,6 @@
-"""Plots of a results folder: reaching_rate.png, mean_error.png, paired_difference.png (when
-a condition has a baseline), workspace.png. Every PNG is written atomically; all of them are
+"""Plots of a results folder: reaching_rate.png, mean_error.png, coverage.png (when the
+evaluations measured it), paired_difference.png (when a condition has a baseline),
+workspace.png (own samples coloured by their order). Every PNG is written atomically; all of them are
 drawn from the folder's own files (summary.json, workspace.json), never from arm files.
 
 Figures are built with matplotlib.figure.Figure directly (Agg canvas, no pyplot): no display
@@ -31,6 +32,7 @@ from kin_sim.arm import Arm, arm_from_dict
 
 REACHING_RATE_PNG = "reaching_rate.png"
 MEAN_ERROR_PNG = "mean_error.png"
+COVERAGE_PNG = "coverage.png"
 WORKSPACE_PNG = "workspace.png"
 PAIRED_PNG = "paired_difference.png"
 WORKSPACE_FILE = "workspace.json"
@@ -44,7 +46,9 @@ ORIGIN_STYLE = {  # colour-blind-safe (Okabe-Ito) colours per sample origin
 _CURVE_LABELS = {
     "reaching_rate": "reaching rate (share of goals with error < {t})",
     "mean_error_m": "mean reaching error (m)",
+    "coverage": "coverage (share of the reachable workspace's 5 mm cells visited)",
 }
+_SHARES = ("reaching_rate", "coverage")  # metrics in [0, 1]
 
 
 def _fmt_m(value: float) -> str:
@@ -73,7 +77,7 @@ def save_png(fig: Figure, path: str | Path) -> Path:
 
 
 def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = None) -> Figure:
-    """Learning curves of one metric ("reaching_rate" or "mean_error_m"): per condition the
+    """Learning curves of one metric ("reaching_rate", "mean_error_m" or "coverage"): per condition the
     mean over runs (a line labelled with the condition) and a +-std band."""
     if metric not in _CURVE_LABELS:
         raise ValueError(f"metric: got {metric!r}; allowed: {', '.join(_CURVE_LABELS)}")
@@ -83,12 +87,14 @@ def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = 
     positive = True
     n_cond = len(summary["conditions"])
     for i, (name, cond) in enumerate(summary["conditions"].items()):
+        if metric not in cond:  # e.g. coverage in a folder from before it was measured
+            continue
         x = np.asarray(cond["samples"], dtype=float)
         mean = np.asarray(cond[metric]["mean"], dtype=float)
         std = np.asarray(cond[metric]["std"], dtype=float)
         (line,) = ax.plot(x, mean, marker="o", markersize=3, label=name, color=_colour(i, n_cond))
         lo, hi = mean - std, mean + std
-        if metric == "reaching_rate":
+        if metric in _SHARES:
             lo, hi = np.clip(lo, 0, 1), np.clip(hi, 0, 1)
         ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
         finite = mean[np.isfinite(mean)]
@@ -96,7 +102,7 @@ def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = 
     ax.set_xlabel("samples (own database size)")
     t = _fmt_m(threshold) if math.isfinite(threshold) else "the threshold"
     ax.set_ylabel(_CURVE_LABELS[metric].format(t=t))
-    if metric == "reaching_rate":
+    if metric in _SHARES:
         ax.set_ylim(-0.02, 1.02)
     else:
         if math.isfinite(threshold):
@@ -115,6 +121,7 @@ def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = 
 _PAIRED_LABELS = {
     "reaching_rate": "Δ reaching rate (condition − baseline)",
     "mean_error_m": "Δ mean error (m; below 0: smaller than the baseline's)",
+    "coverage": "Δ coverage (share of reachable cells visited)",
 }
 
 
@@ -168,8 +175,9 @@ def plot_workspace(
     show_home: bool = True,
     label: str = "",
 ) -> Figure:
-    """The reachable region (grey), the test grid (black +), the sample cloud x (n, 2)
-    coloured by origin (n,) (own / transferred / correspondence) and the arm at home."""
+    """The reachable region (grey), the test grid (black +), the sample cloud x (n, 2) by origin
+    (n,): own samples coloured by their order (x is in insertion order), transferred and
+    correspondence ones in their colours; and the arm at home."""
     x = np.asarray(x, dtype=float).reshape(-1, 2)
     origin = np.asarray(origin).reshape(-1)
     grid = np.asarray(grid, dtype=float).reshape(-1, 2)
@@ -181,7 +189,11 @@ def plot_workspace(
     ax.imshow(region.mask, origin="lower", extent=region.extent, cmap="Greys", vmin=0, vmax=4, interpolation="nearest")
     for code, (colour, name) in ORIGIN_STYLE.items():
         sel = origin == code
-        if sel.any():
+        if sel.any() and code == origins.OWN:
+            dots = ax.scatter(x[sel, 0], x[sel, 1], s=4, c=np.arange(sel.sum()), cmap="viridis", alpha=0.7,
+                              linewidths=0, label=f"{name} ({sel.sum()})")
+            fig.colorbar(dots, ax=ax, shrink=0.6, pad=0.01, label="own sample (order)")
+        elif sel.any():
             ax.scatter(x[sel, 0], x[sel, 1], s=4, color=colour, alpha=0.6, linewidths=0, label=f"{name} ({sel.sum()})")
     ax.plot(grid[:, 0], grid[:, 1], "k+", markersize=6, label=f"test grid ({len(grid)})")
     if show_home:
@@ -248,6 +260,9 @@ def plot_results(results_dir: str | Path) -> list[Path]:
     for metric, name in (("reaching_rate", REACHING_RATE_PNG), ("mean_error_m", MEAN_ERROR_PNG)):
         plot_curves(summary, metric, d / name)
         written.append(d / name)
+    if any("coverage" in c for c in summary["conditions"].values()):
+        plot_curves(summary, "coverage", d / COVERAGE_PNG)
+        written.append(d / COVERAGE_PNG)
     if has_paired(summary):
         plot_paired(summary, d / PAIRED_PNG)
         written.append(d / PAIRED_PNG)

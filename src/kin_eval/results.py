@@ -10,7 +10,7 @@ summary.json follows the contract schema; per condition it adds these keys:
   difference (condition minus baseline) with its 95 % t interval, n and the paired t-test p:
   {"baseline": NAME, "confidence": 0.95, "test": str, "samples": [...], "seeds": [...],
    "reaching_rate": {"mean_diff": [...], "ci_low": [...], "ci_high": [...], "n": [...], "p": [...]},
-   "mean_error_m": {...}}
+   "mean_error_m": {...}} (and "coverage" when both conditions have it)
 At the top level "provenance" (optional) is a short record of what produced the folder (the
 full one is provenance.json).
 std is the population standard deviation (ddof=0) over those runs (0 for a single run).
@@ -116,7 +116,7 @@ def build_summary(experiment: str, curves: Sequence[RunCurve], wall_time_s: floa
     for name, base in (baselines or {}).items():
         if name in conditions and base != name:
             conditions[name]["paired"] = paired_section(conditions[name], conditions.get(base) or condition_summary([]),
-                                                        base, METRICS)
+                                                        base, METRICS + OPTIONAL_METRICS)  # missing ones left out
     out = {
         "experiment": str(experiment),
         "runs": int(runs if runs is not None else max((len(v) for v in by_condition.values()), default=0)),
