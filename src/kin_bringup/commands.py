@@ -23,6 +23,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--parallel", type=int, help="runs side by side, each on its own ROS domain "
                    "(default: the config's `parallel`, else one per core, at most 16)")
     p.add_argument("--out", help="results folder (default results/<experiment name>)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the finished runs of the results folder (same config) and run only the rest")
+    p.add_argument("--force", action="store_true", help="delete the results folder's contents and start afresh")
 
     p = command(sub, "plot", _plot, "redraw the plots of a results folder")
     p.add_argument("results", help="a results folder written by `kin run`")
@@ -49,7 +52,7 @@ def _run(args) -> int:
     from kin_bringup.run import run_experiment
 
     return run_experiment(args.config, runs=args.runs, seed=args.seed, out=args.out, samples=args.samples,
-                          parallel=args.parallel)
+                          parallel=args.parallel, resume=args.resume, force=args.force)
 
 
 def _plot(args) -> int:

@@ -36,7 +36,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from kin_bringup.process import NodeProcess
+from kin_bringup.process import LIFELINE, NodeProcess
 
 SUBNET = "10.200.0"  # private, exists only inside the two namespaces
 PREFIX_LEN = 24
@@ -332,29 +332,23 @@ class HostProcess(NodeProcess):
     """NodeProcess whose command runs behind a prefix (e.g. `ip netns exec kin-a-123`).
 
     `ip netns exec` execs the command, so the pid and process group are the node's own and
-    NodeProcess.stop's SIGINT -> SIGTERM -> SIGKILL escalation reaches it unchanged."""
+    NodeProcess.stop's SIGINT -> SIGTERM -> SIGKILL escalation reaches it unchanged. Its stdin
+    is NodeProcess's lifeline pipe: a command run through kin_common.lifeline (as
+    start_node_on does) dies with this process."""
 
     def __init__(self, name: str, argv: list[str], env: dict[str, str], log_path: Path,
                  prefix: list[str] | None = None):
         super().__init__(name, module="", args=[], env=env, log_path=log_path)
         self.argv, self.prefix = list(argv), list(prefix or [])
 
-    def start(self) -> HostProcess:
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        log = open(self.log_path, "ab")
-        try:
-            self.proc = subprocess.Popen([*self.prefix, *self.argv], env=self.env,
-                                         stdin=subprocess.DEVNULL, stdout=log,
-                                         stderr=subprocess.STDOUT, start_new_session=True)
-        finally:
-            log.close()
-        return self
+    def command(self) -> list[str]:
+        return [*self.prefix, *self.argv]
 
 
 def start_node_on(hosts: TwoHosts, host: str, module: str, ros_args: list[str],
                   env: dict[str, str], log_dir: Path, name: str) -> HostProcess:
     """`python -m <module> <ros_args>` inside the host's namespace (like process.start_node)."""
-    return HostProcess(name, [sys.executable, "-m", module, *ros_args], env,
+    return HostProcess(name, [sys.executable, "-m", LIFELINE, module, *ros_args], env,
                        Path(log_dir) / f"{name}.log", prefix=hosts.exec_prefix(host)).start()
 
 

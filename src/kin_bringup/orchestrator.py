@@ -31,6 +31,7 @@ from rclpy.node import Node
 from std_msgs.msg import UInt64
 from std_srvs.srv import Trigger
 
+from kin_bringup import resume
 from kin_bringup.experiment import Condition, Experiment
 from kin_bringup.process import NodeDied, NodeProcess, start_node, stop_all
 from kin_common import dds, qos
@@ -288,6 +289,7 @@ class Orchestrator:
             raise ConfigError("faults/on_node_death/hosts", "in-process run",
                               "process runs only (in-process nodes cannot be killed, restarted or moved)")
         self.cancel = threading.Event()
+        self.fingerprint = resume.fingerprint(exp.resolved())
         self.grid_file = self.out / "grid.csv"
         self.logs = self.out / "logs"
 
@@ -450,7 +452,21 @@ class Orchestrator:
                 nodes.stop()
                 graph.close()
         curve.evaluations = _by_count(graph.evaluations)
-        return RunResult(spec, curve, time.monotonic() - t0, store, report, restarts=list(nodes.restarts))
+        result = RunResult(spec, curve, time.monotonic() - t0, store, report, restarts=list(nodes.restarts))
+        self._record(result)
+        return result
+
+    def _record(self, res: RunResult) -> None:
+        """runs/<tag>.json, the run's proof of being finished (kin_bringup.resume), written last:
+        a run killed before this point is run again by `kin run --resume`."""
+        spec = res.spec
+        own = resume.seal_store(res.store, spec.tag) if res.store.exists() else 0
+        if own < self.exp.samples:
+            return
+        files = [res.store] + ([res.transfer_report] if res.transfer_report is not None and res.transfer_report.exists() else [])
+        resume.write_record(self.out, tag=spec.tag, condition=spec.condition.name, run=spec.run, seed=spec.seed,
+                            config_fingerprint=self.fingerprint, evaluations=res.curve.evaluations, own_samples=own,
+                            wall_time_s=res.wall_time_s, files=files, restarts=res.restarts)
 
     def _transfer_params(self, spec: RunSpec, report: Path) -> dict:
         t = spec.condition.transfer
@@ -465,14 +481,15 @@ class Orchestrator:
         return out
 
     # -- the whole experiment ------------------------------------------------------------------
-    def run(self, on_result: Callable[[RunResult], None] | None = None) -> list[RunResult]:
+    def run(self, on_result: Callable[[RunResult], None] | None = None, skip: frozenset[str] = frozenset()) -> list[RunResult]:
+        """Every run of the experiment but those whose tag is in `skip` (kept by a resume)."""
         # This process's own nodes must see the node processes: widen OFF (the CI default) to LOCALHOST.
         if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF").upper() in ("", "OFF"):
             os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         dds.apply_to_this_process()
         self.prepare()
         results: list[RunResult] = []
-        specs = self.specs()
+        specs = [s for s in self.specs() if s.tag not in skip]
         source_errors: dict[int, str] = {}
 
         def finish(res: RunResult) -> None:

@@ -4,6 +4,13 @@ Every node runs as `python -m <module>` with standard --ros-args, in its own ses
 reaches the whole process group; stop = SIGINT, then SIGTERM after a grace period, then
 SIGKILL, so nothing is ever left behind. stdout/stderr go to a log file whose tail is quoted
 when a node dies.
+
+A node also dies with the process that started it, however that one ends (SIGKILL, a lost
+terminal): it runs through kin_common.lifeline, which asks the kernel for SIGTERM on the
+parent's death (PR_SET_PDEATHSIG) and watches its stdin, a pipe whose only write end this
+process holds (it reaches the node behind a `hosts:` prefix too, e.g. ssh). The kernel's signal
+follows the *thread* that started the node: start nodes from a thread that outlives them (the
+orchestrator's run threads and main threads do).
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ NODE_MODULES = {
     "transfer": "kin_transfer.node",
     "evaluator": "kin_eval.node",
 }
+LIFELINE = "kin_common.lifeline"  # runs the node module, tied to this process (see above)
 
 
 class NodeDied(RuntimeError):
@@ -63,17 +71,29 @@ class NodeProcess:
         self.prefix = list(prefix or [])
         self.proc: subprocess.Popen | None = None
 
+    def command(self) -> list[str]:
+        return [*self.prefix, sys.executable, "-m", LIFELINE, self.module, *self.args]
+
     def start(self) -> NodeProcess:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         log = open(self.log_path, "ab")
         try:
+            # stdin=PIPE is the lifeline: we never write to it; its end-of-file tells the node
+            # we are gone (the pipe is close-on-exec here, so no other child holds it open).
+            env = self.env if self.prefix else dict(self.env, KIN_LIFELINE_PARENT=str(os.getpid()))
             self.proc = subprocess.Popen(
-                [*self.prefix, sys.executable, "-m", self.module, *self.args], env=self.env, stdin=subprocess.DEVNULL,
+                self.command(), env=env, stdin=subprocess.PIPE,
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True, pass_fds=self.keep_fds,
             )
         finally:
             log.close()
         return self
+
+    def _reaped(self) -> int:
+        code = self.proc.wait()
+        if self.proc.stdin is not None and not self.proc.stdin.closed:
+            self.proc.stdin.close()
+        return code
 
     @property
     def pid(self) -> int | None:
@@ -114,13 +134,13 @@ class NodeProcess:
                 continue
         # Children of the node (none expected) would share its group: make sure they are gone.
         self._signal_group(signal.SIGKILL)
-        return self.proc.wait()
+        return self._reaped()
 
     def kill(self) -> None:
         """SIGKILL at once (fault injection)."""
         if self.proc is not None and self.proc.poll() is None:
             self._signal_group(signal.SIGKILL)
-            self.proc.wait()
+            self._reaped()
 
 
 def start_node(kind: str, *, env: dict[str, str], log_dir: Path, name: str | None = None,

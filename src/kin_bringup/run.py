@@ -5,12 +5,20 @@ reaching_rate.png, mean_error.png, paired_difference.png (with a baseline), work
 (+ workspace.json, its data), provenance.json (what produced it), report.html (one page with
 everything, written last), samples/*.db
 (one SQLite store per run), transfer.json (+ transfer/*.json per run), logs/ (every node's log),
-params/ (every node's ROS parameter file), failures.json when runs failed.
+params/ (every node's ROS parameter file), runs/*.json (one record per finished run, see
+kin_bringup.resume), failures.json when runs failed.
+
+A folder that holds results is never written over silently: `kin run` refuses unless told
+`--resume` (keep the finished runs, run the rest) or `--force` (delete it, start afresh).
+Files that others read are written atomically (kin_common.files). SIGINT, SIGTERM and SIGHUP
+(a closed terminal or ssh session) stop the running runs cleanly and keep what finished.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import signal
 import time
 from pathlib import Path
@@ -30,10 +38,13 @@ from rich.table import Table
 
 from kin_bringup.experiment import Experiment, load_experiment
 from kin_bringup.orchestrator import Orchestrator, RunResult, RunSpec
+from kin_bringup.resume import KeptRun, holds_results, plan_resume
+from kin_common.errors import KinError
+from kin_common.files import write_atomic, write_json_atomic
 from kin_common.provenance import collect, short_provenance, write_provenance
 from kin_eval.plots import plot_results, save_workspace_data
 from kin_eval.report import write_report
-from kin_eval.results import TABLE_HEADERS, final_table, table_headers, write_results
+from kin_eval.results import TABLE_HEADERS, RunCurve, final_table, table_headers, write_results
 
 
 def results_dir(exp: Experiment, out: str | None) -> Path:
@@ -73,24 +84,70 @@ def _transfer_summary(out: Path, results: list[RunResult]) -> dict | None:
         "fit_time_s": {"mean": float(np.mean(fits)) if fits else None, "max": float(np.max(fits)) if fits else None},
         "runs": reports,
     }
-    (out / "transfer.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json_atomic(out / "transfer.json", summary)
     return summary
 
 
+def prepare_folder(folder: Path, exp: Experiment, specs: list[RunSpec], *, resume: bool, force: bool) -> dict[str, KeptRun]:
+    """Check what `folder` holds before anything is written: refuse to write over results
+    (KinError naming --resume and --force), delete them with force, or find the runs a resume
+    keeps. A refusal leaves the folder as it was."""
+    if resume and force:
+        raise KinError("--resume and --force: got both; allowed: one of them (keep the finished runs, or start afresh)")
+    held = holds_results(folder)
+    if not held:
+        return {}
+    if force:
+        if Path.cwd().resolve().is_relative_to(folder.resolve()):
+            raise KinError(f"--force: {folder} contains the working directory; allowed: a results folder elsewhere")
+        shutil.rmtree(folder)
+        return {}
+    if not resume:
+        raise KinError(f"{folder} already holds results ({', '.join(held)}); use --resume to keep its finished "
+                       f"runs and run the rest, or --force to replace it")
+    return plan_resume(folder, exp.resolved(), [s.tag for s in specs], exp.samples, exp.eval_every)
+
+
+def _kept_result(orch: Orchestrator, spec: RunSpec, k: KeptRun) -> RunResult:
+    report = orch.out / "transfer" / f"{spec.tag}.json" if spec.condition.uses_transfer else None
+    curve = RunCurve(spec.condition.name, spec.run, spec.seed, evaluations=list(k.evaluations))
+    return RunResult(spec, curve, k.wall_time_s, orch.out / "samples" / f"{spec.tag}.db", report, restarts=k.restarts)
+
+
+def _quiet_after_hangup(signum: int) -> None:
+    """After SIGHUP the terminal is gone and writing to it fails (EIO): send our output to
+    /dev/null so the summary is still written."""
+    if signum != getattr(signal, "SIGHUP", None):
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    for fd in (1, 2):
+        try:
+            if os.isatty(fd):
+                os.dup2(null, fd)
+        except OSError:
+            pass
+    os.close(null)
+
+
 def run_experiment(config: str, *, runs: int | None = None, seed: int | None = None, out: str | None = None,
-                   samples: int | None = None, parallel: int | None = None, console: Console | None = None) -> int:
+                   samples: int | None = None, parallel: int | None = None, console: Console | None = None,
+                   resume: bool = False, force: bool = False) -> int:
     console = console or Console(stderr=False)
     exp = load_experiment(config, runs=runs, seed=seed, samples=samples, parallel=parallel)
     folder = results_dir(exp, out)
+    specs = Orchestrator(exp, folder).specs()
+    kept = prepare_folder(folder, exp, specs, resume=resume, force=force)
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "config.yaml").write_text(yaml.safe_dump(exp.resolved(), sort_keys=False))
+    write_atomic(folder / "config.yaml", yaml.safe_dump(exp.resolved(), sort_keys=False))
     record = collect()  # provenance.json before any run: a killed sweep still says what made it
-    write_provenance(folder, record, keep_earlier=False)
+    write_provenance(folder, record, keep_earlier=resume)
     t0 = time.monotonic()
     results: list[RunResult] = []
     total = exp.runs * len(exp.conditions)
     console.print(f"[bold]{exp.name}[/]: {len(exp.conditions)} conditions x {exp.runs} runs, {exp.samples} samples, "
                   f"{exp.parallel} side by side -> {folder}")
+    if resume:
+        console.print(f"resume: keeping {len(kept)} finished run(s) of {total}, running {total - len(kept)}")
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
         overall = bar.add_task("all runs", total=total, rate="")
@@ -114,14 +171,19 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
                               f"[{res.wall_time_s:.1f} s]")
 
         orch = Orchestrator(exp, folder, progress=progress, log=bar.console.print)
+        for spec in specs:
+            if spec.tag in kept:
+                results.append(_kept_result(orch, spec, kept[spec.tag]))
+                bar.advance(overall)
         interrupted = False
 
-        def stop(signum, frame):  # SIGTERM as Ctrl-C: runs stop cleanly, finished ones are kept
+        def stop(signum, frame):  # SIGTERM, SIGHUP as Ctrl-C: runs stop cleanly, finished ones are kept
+            _quiet_after_hangup(signum)
             orch.cancel.set()
             raise KeyboardInterrupt
-        previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+        previous = {sig: signal.signal(sig, stop) for sig in _stop_signals()}
         try:
-            orch.run(on_result=finished)
+            orch.run(on_result=finished, skip=frozenset(kept))
         except KeyboardInterrupt:
             interrupted = True
             bar.console.print("[yellow]interrupted: keeping the runs that finished[/]")
@@ -132,11 +194,12 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
     good = [r for r in results if r.error is None]
     failed = [r for r in results if r.error is not None]
     if failed:
-        (folder / "failures.json").write_text(json.dumps(
-            [{"condition": r.spec.condition.name, "run": r.spec.run, "seed": r.spec.seed, "error": r.error} for r in failed],
-            indent=2) + "\n")
+        write_json_atomic(folder / "failures.json", [
+            {"condition": r.spec.condition.name, "run": r.spec.run, "seed": r.spec.seed, "error": r.error} for r in failed])
         for r in failed:
             console.print(f"[red]run {r.spec.tag} failed[/]: {r.error}")
+    else:
+        (folder / "failures.json").unlink(missing_ok=True)  # a resume that ran the failed runs again
     if not good:
         console.print("[red]no run finished; nothing to summarise[/]")
         return 130 if interrupted else 1
@@ -160,6 +223,14 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
     if interrupted:
         return 130
     return 1 if failed else 0
+
+
+def _stop_signals() -> list[int]:
+    sigs = [signal.SIGINT, signal.SIGTERM]
+    # SIGHUP: the terminal or ssh session closed. Left alone when ignored (nohup).
+    if hasattr(signal, "SIGHUP") and signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        sigs.append(signal.SIGHUP)
+    return sigs
 
 
 def _print_table(console: Console, summary: dict, exp: Experiment) -> None:

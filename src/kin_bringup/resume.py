@@ -1,0 +1,186 @@
+"""What a results folder already holds, and which of its runs `kin run --resume` may keep.
+
+A run is finished when the orchestrator wrote its record, runs/<tag>.json (atomically, as the
+last step of a run that succeeded, after its nodes stopped and its store was checkpointed into
+one file). The record holds the run's evaluations, the fingerprint of the resolved config and
+the sha256 of every file the run left (its store, its transfer report). A run is kept when
+  - the record reads and belongs to the same config (fingerprint),
+  - it has every evaluation: each `eval_every` own samples and the last one (an incomplete
+    record, e.g. an evaluation lost to a checkpoint timeout, is run again),
+  - every file still has the recorded sha256 (store complete and untouched).
+The fingerprint is the resolved config (as config.yaml holds it) without `runs` and `parallel`:
+run k of a condition depends on neither, so a sweep can be resumed with more runs or cores.
+
+Everything here only reads: a refused resume leaves the folder as it was.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from kin_common import origins
+from kin_common.errors import KinError
+from kin_common.files import write_json_atomic
+from kin_eval.metrics import Evaluation
+
+RUNS_DIR = "runs"
+RECORD_FORMAT = 1
+# Keys of the resolved config that no run's result depends on.
+NOT_FINGERPRINTED = ("runs", "parallel")
+# Files or folders whose presence means "this folder holds results" (kin run refuses to write over them).
+RESULT_MARKERS = ("config.yaml", "summary.json", "curves.csv", RUNS_DIR, "samples")
+
+
+def normalised(resolved: dict) -> dict:
+    """The resolved config as config.yaml gives it back (tuples as lists, paths as str)."""
+    return yaml.safe_load(yaml.safe_dump(resolved, sort_keys=False))
+
+
+def fingerprint(resolved: dict) -> str:
+    body = {k: v for k, v in normalised(resolved).items() if k not in NOT_FINGERPRINTED}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+def expected_counts(samples: int, eval_every: int) -> list[int]:
+    """The own-sample counts a finished run has an evaluation at (see the learner's checkpoints)."""
+    if not eval_every:
+        return []
+    return sorted(set(range(eval_every, samples + 1, eval_every)) | {samples})
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def seal_store(path: Path, run: str, robot: str = "target") -> int:
+    """Checkpoint a store's write-ahead log into the main file (so one file is the whole store
+    and its hash means something) and return its own-sample count. The run's nodes are stopped."""
+    conn = sqlite3.connect(f"file:{path}?mode=rw", uri=True, isolation_level=None, timeout=30.0)
+    try:
+        conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        (n,) = conn.execute("SELECT COUNT(*) FROM samples WHERE run = ? AND robot = ? AND origin = ?",
+                            (run, robot, origins.OWN)).fetchone()
+    finally:
+        conn.close()
+    return int(n)
+
+
+def holds_results(folder: Path) -> list[str]:
+    """The result files/folders `folder` holds (empty: nothing kin run would overwrite)."""
+    if not folder.is_dir():
+        return []
+    return [m for m in RESULT_MARKERS if (folder / m).exists()]
+
+
+def record_path(out: Path, tag: str) -> Path:
+    return out / RUNS_DIR / f"{tag}.json"
+
+
+def write_record(out: Path, *, tag: str, condition: str, run: int, seed: int, config_fingerprint: str,
+                 evaluations: list[Evaluation], own_samples: int, wall_time_s: float,
+                 files: list[Path], restarts: list[str]) -> Path:
+    """runs/<tag>.json for a run that finished; `files` are hashed (paths relative to `out`)."""
+    rec = {
+        "format": RECORD_FORMAT, "tag": tag, "condition": condition, "run": run, "seed": seed,
+        "config_sha256": config_fingerprint, "own_samples": own_samples, "wall_time_s": wall_time_s,
+        "restarts": list(restarts),
+        "evaluations": [e.to_dict() for e in evaluations],
+        "files": {str(f.relative_to(out)): sha256_file(f) for f in files},
+    }
+    (out / RUNS_DIR).mkdir(parents=True, exist_ok=True)
+    return write_json_atomic(record_path(out, tag), rec, allow_nan=False)
+
+
+@dataclass
+class KeptRun:
+    """A finished run read back from its record."""
+
+    tag: str
+    evaluations: list[Evaluation]
+    wall_time_s: float
+    restarts: list[str] = field(default_factory=list)
+
+
+def _refuse(folder: Path, what: str) -> KinError:
+    return KinError(f"--resume {folder}: {what}; nothing was changed (use --force to start it afresh)")
+
+
+def check_config(folder: Path, resolved: dict) -> None:
+    """Refuse unless config.yaml in `folder` is the same config (ignoring runs and parallel)."""
+    path = folder / "config.yaml"
+    try:
+        old = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise _refuse(folder, f"{path.name} is unreadable ({' '.join(str(e).split())[:120]})") from None
+    if not isinstance(old, dict):
+        raise _refuse(folder, f"{path.name} is not a resolved experiment config")
+    if fingerprint(old) != fingerprint(resolved):
+        new = normalised(resolved)
+        keys = sorted(k for k in set(old) | set(new) if k not in NOT_FINGERPRINTED and old.get(k) != new.get(k))
+        raise _refuse(folder, f"it was made with another config ({path.name} differs in {', '.join(keys)})")
+
+
+def check_summary(folder: Path) -> None:
+    """Refuse if summary.json or curves.csv is there but does not read."""
+    from kin_eval.results import load_curves, load_summary
+
+    for name, load in (("summary.json", load_summary), ("curves.csv", load_curves)):
+        p = folder / name
+        if p.exists():
+            try:
+                load(p)
+            except Exception as e:  # any parse or schema error: the file is not what kin run wrote
+                raise _refuse(folder, f"{name} is corrupted ({' '.join(str(e).split())[:160]})") from None
+
+
+def kept_run(folder: Path, tag: str, config_fingerprint: str, counts: list[int]) -> KeptRun | None:
+    """The run's record if it may be kept; None if the run has to run (again); KinError if the
+    folder is inconsistent (a corrupted record, another config, a store changed after the run)."""
+    path = record_path(folder, tag)
+    if not path.exists():
+        return None
+    rel = path.relative_to(folder)
+    try:
+        rec = json.loads(path.read_text())
+        if not isinstance(rec, dict) or rec.get("format") != RECORD_FORMAT or rec.get("tag") != tag:
+            raise ValueError(f"not a run record of format {RECORD_FORMAT} for {tag}")
+        evaluations = [Evaluation.from_dict(e) for e in rec["evaluations"]]
+        files: dict[str, str] = dict(rec["files"])
+        wall = float(rec["wall_time_s"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise _refuse(folder, f"run {tag}: {rel} is corrupted ({' '.join(str(e).split())[:120]})") from None
+    if rec.get("config_sha256") != config_fingerprint:
+        raise _refuse(folder, f"run {tag}: {rel} was made with another config")
+    if [e.samples for e in evaluations] != counts:
+        return None  # the run ended without every evaluation: it runs again
+    for name, digest in files.items():
+        f = folder / name
+        if not f.is_file():
+            raise _refuse(folder, f"run {tag}: {name} is missing (the run's record lists it)")
+        if sha256_file(f) != digest:
+            raise _refuse(folder, f"run {tag}: {name} changed or is corrupted since the run finished (sha256 differs)")
+    return KeptRun(tag, evaluations, wall, list(rec.get("restarts", [])))
+
+
+def plan_resume(folder: Path, resolved: dict, tags: list[str], samples: int, eval_every: int) -> dict[str, KeptRun]:
+    """The runs of `folder` that `--resume` keeps (by tag); raises KinError (one line, naming the
+    file or run) where the folder cannot be resumed. Reads only."""
+    check_config(folder, resolved)
+    check_summary(folder)
+    fp, counts = fingerprint(resolved), expected_counts(samples, eval_every)
+    kept = {}
+    for tag in tags:
+        k = kept_run(folder, tag, fp, counts)
+        if k is not None:
+            kept[tag] = k
+    return kept

@@ -1,0 +1,167 @@
+"""No orphans, whatever ends `kin run`: SIGHUP is a clean stop like Ctrl-C; after a SIGKILL its
+node processes follow it (PR_SET_PDEATHSIG, and the lifeline pipe behind a `hosts:` prefix),
+and the ROS domains they held are free again."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from kin_bringup.process import NodeProcess
+from kin_common.domains import claim_domain
+
+pytestmark = [pytest.mark.ros, pytest.mark.multiprocess]
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {
+    "name": "lifecycle",
+    "target_arm": str(ROOT / "configs/arms/two_link.yaml"),
+    "samples": 200, "eval_every": 100, "runs": 3, "seed": 3, "parallel": 1,
+    "grid": {"count": 25},
+    "conditions": {"wnn": {"model": "wnn"}},
+}
+# A prefix that forks the node instead of exec'ing it (as sudo or a remote shell would): the
+# node's parent is the shell, so the kernel's parent-death signal cannot reach it.
+FORKING_PREFIX = ["sh", "-c", '"$@"; exit $?', "sh"]
+
+
+def _processes_with(marker: str) -> dict[int, str]:
+    """pid -> command line of every live process whose command line mentions `marker`."""
+    found = {}
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+            with open(f"/proc/{pid}/stat") as f:
+                state = f.read().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if marker in cmd and state != "Z":
+            found[int(pid)] = cmd
+    return found
+
+
+def _wait_for(pred, timeout: float, what: str, proc: subprocess.Popen | None = None):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = pred()
+        if value:
+            return value
+        if proc is not None and proc.poll() is not None:
+            pytest.fail(f"kin run exited ({proc.returncode}) before {what}")
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(0.05)  # polling other processes' state with a deadline
+
+
+def _start_kin_run(tmp_path: Path, config: dict, out: Path, log: Path) -> subprocess.Popen:
+    cfg = tmp_path / "lifecycle.yaml"
+    cfg.write_text(yaml.safe_dump(config))
+    return subprocess.Popen([sys.executable, "-m", "kin_bringup.cli", "run", str(cfg), "--out", str(out)],
+                            stdin=subprocess.DEVNULL, stdout=log.open("wb"), stderr=subprocess.STDOUT)
+
+
+def _ppid(pid: int) -> int:
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[1])
+
+
+def _node_domains(pids) -> set[int]:
+    doms = set()
+    for pid in pids:
+        try:
+            env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        doms |= {int(e.split(b"=", 1)[1]) for e in env if e.startswith(b"ROS_DOMAIN_ID=")}
+    return doms
+
+
+def _nodes_up(out: Path, n: int):
+    def pred():
+        nodes = {p: c for p, c in _processes_with(str(out)).items()
+                 if ".node " in c and not c.startswith("sh ")}
+        return nodes if len(nodes) >= n else None
+    return pred
+
+
+@pytest.mark.parametrize("prefix", [None, FORKING_PREFIX], ids=["direct", "forking_prefix"])
+def test_sigkill_of_kin_run_leaves_no_process_and_frees_its_domain(graph_env, tmp_path, prefix):
+    out = tmp_path / "out"
+    config = dict(TINY, hosts={"target": {"prefix": prefix}}) if prefix else TINY
+    proc = _start_kin_run(tmp_path, config, out, tmp_path / "kin.log")
+    try:
+        nodes = _wait_for(_nodes_up(out, 3), 60, "the three node processes of run 0", proc)
+        doms = _node_domains(nodes)
+        assert len(doms) == 1, doms
+        parents = {_ppid(p) for p in nodes}
+        if prefix:  # the nodes are the shells' children, not kin run's
+            shells = {p for p, c in _processes_with(str(out)).items() if c.startswith("sh -c")}
+            assert len(shells) == 3 and parents == shells, _processes_with(str(out))
+        else:
+            assert parents == {proc.pid}
+        proc.kill()
+        proc.wait(timeout=10)
+        _wait_for(lambda: not _processes_with(str(out)), 15, f"no process of {out} left "
+                  f"(left: {_processes_with(str(out))})")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid in _processes_with(str(out)):  # a failing test must not leak its orphans
+            os.kill(pid, signal.SIGKILL)
+    (dom,) = doms
+    again = claim_domain(start=dom)  # the dead run's claim (a flock its nodes held) is gone
+    try:
+        assert again.domain_id == dom
+    finally:
+        again.release()
+
+
+def test_sighup_stops_kin_run_cleanly_and_keeps_the_finished_runs(graph_env, tmp_path):
+    out = tmp_path / "out"
+    proc = _start_kin_run(tmp_path, TINY, out, tmp_path / "kin.log")
+    try:
+        _wait_for(lambda: (out / "runs" / "wnn_run00.json").exists(), 90, "run 0 to finish", proc)
+        _wait_for(_nodes_up(out, 3), 60, "the node processes of run 1", proc)
+        proc.send_signal(signal.SIGHUP)
+        code = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    log = (tmp_path / "kin.log").read_text()
+    assert code == 130, log
+    assert "interrupted: keeping the runs that finished" in log
+    summary = json.loads((out / "summary.json").read_text())
+    finished = sorted(p.stem for p in (out / "runs").glob("*.json"))
+    assert finished and "wnn_run02" not in finished, finished
+    per_run = summary["conditions"]["wnn"]["reaching_rate"]["per_run"]
+    assert len(per_run) == len(finished) and summary["conditions"]["wnn"]["seeds"] == [3 + int(t[-2:]) for t in finished]
+    assert (out / "curves.csv").is_file() and (out / "reaching_rate.png").is_file()
+    assert not _processes_with(str(out)), _processes_with(str(out))  # stopped, not orphaned
+
+
+def test_a_node_stops_when_its_lifeline_closes(graph_env, tmp_path):
+    # The parent (here: the test) going away closes the pipe; the node then stops itself
+    # (SIGTERM) even where no parent-death signal could reach it.
+    ready = tmp_path / "ready"
+    n = NodeProcess("lifeline", "kin_bringup._ignore_sigint", [], dict(graph_env, KIN_READY_FILE=str(ready)),
+                    tmp_path / "l.log").start()
+    try:
+        _wait_for(ready.exists, 30, "the child to start")
+        assert "kin_common.lifeline" in " ".join(n.proc.args)
+        n.proc.stdin.close()
+        assert n.proc.wait(timeout=10) == -signal.SIGTERM
+    finally:
+        n.kill()

@@ -1,0 +1,193 @@
+"""`kin run --resume` finishes a killed sweep with exactly the results of an uninterrupted one;
+`kin run` never writes over a results folder unless told (--resume, --force); a folder that
+cannot be resumed (another config, a corrupted store, record or summary) is refused with one
+line naming the run or file, and nothing in it changes."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from kin_bringup.cli import main
+from kin_bringup.resume import expected_counts, fingerprint, normalised
+
+pytestmark = [pytest.mark.ros, pytest.mark.multiprocess]
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {
+    "name": "resume",
+    "target_arm": str(ROOT / "configs/arms/two_link.yaml"),
+    "samples": 200, "eval_every": 100, "runs": 2, "seed": 11, "parallel": 1,
+    "grid": {"count": 25},
+    "conditions": {"wnn": {"model": "wnn"}, "nswnn": {"model": "nswnn"}},
+}
+WALL = ("wall_time_s", "provenance")  # when and with what it ran, not what it gave
+
+
+def _config(tmp: Path, **changes) -> Path:
+    p = tmp / "resume.yaml"
+    p.write_text(yaml.safe_dump(dict(TINY, **changes), sort_keys=False))
+    return p
+
+
+def _snapshot(folder: Path) -> dict[str, tuple[str, int]]:
+    return {str(f.relative_to(folder)): (hashlib.sha256(f.read_bytes()).hexdigest(), f.stat().st_mtime_ns)
+            for f in sorted(folder.rglob("*")) if f.is_file()}
+
+
+def _per_run(folder: Path) -> dict:
+    """summary.json without its wall-time and provenance fields."""
+    s = json.loads((folder / "summary.json").read_text())
+    for k in WALL:
+        s.pop(k, None)
+    return s
+
+
+def _curves(folder: Path) -> list[dict]:
+    return list(csv.DictReader((folder / "curves.csv").open()))
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """One uninterrupted sweep (2 conditions x 2 runs, two side by side), run once per module."""
+    tmp = tmp_path_factory.mktemp("finished")
+    out = tmp / "out"
+    code = subprocess.call([sys.executable, "-m", "kin_bringup.cli", "run", str(_config(tmp)), "--out", str(out),
+                            "--parallel", "2"], stdout=subprocess.DEVNULL)
+    assert code == 0
+    return out
+
+
+def test_a_killed_sweep_resumed_gives_the_files_of_an_uninterrupted_one(finished, tmp_path, capsys):
+    out = tmp_path / "out"
+    cfg = _config(tmp_path)
+    log = (tmp_path / "kin.log").open("wb")
+    proc = subprocess.Popen([sys.executable, "-m", "kin_bringup.cli", "run", str(cfg), "--out", str(out)],
+                            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "runs" / "nswnn_run00.json").exists():  # two of four runs done
+            assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "kin.log").read_text()
+            time.sleep(0.05)  # polling another process's output with a deadline
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    kept = sorted(p.stem for p in (out / "runs").glob("*.json"))
+    assert "wnn_run00" in kept and "nswnn_run00" in kept and len(kept) < 4
+    assert not (out / "summary.json").exists()
+    kept_records = {t: (out / "runs" / f"{t}.json").read_bytes() for t in kept}
+
+    assert main(["run", str(cfg), "--out", str(out)]) == 2  # no flag: refused, nothing run
+    assert "--resume" in capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["run", str(cfg), "--out", str(out), "--resume"]) == 0
+    assert f"keeping {len(kept)} finished run(s) of 4, running {4 - len(kept)}" in capsys.readouterr().out
+    for t, body in kept_records.items():  # kept, not run again
+        assert (out / "runs" / f"{t}.json").read_bytes() == body
+    assert _per_run(out) == _per_run(finished)
+    assert _curves(out) == _curves(finished)
+    assert sorted(p.name for p in (out / "samples").glob("*.db")) == sorted(p.name for p in (finished / "samples").glob("*.db"))
+    for name in ("reaching_rate.png", "mean_error.png", "workspace.png"):
+        assert (out / name).is_file()
+
+
+def test_resuming_a_finished_folder_runs_nothing_and_changes_no_result(finished, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(finished, out)
+    stores = {p.name: p.read_bytes() for p in (out / "samples").glob("*.db")}
+    for _ in range(2):  # the second resume checks that the first left every store as recorded
+        assert main(["run", str(_config(tmp_path)), "--out", str(out), "--resume", "--runs", "2"]) == 0
+        assert "keeping 4 finished run(s) of 4, running 0" in capsys.readouterr().out
+    assert {p.name: p.read_bytes() for p in (out / "samples").glob("*.db")} == stores
+    assert _per_run(out) == _per_run(finished) and _curves(out) == _curves(finished)
+
+
+def test_resume_with_fewer_runs_or_other_parallel_is_the_same_config(finished, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(finished, out)
+    assert main(["run", str(_config(tmp_path)), "--out", str(out), "--resume", "--runs", "1", "--parallel", "1"]) == 0
+    assert "keeping 2 finished run(s) of 2, running 0" in capsys.readouterr().out
+    s = json.loads((out / "summary.json").read_text())
+    assert s["runs"] == 1 and all(len(c["reaching_rate"]["per_run"]) == 1 for c in s["conditions"].values())
+
+
+@pytest.mark.parametrize("damage, says", [
+    ("config", "it was made with another config (config.yaml differs in samples)"),
+    ("store", "run wnn_run01: samples/wnn_run01.db changed or is corrupted since the run finished"),
+    ("missing_store", "run nswnn_run00: samples/nswnn_run00.db is missing"),
+    ("record", "run wnn_run00: runs/wnn_run00.json is corrupted"),
+    ("summary", "summary.json is corrupted"),
+    ("curves", "curves.csv is corrupted"),
+])
+def test_a_folder_that_cannot_be_resumed_is_refused_in_one_line_and_left_alone(finished, tmp_path, capsys, damage, says):
+    out = tmp_path / "out"
+    shutil.copytree(finished, out)
+    argv = ["run", str(_config(tmp_path)), "--out", str(out), "--resume"]
+    if damage == "config":
+        argv += ["--samples", "300"]
+    elif damage == "store":
+        with (out / "samples" / "wnn_run01.db").open("r+b") as f:
+            f.seek(200)
+            f.write(b"\xff" * 16)
+    elif damage == "missing_store":
+        (out / "samples" / "nswnn_run00.db").unlink()
+    elif damage == "record":
+        p = out / "runs" / "wnn_run00.json"
+        p.write_text(p.read_text()[:40])
+    elif damage == "summary":
+        p = out / "summary.json"
+        p.write_text(p.read_text()[:100])
+    else:
+        (out / "curves.csv").write_text("condition,run\nwnn,zero\n")
+    before = _snapshot(out)
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"kin: error: --resume {out}: ") and says in err, err
+    assert "nothing was changed" in err and "--force" in err
+    assert _snapshot(out) == before
+
+
+def test_kin_run_refuses_to_write_over_results_and_force_replaces_them(finished, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(finished, out)
+    (out / "stale.txt").write_text("from an earlier sweep")
+    before = _snapshot(out)
+    cfg = _config(tmp_path, runs=1, conditions={"wnn": {"model": "wnn"}})
+    capsys.readouterr()
+    assert main(["run", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "already holds results" in err and "--resume" in err and "--force" in err, err
+    assert _snapshot(out) == before
+    assert main(["run", str(cfg), "--out", str(out), "--resume", "--force"]) == 2
+    assert "got both" in capsys.readouterr().err
+    assert main(["run", str(cfg), "--out", str(out), "--force"]) == 0
+    assert not (out / "stale.txt").exists()
+    assert sorted(p.stem for p in (out / "runs").glob("*.json")) == ["wnn_run00"]
+    assert list(json.loads((out / "summary.json").read_text())["conditions"]) == ["wnn"]
+
+
+def test_the_fingerprint_ignores_runs_and_parallel_only(tmp_path):
+    from kin_bringup.experiment import experiment_from_dict
+
+    def resolved(**changes):
+        return experiment_from_dict(dict(TINY, **changes), tmp_path / "c.yaml").resolved()
+    base = fingerprint(resolved())
+    assert fingerprint(resolved(runs=7, parallel=2)) == base
+    assert fingerprint(normalised(resolved())) == base  # as config.yaml gives it back
+    for change in ({"seed": 12}, {"samples": 300}, {"eval_every": 50}, {"conditions": {"wnn": {"model": "nn"}}}):
+        assert fingerprint(resolved(**change)) != base, change
+    assert expected_counts(250, 100) == [100, 200, 250] and expected_counts(200, 100) == [100, 200]
