@@ -112,3 +112,23 @@ def test_coverage_goes_into_summary_and_curves(tmp_path):
     # evaluations without coverage (older results) leave the key out rather than a column of nulls
     old = [RunCurve("wnn", 0, 0, [Evaluation(100, 0.5, 0.01, 0.01, "wnn")])]
     assert "coverage" not in write_results(tmp_path / "old", "demo", old, wall_time_s=1.0)["conditions"]["wnn"]
+
+
+def test_coverage_curve_and_own_samples_coloured_by_order(tmp_path):
+    from kin_eval.plots import COVERAGE_PNG, plot_curves, plot_results, plot_workspace
+    from kin_eval.results import RunCurve, write_results
+
+    curves = [RunCurve("llm", 0, 0, [Evaluation(n, 0.5, 0.01, 0.01, "llm", coverage=n / 1000) for n in (100, 200)])]
+    summary = write_results(tmp_path, "demo", curves, wall_time_s=1.0)
+    assert tmp_path / COVERAGE_PNG in plot_results(tmp_path)
+    ax = plot_curves(summary, "coverage").axes[0]
+    assert ax.lines[0].get_ydata().tolist() == [0.1, 0.2] and ax.get_ylim() == (-0.02, 1.02)
+    old = [RunCurve("wnn", 0, 0, [Evaluation(100, 0.5, 0.01, 0.01, "wnn")])]
+    write_results(tmp_path / "old", "demo", old, wall_time_s=1.0)
+    assert tmp_path / "old" / COVERAGE_PNG not in plot_results(tmp_path / "old")
+    x = ARM.fk(ARM.sample_q(np.random.default_rng(0), 30))
+    origin = np.array([0] * 20 + [1] * 10)
+    fig = plot_workspace(ARM, x[:3], x, origin)
+    own = [c for c in fig.axes[0].collections if c.get_label().startswith("own")][0]
+    assert own.get_array().tolist() == list(range(20))
+    assert len(fig.axes) == 2  # the colour bar of the order
