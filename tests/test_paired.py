@@ -249,5 +249,5 @@ def test_coverage_is_paired_when_both_conditions_measured_it():
     section = s["conditions"]["lpa"]["paired"]
     assert section["coverage"]["mean_diff"] == [pytest.approx(0.15)] * 3  # same seed: the 0.01 * seed cancels
     assert section["coverage"]["ci_low"][1] is None  # every pair the same
-    assert len(plots.plot_paired(s).axes) == 3
+    assert len([ax for ax in plots.plot_paired(s).axes if ax.get_visible()]) == 3
     assert "coverage" not in build_summary("demo", curves(), 1.0, baselines={"lpa": "scratch"})["conditions"]["lpa"]["paired"]

@@ -23,7 +23,7 @@ import numpy as np
 from scipy import stats
 
 CONFIDENCE = 0.95
-TEST = "two-sided paired t-test (scipy.stats.ttest_rel); t interval"
+TEST = "t interval (scipy.stats.t), p of a two-sided paired t-test (scipy.stats.ttest_rel)"
 
 # per-run values of one metric: {seed: {samples: value}}
 PerSeed = Mapping[int, Mapping[int, float]]

@@ -134,8 +134,12 @@ def plot_paired(summary: dict[str, Any], path: str | Path | None = None) -> Figu
     seeds (a line) and its 95 % confidence band, one panel per metric, and the zero line.
     Points without an interval (one pair, or every pair the same) have no band."""
     metrics = [m for m in _PAIRED_LABELS if any(m in (c.get("paired") or {}) for c in summary["conditions"].values())]
-    fig = Figure(figsize=(6.5 * max(1, len(metrics)), 4.5), layout="constrained")
-    axes = fig.subplots(1, max(1, len(metrics)), squeeze=False)[0]
+    n = max(1, len(metrics))
+    ncols, nrows = min(2, n), math.ceil(n / 2)  # two panels a row: wider figures read badly
+    fig = Figure(figsize=(6.5 * ncols, 4.3 * nrows), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax in axes[len(metrics):]:
+        ax.set_visible(False)
     n_cond = len(summary["conditions"])
     conf = 0.95
     for ax, metric in zip(axes, metrics, strict=False):

@@ -242,8 +242,8 @@ def _section_paired(summary: dict, d: Path) -> str:
     conf = next(iter(paired.values())).get("confidence", 0.95)
     test = next(iter(paired.values())).get("test", "")
     out = [head, f"<p>Condition minus baseline, seed by seed (run k of every condition has the same seed), mean over "
-                 f"the seeds both have; {_e(f'{100 * conf:g}')} % confidence interval and p from a {_e(test)}. "
-                 "Empty where undefined (one pair, or every pair the same).</p>"]
+                 f"the seeds both have; {_e(f'{100 * conf:g}')} % confidence interval and p: {_e(test)}. "
+                 "n/a where undefined (one pair, or every pair the same).</p>"]
     final_rows, all_rows = [], []
     for name, p in paired.items():
         if not p.get("samples"):
