@@ -51,10 +51,11 @@ def test_kin_run_through_processes_writes_the_results_folder(graph_env, tmp_path
     code = run_experiment(str(cfg), out=str(out))
     assert code == 0
     for f in ("summary.json", "curves.csv", "config.yaml", "grid.csv", "reaching_rate.png", "mean_error.png",
-              "workspace.png", "transfer.json"):
+              "workspace.png", "transfer.json", "provenance.json", "report.html"):
         assert (out / f).is_file(), f
     s = load_summary(out)
     assert s["experiment"] == "tiny" and s["runs"] == 2 and s["threshold_m"] == 0.01
+    assert s["provenance"]["kin"] and "paired" not in s["conditions"]["lpa"]  # TINY names no baseline
     for name in ("scratch", "lpa"):
         c = s["conditions"][name]
         assert c["samples"] == [100, 200]
