@@ -1,5 +1,6 @@
 """Exploration benchmark: goal babbling with `llm` from scratch on the analytic arm, reaching rate
-on the evaluator's reachable test grid (kin_eval.grid.test_grid, 100 goals) at checkpoints.
+on the evaluator's reachable test grid (kin_eval.grid.test_grid, 100 goals) and coverage of the
+reachable workspace (kin_eval.coverage, 5 mm cells) at checkpoints.
 
 Every condition babbles with the same seeds; the first condition is the baseline and the others
 get paired differences against it (same seed, same arm; mean and a t 95% CI over seeds). The
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from kin_eval.coverage import coverage, coverage_cells
 from kin_eval.grid import test_grid
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
@@ -55,11 +57,11 @@ def parse_condition(text: str) -> tuple[str, dict, dict]:
     return name, babbling, model
 
 
-def one_run(arm, goals, checkpoints, babbling: dict, model_params: dict, seed: int):
-    """(reaching rate, mean error) at every checkpoint, and the babbling CPU time (s)."""
+def one_run(arm, goals, cells, checkpoints, babbling: dict, model_params: dict, seed: int):
+    """(reaching rate, mean error, coverage) at every checkpoint, and the babbling CPU time (s)."""
     model = make_model("llm", arm.dof, arm.limits, **model_params)
     babbler = GoalBabbler.for_arm(model, arm, seed=seed, **babbling)
-    rates, errors, cpu, done = [], [], 0.0, 0
+    rates, errors, covered, cpu, done = [], [], [], 0.0, 0
     for n in checkpoints:
         t0 = time.process_time()
         babbler.run(arm.fk, n - done)
@@ -68,7 +70,8 @@ def one_run(arm, goals, checkpoints, babbling: dict, model_params: dict, seed: i
         err = np.linalg.norm(arm.fk(model.inverse_batch(goals)) - goals, axis=1)
         rates.append(float(np.mean(err < THRESHOLD_M)))
         errors.append(float(err.mean()))
-    return np.array(rates), np.array(errors), cpu
+        covered.append(coverage(cells, model.database.x))
+    return np.array(rates), np.array(errors), np.array(covered), cpu
 
 
 def ci95(values: np.ndarray) -> float:
@@ -90,20 +93,24 @@ def main() -> None:
     args = ap.parse_args()
     arm = load_arm(ROOT / f"configs/arms/{args.arm}.yaml")
     goals = test_grid(arm, 100)
+    cells = coverage_cells(arm)
     checkpoints = [int(c) for c in args.checkpoints.split(",")]
     seeds = seeds_of(args.seeds)
     conds = [parse_condition(c) for c in args.cond]
     print(f"{arm.name}: llm, {len(goals)} grid goals, seeds {args.seeds}, threshold {THRESHOLD_M} m")
     results = {}
     for name, babbling, model_params in conds:
-        runs = [one_run(arm, goals, checkpoints, babbling, model_params, s) for s in seeds]
+        runs = [one_run(arm, goals, cells, checkpoints, babbling, model_params, s) for s in seeds]
         rate = np.array([r[0] for r in runs])
         err = np.array([r[1] for r in runs])
-        cpu = np.array([r[2] for r in runs])
+        cov = np.array([r[2] for r in runs])
+        cpu = np.array([r[3] for r in runs])
         results[name] = rate
         cells = "  ".join(f"{n}: {m:.3f}+-{sd:.3f}" for n, m, sd in zip(checkpoints, rate.mean(0), rate.std(0, ddof=1), strict=True))
         print(f"{name:<14} rate {cells}   err@{checkpoints[-1]} {1000 * err[:, -1].mean():.1f} mm"
               f"   cpu {cpu.mean():.2f} s", flush=True)
+        cells_text = "  ".join(f"{n}: {m:.3f}" for n, m in zip(checkpoints, cov.mean(0), strict=True))
+        print(f"{'':<14} coverage {cells_text}", flush=True)
         if name != conds[0][0]:
             diff = rate - results[conds[0][0]]
             cells = "  ".join(f"{n}: {diff[:, i].mean():+.3f} [{diff[:, i].mean() - ci95(diff[:, i]):+.3f},"

@@ -36,7 +36,7 @@ def test_reachable_cells_match_the_arm():
     filled = len(np.unique(np.floor(x / 0.005), axis=0)) * 0.005**2
     assert cells.reachable * 0.005**2 == pytest.approx(filled, rel=0.05)
     # every posture's end effector lies in a reachable cell
-    assert np.all(cells.cell_ids(x[:20_000]) >= 0)
+    assert np.all(cells.mask.reshape(-1)[cells.cell_ids(x[:20_000])])
     # the centres of a random set of cells agree with the IK check
     ny, nx = cells.mask.shape
     rng = np.random.default_rng(1)
@@ -46,19 +46,25 @@ def test_reachable_cells_match_the_arm():
     assert agree.mean() > 0.99
 
 
-def test_coverage_counts_distinct_reachable_cells():
+def test_coverage_counts_reachable_cells_near_the_samples():
     cells = coverage_cells(ARM)
     assert coverage(cells, np.empty((0, 2))) == 0.0
     p = ARM.fk(ARM.home)
-    one = coverage(cells, p[None])
+    one = coverage(cells, p[None], radius_m=0.0)
     assert one == pytest.approx(1 / cells.reachable)
-    # the same cell twice, a point outside the workspace and a NaN add nothing
-    assert coverage(cells, np.array([p, p + 1e-4, [-5.0, 0.0], [np.nan, 0.0]])) == one
-    x = ARM.fk(ARM.sample_q(np.random.default_rng(2), 5000))
+    # the same cell twice, a point outside the raster and a NaN add nothing
+    assert coverage(cells, np.array([p, p + 1e-4, [-5.0, 0.0], [np.nan, 0.0]]), radius_m=0.0) == one
+    # with the 2 cm radius: a disc of cells (4 cells of 5 mm across its radius), all reachable
+    # around a point well inside the workspace
+    inner = ARM.fk(np.array([0.3, 0.8]))
+    assert coverage(cells, inner[None]) * cells.reachable == np.count_nonzero(
+        np.add.outer(np.arange(-4, 5) ** 2, np.arange(-4, 5) ** 2) <= 16)
+    x = ARM.fk(ARM.sample_q(np.random.default_rng(2), 2000))
     c = coverage(cells, x)
-    assert 0 < c < 1
+    assert 0 < c < 1 and c > coverage(cells, x, radius_m=0.01)
     assert coverage(cells, np.vstack([x, x[::-1]])) == c
-    assert coverage(cells, x[:1000]) < c
+    assert coverage(cells, x[:500]) < c
+    assert coverage(cells, ARM.fk(ARM.sample_q(np.random.default_rng(3), 50_000))) > 0.99
 
 
 def test_babbling_coverage_grows_with_samples():

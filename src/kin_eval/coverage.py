@@ -1,5 +1,9 @@
 """Workspace coverage: the share of the reachable workspace that the robot's own samples have
-visited, counted on square cells of COVERAGE_CELL_M (5 mm).
+visited, counted on square cells of COVERAGE_CELL_M (5 mm): a reachable cell counts as visited
+when a sample lies within COVERAGE_RADIUS_M (2 cm, twice the reaching threshold) of it, i.e. in
+a cell whose centre is within that distance. (With bare 5 mm cells, 1000 samples could never
+cover more than 2 % of the two-link arm's 56 000 cells; the radius asks whether there is data
+near each point, which is what a memory-based model needs to reach it.)
 
 The reachable cells come from the arm's kinematics like the test grid's (kin_eval.grid), never
 from the test grid itself: a cell is reachable if its centre is within half a cell diagonal of
@@ -14,11 +18,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import binary_dilation
 
 from kin_eval.grid import _arm_key, _dilate, is_reachable, reachable_region
 from kin_sim.arm import Arm
 
 COVERAGE_CELL_M = 0.005
+COVERAGE_RADIUS_M = 0.02
 
 
 @dataclass(frozen=True)
@@ -36,7 +42,7 @@ class CoverageCells:
         return int(self.mask.sum())
 
     def cell_ids(self, x: np.ndarray) -> np.ndarray:
-        """(n,) flat index of the reachable cell holding each point; -1 outside or unreachable."""
+        """(n,) flat index of the raster cell holding each point; -1 outside the raster."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         ny, nx = self.mask.shape
         with np.errstate(invalid="ignore"):
@@ -45,7 +51,7 @@ class CoverageCells:
         inside = np.isfinite(i) & np.isfinite(j) & (j >= 0) & (j < nx) & (i >= 0) & (i < ny)
         ids = np.full(len(x), -1, dtype=np.int64)
         ii, jj = i[inside].astype(np.int64), j[inside].astype(np.int64)
-        ids[inside] = np.where(self.mask[ii, jj], ii * nx + jj, -1)
+        ids[inside] = ii * nx + jj
         return ids
 
 
@@ -78,9 +84,21 @@ def coverage_cells(arm: Arm, cell_m: float = COVERAGE_CELL_M) -> CoverageCells:
     return cells
 
 
-def coverage(cells: CoverageCells, x: np.ndarray) -> float:
-    """Share of the reachable cells holding at least one of the positions x (n, 2), in [0, 1]."""
+def coverage_of_cells(cells: CoverageCells, ids: np.ndarray, radius_m: float = COVERAGE_RADIUS_M) -> float:
+    """Share of the reachable cells within radius_m of a visited cell (flat ids, -1 ignored)."""
     if cells.reachable == 0:
         return float("nan")
-    ids = cells.cell_ids(x)
-    return float(len(np.unique(ids[ids >= 0]))) / cells.reachable
+    ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+    visited = np.zeros(cells.mask.size, dtype=bool)
+    visited[ids[ids >= 0]] = True
+    visited = visited.reshape(cells.mask.shape)
+    r = int(round(radius_m / cells.cell_m))
+    if r > 0:
+        di, dj = np.mgrid[-r : r + 1, -r : r + 1]
+        visited = binary_dilation(visited, structure=di**2 + dj**2 <= r * r)
+    return float(np.count_nonzero(visited & cells.mask)) / cells.reachable
+
+
+def coverage(cells: CoverageCells, x: np.ndarray, radius_m: float = COVERAGE_RADIUS_M) -> float:
+    """Share of the reachable cells with one of the positions x (n, 2) within radius_m, in [0, 1]."""
+    return coverage_of_cells(cells, cells.cell_ids(x), radius_m)

@@ -7,8 +7,8 @@ Topics (relative to the robot namespace <r>):
   pub inverse/request   PoseArray           the grid goals; sub inverse/reply JointTrajectory
   sub samples           PointCloud2         the learner's new rows; the own ones (origin 0) give coverage
   pub evaluation        DiagnosticStatus    samples, reaching_rate, mean_error_m, threshold_m, model,
-                                            coverage (share of the reachable 5 mm cells the first
-                                            `samples` own samples visited; nan if some were missed)
+                                            coverage (share of the reachable 5 mm cells within 2 cm of
+                                            the first `samples` own samples; nan if some were missed)
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from kin_common.diagnostics import Counters, DiagnosticsPublisher
 from kin_common.errors import ConfigError
 from kin_common.params import declare
 from kin_common.runner import run_node
-from kin_eval.coverage import coverage_cells
+from kin_eval.coverage import coverage_cells, coverage_of_cells
 from kin_eval.grid import load_grid, test_grid
 from kin_eval.metrics import Evaluation, evaluate
 from kin_sim.arm import load_arm
@@ -73,7 +73,7 @@ class EvaluatorNode(Node):
             self.goals = test_grid(self.arm, count)
         self.cells = coverage_cells(self.arm)  # from the arm, not from the test grid
         self._own_index: list[np.ndarray] = []  # own samples received: database index ...
-        self._own_cell: list[np.ndarray] = []  # ... and reachable cell (-1: none)
+        self._own_cell: list[np.ndarray] = []  # ... and coverage cell (-1: off the raster)
         self.world = ArmWorld(self.arm, mode="kinematic")
         self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
         self.counters = Counters("evaluations", "rejected_replies", "replies_unmatched", "request_timeouts", "gave_up",
@@ -113,8 +113,7 @@ class EvaluatorNode(Node):
             self.counters.inc("coverage_incomplete")
             self.get_logger().warn(f"coverage at {samples} samples: only {len(cell)} own samples received; nan")
             return float("nan")
-        seen = cell[:samples]
-        return float(len(np.unique(seen[seen >= 0]))) / self.cells.reachable
+        return coverage_of_cells(self.cells, cell[:samples])
 
     def _on_checkpoint(self, msg: UInt64) -> None:
         # Every checkpoint gets a request, even one already evaluated: a learner restarted at an
