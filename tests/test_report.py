@@ -144,7 +144,7 @@ def test_final_table_numbers_equal_the_summary(folder):
     summary = json.loads((folder / "summary.json").read_text())
     rows = page.rows("final")
     header, body = rows[0], rows[1:]
-    assert [c for c, _ in header] == list(report.FINAL_HEADERS)
+    assert [c for c, _ in header] == list(report.FINAL_HEADERS)  # no coverage measured here
     assert [r[0][0] for r in body] == list(summary["conditions"])  # the odd name as text
     for row in body:
         c = summary["conditions"][row[0][0]]
@@ -224,3 +224,24 @@ def test_a_folder_without_baseline_transfer_or_provenance(tmp_path):
     text = "".join(page.text)
     assert "no condition has a baseline" in text and "no provenance.json" in text and "no config.yaml" in text
     assert {img["title"] for img in page.images} == {plots.REACHING_RATE_PNG, plots.MEAN_ERROR_PNG}
+
+
+def test_coverage_columns_when_measured(tmp_path):
+    d = tmp_path / "r"
+    e = Evaluation(samples=100, reaching_rate=0.5, mean_error_m=0.02, threshold_m=0.01, model="wnn", coverage=0.375)
+    write_results(d, "cov", [RunCurve("wnn", 0, 1, [e])], 1.0)
+    page = parse(report.write_report(d))
+    header, row = page.rows("final")
+    assert [c for c, _ in header] == list(report.FINAL_HEADERS + report.COVERAGE_HEADERS)
+    assert float(row[7][1]) == 0.375 and float(row[8][1]) == 0.0
+
+
+@pytest.mark.parametrize("verb, damaged", [("report", "summary.json"), ("report", "transfer.json"),
+                                           ("report", "config.yaml"), ("report", "workspace.json"),
+                                           ("plot", "summary.json"), ("plot", "workspace.json")])
+def test_a_damaged_file_is_one_line_naming_it(folder, capsys, verb, damaged):
+    (folder / damaged).write_text("{ not: [ json")
+    assert kin([verb, str(folder)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("kin: error:") and damaged in err[0], err
+    assert not (folder / "report.html").exists()

@@ -61,7 +61,11 @@ def _plot(args) -> int:
     d = Path(args.results)
     if not (d / "summary.json").is_file():
         raise ConfigError("results", str(d), "a results folder with a summary.json (written by kin run)")
-    for p in plot_results(d):
+    try:
+        written = plot_results(d)
+    except ValueError as e:  # a damaged summary.json or workspace.json: one line naming it
+        raise ConfigError("results", str(d), f"a readable results folder ({e})") from None
+    for p in written:
         print(p)
     return 0
 

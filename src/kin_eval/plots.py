@@ -244,7 +244,10 @@ def load_workspace_data(path: str | Path) -> WorkspaceData:
     """workspace.json from a results folder (or the file itself)."""
     p = Path(path)
     p = p / WORKSPACE_FILE if p.is_dir() else p
-    data = json.loads(p.read_text())
+    try:
+        data = json.loads(p.read_text())
+    except ValueError as e:  # json.JSONDecodeError, UnicodeDecodeError: name the file
+        raise ValueError(f"{p}: not valid JSON ({e})") from None
     return WorkspaceData(
         arm=arm_from_dict(data["arm"], source=str(p)),
         grid=np.asarray(data["grid"], dtype=float).reshape(-1, 2),

@@ -199,22 +199,29 @@ def _section_provenance(prov: dict | None) -> str:
 
 
 FINAL_HEADERS = ("condition", "samples", "runs", "reaching rate", "± std", "mean error (m)", "± std")
+COVERAGE_HEADERS = ("coverage", "± std")  # when the evaluations measured it (kin_eval.coverage)
 
 
 def _section_final(summary: dict) -> str:
+    with_cov = any("coverage" in c for c in summary["conditions"].values())
+    headers = FINAL_HEADERS + (COVERAGE_HEADERS if with_cov else ())
     rows = []
     for name, cond in summary["conditions"].items():
         if not cond.get("samples"):
-            rows.append([_td(name), _td("no evaluation")] + [_td("")] * (len(FINAL_HEADERS) - 2))
+            rows.append([_td(name), _td("no evaluation")] + [_td("")] * (len(headers) - 2))
             continue
         rr, me = cond["reaching_rate"], cond["mean_error_m"]
         runs = (cond.get("runs_per_point") or [len(rr.get("per_run", []))])[-1]
-        rows.append([_td(name), _int(cond["samples"][-1]), _int(runs), _num(rr["mean"][-1], 3), _num(rr["std"][-1], 3),
-                     _num(me["mean"][-1], 4), _num(me["std"][-1], 4)])
+        row = [_td(name), _int(cond["samples"][-1]), _int(runs), _num(rr["mean"][-1], 3), _num(rr["std"][-1], 3),
+               _num(me["mean"][-1], 4), _num(me["std"][-1], 4)]
+        if with_cov:
+            cov = cond.get("coverage") or {}
+            row += [_num((cov.get("mean") or [None])[-1], 3), _num((cov.get("std") or [None])[-1], 3)]
+        rows.append(row)
     return ('<h2 id="final">Final evaluation</h2>'
             f'<p>Per condition at its last evaluation: mean ± std (population, ddof 0) over runs; reaching rate = '
             f'share of test goals reached within {_e(_fmt(summary.get("threshold_m"), 4))} m.</p>'
-            + _table(FINAL_HEADERS, rows, "final"))
+            + _table(headers, rows, "final"))
 
 
 PAIRED_HEADERS = ("condition", "baseline", "samples", "n", "Δ reaching rate", "CI low", "CI high", "p",

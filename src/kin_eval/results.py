@@ -155,7 +155,10 @@ def load_summary(path: str | Path) -> dict[str, Any]:
     """summary.json from a results folder (or the file itself), checked against the schema;
     nulls in the metric lists come back as NaN."""
     p = _results_file(path, SUMMARY_FILE)
-    data = json.loads(p.read_text())
+    try:
+        data = json.loads(p.read_text())
+    except ValueError as e:  # json.JSONDecodeError, UnicodeDecodeError: name the file
+        raise ValueError(f"{p}: not valid JSON ({e})") from None
     for key in ("experiment", "runs", "threshold_m", "wall_time_s", "conditions"):
         if key not in data:
             raise ValueError(f"{p}: {key}: missing; allowed: a summary.json with keys experiment, runs, threshold_m, wall_time_s, conditions")
