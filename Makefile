@@ -1,5 +1,6 @@
 # Two entry points for a fresh machine with Python 3.11 (see README):
 #   make run   - set up .venv if needed, install Kin, run the main experiment through the node graph
+#                (replacing results/quick: --force)
 #   make test  - same set-up, then the whole test suite
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
@@ -17,7 +18,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/kin run configs/experiments/quick.yaml --out results/quick
+	$(VENV)/bin/kin run configs/experiments/quick.yaml --out results/quick --force
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q

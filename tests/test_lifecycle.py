@@ -110,10 +110,12 @@ def test_sigkill_of_kin_run_leaves_no_process_and_frees_its_domain(graph_env, tm
             assert len(shells) == 3 and parents == shells, _processes_with(str(out))
         else:
             assert parents == {proc.pid}
+        t0 = time.monotonic()
         proc.kill()
         proc.wait(timeout=10)
         _wait_for(lambda: not _processes_with(str(out)), 15, f"no process of {out} left "
                   f"(left: {_processes_with(str(out))})")
+        print(f"{len(nodes)} node processes gone {time.monotonic() - t0:.2f} s after SIGKILL of kin run")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -134,8 +136,10 @@ def test_sighup_stops_kin_run_cleanly_and_keeps_the_finished_runs(graph_env, tmp
     try:
         _wait_for(lambda: (out / "runs" / "wnn_run00.json").exists(), 90, "run 0 to finish", proc)
         _wait_for(_nodes_up(out, 3), 60, "the node processes of run 1", proc)
+        t0 = time.monotonic()
         proc.send_signal(signal.SIGHUP)
         code = proc.wait(timeout=60)
+        print(f"kin run exited {time.monotonic() - t0:.2f} s after SIGHUP (summary and plots written)")
     finally:
         if proc.poll() is None:
             proc.kill()

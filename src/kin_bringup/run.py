@@ -198,7 +198,7 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
             {"condition": r.spec.condition.name, "run": r.spec.run, "seed": r.spec.seed, "error": r.error} for r in failed])
         for r in failed:
             console.print(f"[red]run {r.spec.tag} failed[/]: {r.error}")
-    else:
+    elif not interrupted:
         (folder / "failures.json").unlink(missing_ok=True)  # a resume that ran the failed runs again
     if not good:
         console.print("[red]no run finished; nothing to summarise[/]")
