@@ -1,6 +1,6 @@
 """Exploration benchmark: goal babbling with `llm` from scratch on the analytic arm, reaching rate
 on the evaluator's reachable test grid (kin_eval.grid.test_grid, 100 goals) and coverage of the
-reachable workspace (kin_eval.coverage, 5 mm cells) at checkpoints.
+reachable workspace (kin_eval.coverage: 5 mm cells within 2 cm of a sample) at checkpoints.
 
 Every condition babbles with the same seeds; the first condition is the baseline and the others
 get paired differences against it (same seed, same arm; mean and a t 95% CI over seeds). The
@@ -106,16 +106,16 @@ def main() -> None:
         cov = np.array([r[2] for r in runs])
         cpu = np.array([r[3] for r in runs])
         results[name] = rate
-        cells = "  ".join(f"{n}: {m:.3f}+-{sd:.3f}" for n, m, sd in zip(checkpoints, rate.mean(0), rate.std(0, ddof=1), strict=True))
-        print(f"{name:<14} rate {cells}   err@{checkpoints[-1]} {1000 * err[:, -1].mean():.1f} mm"
+        text = "  ".join(f"{n}: {m:.3f}+-{sd:.3f}" for n, m, sd in zip(checkpoints, rate.mean(0), rate.std(0, ddof=1), strict=True))
+        print(f"{name:<14} rate {text}   err@{checkpoints[-1]} {1000 * err[:, -1].mean():.1f} mm"
               f"   cpu {cpu.mean():.2f} s", flush=True)
         cells_text = "  ".join(f"{n}: {m:.3f}" for n, m in zip(checkpoints, cov.mean(0), strict=True))
         print(f"{'':<14} coverage {cells_text}", flush=True)
         if name != conds[0][0]:
             diff = rate - results[conds[0][0]]
-            cells = "  ".join(f"{n}: {diff[:, i].mean():+.3f} [{diff[:, i].mean() - ci95(diff[:, i]):+.3f},"
+            text = "  ".join(f"{n}: {diff[:, i].mean():+.3f} [{diff[:, i].mean() - ci95(diff[:, i]):+.3f},"
                               f" {diff[:, i].mean() + ci95(diff[:, i]):+.3f}]" for i, n in enumerate(checkpoints))
-            print(f"{'  - ' + conds[0][0]:<14} diff {cells}", flush=True)
+            print(f"{'  - ' + conds[0][0]:<14} diff {text}", flush=True)
 
 
 if __name__ == "__main__":

@@ -105,6 +105,54 @@ def test_evaluator_reports_the_coverage_of_the_first_own_samples(ros, tmp_path):
     assert evals[0].coverage < evals[2].coverage
 
 
+@pytest.mark.ros
+def test_an_evaluation_waits_for_own_samples_still_in_transit(ros):
+    """The learner's rows reach the evaluator on another topic than its inverse reply: an
+    evaluation is held until they are in (or samples_wait_s passes: coverage nan), in order."""
+    from geometry_msgs.msg import PoseArray
+    from sensor_msgs.msg import PointCloud2
+    from std_msgs.msg import UInt64
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from kin_common.cloud import SampleBatch, to_cloud
+
+    arm = str(ROOT / "configs/arms/two_link.yaml")
+    ev_node = ros.add(EvaluatorNode(context=ros.context, namespace="/arm",
+                                    parameter_overrides=params(arm=arm, samples_wait_s=1.0)))
+    client = ros.node("fake_learner")
+    evals: list[Evaluation] = []
+    client.create_subscription(DiagnosticStatus, "/arm/evaluation", lambda m: evals.append(evaluation_from_status(m)),
+                               qos.EVENTS)
+    samples_pub = client.create_publisher(PointCloud2, "/arm/samples", qos.SAMPLES)
+    checkpoint_pub = client.create_publisher(UInt64, "/arm/checkpoint", qos.LATCHED)
+    reply_pub = client.create_publisher(JointTrajectory, "/arm/inverse/reply", qos.EVENTS)
+    requests = []
+
+    def answer(msg):
+        requests.append(msg)
+        reply = JointTrajectory(header=msg.header)
+        reply.points = [JointTrajectoryPoint(positions=[0.0, 0.0]) for _ in msg.poses]
+        reply_pub.publish(reply)
+
+    client.create_subscription(PoseArray, "/arm/inverse/request", answer, qos.EVENTS)
+    q = ARM.sample_q(np.random.default_rng(4), 100)
+    x = ARM.fk(q)
+    assert ros.spin_until(lambda: samples_pub.get_subscription_count() and checkpoint_pub.get_subscription_count()
+                          and reply_pub.get_subscription_count(), timeout=20)
+    checkpoint_pub.publish(UInt64(data=100))
+    assert ros.spin_until(lambda: len(requests) == 1, timeout=20)
+    assert not ros.spin_until(lambda: evals, timeout=0.3)  # held: no own samples yet
+    origin = np.array([0] * 60 + [1] * 40)  # 40 transferred rows do not count
+    samples_pub.publish(to_cloud(SampleBatch(q=q[:50], x=x[:50], index=np.arange(50), origin=origin[:50])))
+    samples_pub.publish(to_cloud(SampleBatch(q=q, x=x, index=np.arange(100), origin=origin)))  # a repeat too
+    checkpoint_pub.publish(UInt64(data=60))  # a second evaluation, at the 60 own samples that are in
+    assert ros.spin_until(lambda: len(evals) == 2, timeout=20)
+    cells = coverage_cells(ARM)
+    assert [e.samples for e in evals] == [100, 60]
+    assert math.isnan(evals[0].coverage) and ev_node.counters["coverage_incomplete"] == 1  # only 60 own
+    assert evals[1].coverage == pytest.approx(coverage(cells, x[:60]), abs=1e-12)
+
+
 def test_coverage_goes_into_summary_and_curves(tmp_path):
     from kin_eval.results import RunCurve, load_curves, load_summary, write_results
 

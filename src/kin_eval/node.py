@@ -62,6 +62,8 @@ class EvaluatorNode(Node):
         self.reply_timeout = declare(self, "reply_timeout_s", 10.0, "inverse reply timeout (s)", lo=0.01, hi=600.0)
         self.retries = declare(self, "retries", 3, "request resends before giving up", lo=0, hi=1000)
         period = declare(self, "diagnostics_period", 1.0, "seconds between /diagnostics", lo=0.05, hi=3600.0)
+        self.samples_wait = declare(self, "samples_wait_s", 5.0, "hold an evaluation this long for own samples still "
+                                    "in transit (then its coverage is nan)", lo=0.0, hi=600.0)
         if grid_file:
             try:
                 arm_name, self.goals = load_grid(grid_file)
@@ -74,6 +76,7 @@ class EvaluatorNode(Node):
         self.cells = coverage_cells(self.arm)  # from the arm, not from the test grid
         self._own_index: list[np.ndarray] = []  # own samples received: database index ...
         self._own_cell: list[np.ndarray] = []  # ... and coverage cell (-1: off the raster)
+        self._own_fresh = False  # rows arrived since the lists were last put in index order
         self.world = ArmWorld(self.arm, mode="kinematic")
         self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
         self.counters = Counters("evaluations", "rejected_replies", "replies_unmatched", "request_timeouts", "gave_up",
@@ -82,8 +85,10 @@ class EvaluatorNode(Node):
         self._request_pub = self.create_publisher(PoseArray, "inverse/request", qos.EVENTS)
         self._eval_pub = self.create_publisher(DiagnosticStatus, "evaluation", qos.EVENTS)
         self.create_subscription(JointTrajectory, "inverse/reply", self._on_reply, qos.EVENTS)
-        self.create_subscription(UInt64, "checkpoint", self._on_checkpoint, qos.LATCHED)
+        # samples before checkpoint: the orchestrator starts babbling once checkpoint has a reader
         self.create_subscription(PointCloud2, "samples", self._on_samples, qos.SAMPLES)
+        self.create_subscription(UInt64, "checkpoint", self._on_checkpoint, qos.LATCHED)
+        self._held: list[tuple[Evaluation, float]] = []  # evaluations waiting for own samples, deadline
         self.diagnostics = DiagnosticsPublisher(self, self.counters, period)
         self._done_counts: set[int] = set()
         self._pending: tuple[tuple[int, int], int, float, int] | None = None  # stamp, samples, sent, tries
@@ -102,13 +107,21 @@ class EvaluatorNode(Node):
         own = batch.origin == origins.OWN
         self._own_index.append(batch.index[own])
         self._own_cell.append(self.cells.cell_ids(batch.x[own]))
+        self._own_fresh = True
+        self._release_held()
+
+    def _own_cells(self) -> np.ndarray:
+        """Cells of the own samples received, in index order, each sample once (a restarted
+        learner may send rows again)."""
+        if self._own_fresh:
+            index, first = np.unique(np.concatenate(self._own_index), return_index=True)
+            self._own_index, self._own_cell = [index], [np.concatenate(self._own_cell)[first]]
+            self._own_fresh = False
+        return self._own_cell[0] if self._own_cell else np.empty(0, dtype=np.int64)
 
     def coverage_at(self, samples: int) -> float:
         """Coverage of the first `samples` own samples (by database index); NaN if fewer arrived."""
-        if self._own_index:  # in index order, once each (a restarted learner may send rows again)
-            index, first = np.unique(np.concatenate(self._own_index), return_index=True)
-            self._own_index, self._own_cell = [index], [np.concatenate(self._own_cell)[first]]
-        cell = self._own_cell[0] if self._own_cell else np.empty(0, dtype=np.int64)
+        cell = self._own_cells()
         if len(cell) < samples:
             self.counters.inc("coverage_incomplete")
             self.get_logger().warn(f"coverage at {samples} samples: only {len(cell)} own samples received; nan")
@@ -176,14 +189,26 @@ class EvaluatorNode(Node):
             if np.all(np.isfinite(qi)):  # a non-finite answer counts as a goal not reached
                 reached[i] = self.world.execute(self.arm.clip(qi)).x
         ev = evaluate(self.goals, reached, samples=samples, model=self.label or "model", threshold_m=self.threshold)
-        ev = dataclasses.replace(ev, coverage=self.coverage_at(samples))
-        self.evaluations.append(ev)
         self._done_counts.add(samples)
-        self.counters.inc("evaluations")
-        self._eval_pub.publish(evaluation_status(ev, self.get_fully_qualified_name()))
+        # The rows up to the checkpoint were published before it, but on another topic: they may
+        # still be in transit (a big cloud after a transfer). Evaluations leave in order.
+        self._held.append((ev, time.monotonic() + self.samples_wait))
+        self._release_held()
         self._send_next()
 
+    def _release_held(self) -> None:
+        while self._held:
+            ev, deadline = self._held[0]
+            if len(self._own_cells()) < ev.samples and time.monotonic() < deadline:
+                return
+            self._held.pop(0)
+            ev = dataclasses.replace(ev, coverage=self.coverage_at(ev.samples))
+            self.evaluations.append(ev)
+            self.counters.inc("evaluations")
+            self._eval_pub.publish(evaluation_status(ev, self.get_fully_qualified_name()))
+
     def _check_timeout(self) -> None:
+        self._release_held()
         if self._pending is None or time.monotonic() - self._pending[2] < self.reply_timeout:
             return
         self.counters.inc("request_timeouts")
