@@ -20,6 +20,7 @@ from kin_learner.models import (
     WNNModel,
     age_kernel,
     make_model,
+    thesis_log_weight,
 )
 from kin_sim import load_arm
 
@@ -99,7 +100,7 @@ def _age_case(**params):
     # query with x=99 (dead: must be ignored); idx6 (a=.4) and idx9 (a=.1) are equidistant.
     Q = [0, 100, 101, 102, 103, 104, -1, 15, 18, 1]
     X = [99, 0, 0, 0, 0, 0, 0, 5, 6, 1]
-    return model_1d("nswnn", Q, X, k=2, **params)
+    return model_1d("nswnn", Q, X, k=2, **{"age": "rank", **params})
 
 
 def test_nswnn_newer_point_weighs_more_and_dead_points_are_ignored():
@@ -130,9 +131,9 @@ def test_nswnn_horizon_forgets_transferred_after_h_own_samples():
 
 def test_nswnn_apply_to_transferred_keeps_own_samples_ageless():
     # rank mode: idx0 is the oldest (a = 1), but OWN, so it keeps weight 1 and stays a neighbour
-    m = model_1d("nswnn", [0, 5, 6], [1, 2, 3], k=1, apply_to="transferred")
+    m = model_1d("nswnn", [0, 5, 6], [1, 2, 3], k=1, age="rank", apply_to="transferred")
     assert m.forward([0.0])[0] == 1.0
-    assert model_1d("nswnn", [0, 5, 6], [1, 2, 3], k=1).forward([0.0])[0] == 3.0  # apply_to=all
+    assert model_1d("nswnn", [0, 5, 6], [1, 2, 3], k=1, age="rank").forward([0.0])[0] == 3.0  # apply_to=all
 
 
 @pytest.mark.parametrize("age", ["rank", "horizon"])
@@ -150,6 +151,30 @@ def test_nswnn_kernel_underflow_is_not_nan():
     m.update_batch(np.full((499_000, 1), 15.0), np.full((499_000, 1), 15.0))
     assert age_kernel((m.database.own_count - 0) / 10**6) == 0.0
     assert m.forward([0.5])[0] == pytest.approx(0.5)
+
+
+def test_thesis_kernel_as_printed():
+    # K(t) = exp(c - c / (1 - t/l)^2), t = 1 newest; w = 1 / (d K): log w = -log d - log K
+    assert thesis_log_weight(1) == 0.0  # (1 - 2)^2 = 1 with l = 0.5: K(1) = 1
+    assert thesis_log_weight(2) == pytest.approx(-(0.5 - 0.5 / 9))
+    w = np.exp(thesis_log_weight(np.arange(1, 10_000)))
+    assert np.all(np.diff(w) < 0) and w[-1] == pytest.approx(math.exp(-0.5), rel=1e-4)  # bounded
+    assert thesis_log_weight(3, c=1.0, l=0.8) == pytest.approx(-(1.0 - 1.0 / (1 - 3 / 0.8) ** 2))
+
+
+def test_nswnn_default_is_the_thesis_kernel_a_bounded_discount():
+    # two equidistant neighbours of q = 0: the newest (t = 1) at x = 1, the oldest (t = 10) at 0
+    Q = [-1, 100, 101, 102, 103, 104, 105, 106, 107, 1]
+    X = [0, 0, 0, 0, 0, 0, 0, 0, 0, 1]
+    m = model_1d("nswnn", Q, X, k=2)
+    assert m.params()["age"] == "thesis"
+    w_new, w_old = 1.0, math.exp(thesis_log_weight(10))
+    assert m.forward([0.0])[0] == pytest.approx(w_new / (w_new + w_old))
+    assert 0.5 < m.forward([0.0])[0] < 1 / (1 + math.exp(-0.5)) + 1e-12  # never a window
+    # the oldest sample stays a candidate: an exact hit on it is answered
+    assert m.forward([-1.0])[0] == 0.0
+    with pytest.raises(ConfigError, match=r"nswnn.l: got 1.0; allowed: a number in \(0, 1\) with age='thesis'"):
+        make_model("nswnn", 1, WIDE, l=1.0)
 
 
 # -- LLM ------------------------------------------------------------------------------------
@@ -204,7 +229,7 @@ def test_unknown_model_and_param_errors_list_the_allowed_values():
         make_model("wnn", 2, [[0, 1]] * 2, K=3)
     with pytest.raises(ValueError, match=r"wnn.k: got 0; allowed: an int in \[1, inf\)"):
         make_model("wnn", 2, [[0, 1]] * 2, k=0)
-    with pytest.raises(ValueError, match="nswnn.age: got 'old'; allowed: one of 'rank', 'horizon'"):
+    with pytest.raises(ValueError, match="nswnn.age: got 'old'; allowed: one of 'thesis', 'rank', 'horizon'"):
         make_model("nswnn", 2, [[0, 1]] * 2, age="old")
     with pytest.raises(ValueError, match=r"nswnn.l: got 0.0; allowed: a number in \(0.0, inf\)"):
         make_model("nswnn", 2, [[0, 1]] * 2, l=0.0)

@@ -11,7 +11,9 @@ seed: 0
 babbling: {T: 10, sigma: 0.2, sigma_delta_ratio: 1.0}
 conditions:
   wnn: {model: wnn, params: {k: 3}}
+  # the thesis kernel as printed (age: thesis, the default): w = 1 / (d K(t)), integer ages
   nswnn: {model: nswnn, params: {k: 3, c: 0.5, l: 0.5}}
-  # l = 2: every point keeps some weight (the oldest exp(-1.5) = 0.22); with the thesis l = 0.5
-  # the rank-normalised kernel drops the older half of the data (docs/results.md)
-  nswnn_l2: {model: nswnn, params: {k: 3, c: 0.5, l: 2.0}}
+  # the earlier reading, age normalised by rank: a window that drops the older half of the
+  # data with l = 0.5; with l = 2 every point keeps some weight (the oldest exp(-1.5) = 0.22)
+  nswnn_rank: {model: nswnn, params: {k: 3, age: rank, c: 0.5, l: 0.5}}
+  nswnn_rank_l2: {model: nswnn, params: {k: 3, age: rank, c: 0.5, l: 2.0}}

@@ -16,6 +16,9 @@ from kin_bringup.schema import Field, check_mapping
 from kin_common.errors import ConfigError
 from kin_common.validate import load_yaml
 from kin_sim.arm import Arm, arm_from_dict
+from kin_transfer.corruption import CORRUPTION_KINDS
+
+SUPPORT_QUANTILE_DEFAULT = 0.05  # kin_transfer.support: trust the LPA mixture's own 95 % support
 
 MODELS = ("nn", "wnn", "nswnn", "llm")
 MAX_PARALLEL = 16
@@ -111,10 +114,11 @@ TRANSFER = {
     "corruption": Field(dict, None, nullable=True),
     "oracle_threshold_m": Field(float, None, lo=0.0, hi=1.0, nullable=True),
     "retries": Field(int, 0, lo=0, hi=100, help="replays of the correspondences after the source stops answering; then abandon"),
+    "trust": Field(dict, None, nullable=True, help="the target checks the transfer against its own experience (kin_learner.trust)"),
 }
 CORRUPTION = {
     "fraction": Field(float, lo=0.0, hi=1.0),
-    "kind": Field(str, "gaussian_x", choices=("gaussian_q", "gaussian_x", "swap")),
+    "kind": Field(str, "gaussian_x", choices=CORRUPTION_KINDS),
     "size": Field(float, 0.05, lo=0.0, hi=100.0),
 }
 
@@ -217,6 +221,26 @@ def _check_mapping(path: str, method: str, params: dict, source: str) -> dict:
     return params
 
 
+def _check_trust(path: str, trust, method: str, source: str) -> dict:
+    """support_quantile (the transfer node's support filter) and kin_learner.trust's
+    parameters (the target learner's checks), every value checked; defaults filled in."""
+    from kin_learner.trust import validate_params as validate_trust
+
+    if not isinstance(trust, dict):
+        raise ConfigError(path, trust, "a mapping of trust parameters", source)
+    body = dict(trust)
+    sq = body.pop("support_quantile", SUPPORT_QUANTILE_DEFAULT if method == "lpa" else 0.0)
+    if isinstance(sq, bool) or not isinstance(sq, int | float) or not 0.0 <= sq < 1.0:
+        raise ConfigError(f"{path}.support_quantile", sq, "a number in [0, 1)", source)
+    if sq and method != "lpa":
+        raise ConfigError(f"{path}.support_quantile", sq, "0 with method pa (no mixture to judge the support by)", source)
+    try:
+        checked = validate_trust(body)
+    except ConfigError as e:  # named by its place in the config
+        raise ConfigError(f"{path}.{e.key.split('.', 1)[-1]}", e.value, e.allowed, source) from None
+    return {"support_quantile": float(sq), **checked}
+
+
 def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) -> Experiment:
     src = str(path)
     data = dict(data) if isinstance(data, dict) else data
@@ -255,6 +279,8 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
             transfer["params"] = _check_mapping(f"{p}.transfer", transfer["method"], transfer["params"] or {}, src)
             if transfer["corruption"] is not None:
                 transfer["corruption"] = check_mapping(f"{p}.transfer.corruption", transfer["corruption"], CORRUPTION, src)
+            if transfer["trust"] is not None:
+                transfer["trust"] = _check_trust(f"{p}.transfer.trust", transfer["trust"], transfer["method"], src)
         baseline = c["baseline"]
         if baseline is not None and (baseline not in names or baseline == str(name)):
             raise ConfigError(f"{p}.baseline", baseline, "another condition: " + ", ".join(n for n in names if n != str(name)), src)

@@ -383,6 +383,7 @@ class Orchestrator:
                 transfer = cond.transfer or {}
                 lp = self._learner_params(exp.target_arm_path, cond.model, cond.params, exp.samples, spec.seed, store,
                                           spec.tag, exp.eval_every, transfer.get("at", 0))
+                lp.update(_trust_params(transfer.get("trust")))
                 nodes.start("learner", TARGET_NS, spec.tag, lp)
                 nodes.start("evaluator", TARGET_NS, spec.tag, {
                     "arm": str(exp.target_arm_path), "grid_file": str(self.grid_file),
@@ -478,6 +479,8 @@ class Orchestrator:
         c = t.get("corruption")
         if c:
             out.update({"corruption.fraction": c["fraction"], "corruption.kind": c["kind"], "corruption.size": c["size"]})
+        if t.get("trust"):
+            out["support_quantile"] = t["trust"]["support_quantile"]
         return out
 
     # -- the whole experiment ------------------------------------------------------------------
@@ -547,6 +550,14 @@ class Orchestrator:
                 for f in list(running):
                     f.exception()
                 raise
+
+
+def _trust_params(trust: dict | None) -> dict:
+    """The target learner's share of a transfer's trust block (kin_learner.trust); the
+    support filter (support_quantile) is the transfer node's."""
+    if not trust:
+        return {}
+    return {"trust": True, **{f"trust.{k}": (0 if v is None else v) for k, v in trust.items() if k != "support_quantile"}}
 
 
 def _by_count(evaluations: list[Evaluation]) -> list[Evaluation]:

@@ -47,6 +47,8 @@ class _Samples:
         self._added_at = np.empty(cap, dtype=np.int64)
         self._n = 0
         self._own = 0
+        self._retired: np.ndarray | None = None  # bool per row once any row is retired
+        self._n_retired = 0
         self._prefetched: dict[tuple, tuple] = {}  # (space, point bytes, k) -> (n, min_index, d, i)
         # prefetched answers used by a query / found but unusable (min_index moved past a full
         # top-k, or too many rows added since); queries with no prefetched answer count in neither
@@ -77,6 +79,53 @@ class _Samples:
     def added_at(self) -> np.ndarray:
         """own_count at the moment each sample was added (before counting it)."""
         return self._added_at[: self._n]
+
+    @property
+    def retired(self) -> np.ndarray:
+        """Per row: retired (kept, but no longer answered by any search). See retire()."""
+        if self._retired is None:
+            return np.zeros(self._n, dtype=bool)
+        return self._retired[: self._n]
+
+    @property
+    def retired_count(self) -> int:
+        return self._n_retired
+
+    def retire(self, indices) -> int:
+        """Take rows out of every later search (nearest_*, prefetch, the models' dense scans)
+        without deleting them: indices stay stable and the row stays in q, x, origin. Retiring
+        is final. Returns how many rows were newly retired."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size and (idx.min() < 0 or idx.max() >= self._n):
+            raise ValueError(f"indices: got values in [{idx.min()}, {idx.max()}]; allowed: 0..{self._n - 1}")
+        if self._retired is None and idx.size == 0:
+            return 0
+        self._size_retired()
+        new = int(np.count_nonzero(~self._retired[idx]))
+        self._retired[idx] = True
+        self._n_retired = int(np.count_nonzero(self._retired[: self._n]))
+        self._prefetched.clear()  # answers found before may hold rows retired now
+        return new
+
+    def _size_retired(self) -> np.ndarray:
+        # the flags cover the capacity (rows added after a retire() are live: False), and are
+        # grown here rather than with the sample arrays, which grow on several paths
+        cap = self._q.shape[0]
+        if self._retired is None or self._retired.shape[0] < cap:
+            flags = np.zeros(cap, dtype=bool)
+            if self._retired is not None:
+                flags[: self._retired.shape[0]] = self._retired
+            self._retired = flags
+        return self._retired
+
+    def _live(self, accept: Accept | None) -> Accept | None:
+        """accept narrowed to the rows not retired (the search filter every query uses)."""
+        if not self._n_retired:
+            return accept
+        dead = self._size_retired()
+        if accept is None:
+            return lambda idx: ~dead[idx]
+        return lambda idx: ~dead[idx] & np.asarray(accept(idx), dtype=bool)
 
     # -- insertion --------------------------------------------------------------------------
     def add(self, q, x, origin: int = origins.OWN) -> int:
@@ -168,7 +217,9 @@ class _Samples:
         return self._prefetch("q", self._point(q, self.dof, "q"), check_k(k), check_min_index(min_index))
 
     def _prefetch(self, space, p, k, min_index):
-        d, i = self._nearest(space, p, k, min_index, None)
+        # Retired rows are filtered here too; retire() drops every kept answer, and rows added
+        # later are never retired at insertion, so the merge needs no filter.
+        d, i = self._nearest(space, p, k, min_index, self._live(None))
         if k == 0:
             return d, i
         slots, key = self._prefetched, (space, p.tobytes(), k)
@@ -187,7 +238,7 @@ class _Samples:
                     self.prefetch_hits += 1
                     return res
                 self.prefetch_misses += 1
-        return self._nearest(space, p, k, min_index, accept)
+        return self._nearest(space, p, k, min_index, self._live(accept))
 
     def _merge_prefetched(self, space, p, k, min_index, n_at, m_at, d, i):
         n = self._n
@@ -239,8 +290,9 @@ class _Samples:
     def _nearest_batch(self, space, P, k, min_index):
         D = np.full((P.shape[0], k), np.inf)
         ix = np.full((P.shape[0], k), -1, dtype=np.int64)
+        live = self._live(None)
         for r, p in enumerate(P):
-            d, i = self._nearest(space, p, k, min_index, None)
+            d, i = self._nearest(space, p, k, min_index, live)
             D[r, : d.size], ix[r, : d.size] = d, i
         return D, ix
 
@@ -409,6 +461,8 @@ class SampleDatabase(_Samples):
         return (self._xi if space == "x" else self._qi).query(p, k, min_index, accept)
 
     def _nearest_batch(self, space, P, k, min_index):
+        if self._n_retired:  # the batched tree query takes no filter: one filtered query per row
+            return super()._nearest_batch(space, P, k, min_index)
         return (self._xi if space == "x" else self._qi).query_batch(P, k, min_index)
 
     def wait_idle(self, timeout: float | None = None) -> bool:

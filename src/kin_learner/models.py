@@ -32,6 +32,7 @@ __all__ = [
     "WNNModel",
     "age_kernel",
     "make_model",
+    "thesis_log_weight",
     "validate_params",
 ]
 
@@ -39,6 +40,9 @@ __all__ = [
 # many entries; beyond that they fall back to one database query per row (the database's own
 # index is then the faster path).
 _DENSE_MAX = 2_000_000
+# Relative singular-value cut of the local-linear fits (llm): far above rounding (1e-16), far
+# below any real spread of a neighbourhood.
+_RCOND = 1e-9
 
 
 class EmptyModelError(RuntimeError):
@@ -116,12 +120,15 @@ MODEL_PARAMS: dict[str, dict[str, Param]] = {
         "k": _K,
         "inverse_mode": _INVERSE_MODE,
         "c": Param(float, 0.5, low=0.0, low_open=True, doc="age-kernel steepness"),
-        "l": Param(float, 0.5, low=0.0, low_open=True, doc="age at which the kernel reaches 0"),
+        "l": Param(float, 0.5, low=0.0, low_open=True,
+                   doc="kernel scale: 'thesis' needs l < 1; 'rank'/'horizon': age at which K reaches 0"),
         "age": Param(
             str,
-            "rank",
-            choices=("rank", "horizon"),
-            doc="rank: a = age rank / N (newest 1/N); horizon: a = own samples since insertion / H",
+            "thesis",
+            choices=("thesis", "rank", "horizon"),
+            doc="thesis: w = 1 / (d K(t)) with integer age t = 1 (newest), 2, ... as printed in the "
+            "thesis (a bounded discount, w from 1/d to e^-c/d); rank: w = K(a) / d, a = age rank / N "
+            "(a window: weight 0 from a = l); horizon: a = own samples since insertion / H",
         ),
         "horizon": Param(int, 1000, low=1, doc="H of age='horizon', in own samples"),
         "apply_to": Param(
@@ -155,6 +162,14 @@ def validate_params(name: str, params: dict) -> dict:
 def age_kernel(a, c: float = 0.5, l: float = 0.5) -> np.ndarray:  # noqa: E741 (thesis symbol)
     """K(a) = exp(c - c / (1 - a/l)^2) for 0 <= a < l, 0 for a >= l. K(0) = 1."""
     return np.exp(_log_age_kernel(np.asarray(a, dtype=float), c, l))
+
+
+def thesis_log_weight(t, c: float = 0.5, l: float = 0.5) -> np.ndarray:  # noqa: E741
+    """log of the thesis's age factor 1 / K(t), K(t) = exp(c - c / (1 - t/l)^2), for integer
+    ages t >= 1 (1 = newest) and 0 < l < 1 (so t / l > 1 and K is finite): 0 at t = 1 when
+    l = 0.5, rising to the limit -c, i.e. w = 1 / (d K) falls from 1/d towards e^-c / d."""
+    t = np.asarray(t, dtype=float)
+    return -(c - c / (1.0 - t / l) ** 2)
 
 
 def _log_age_kernel(a: np.ndarray, c: float, l: float) -> np.ndarray:  # noqa: E741
@@ -335,6 +350,8 @@ class MemoryModel:
         pts = db.x if space == "x" else db.q
         if P.shape[0] > 1 and P.shape[0] * (n_db - cand.min_index) <= _DENSE_MAX:
             idx = cand.indices(n_db)
+            if db.retired_count:
+                idx = idx[~db.retired[idx]]
             k = min(k, idx.size)
             if k == 0:
                 return np.empty((P.shape[0], 0)), np.empty((P.shape[0], 0), dtype=np.int64)
@@ -434,8 +451,11 @@ class WNNModel(MemoryModel):
 
 
 class NSWNNModel(WNNModel):
-    """Non-stationary WNN (thesis 3.2.4 with the algorithms.md decisions): w = K(a) / d.
+    """Non-stationary WNN (thesis 3.2.4, algorithms.md 3).
 
+    'thesis' (default): w = 1 / (d K(t)) as printed, integer age t_i = N - i (newest 1); every
+    sample stays a candidate, older ones weigh up to e^-c less (thesis_log_weight).
+    The windowed variants weigh w = K(a) / d with K(a) = exp(c - c / (1 - a/l)^2), 0 from a = l.
     Age a_i: 'rank' -> (N - i) / N for sample i of N (newest 1/N, oldest 1); 'horizon' ->
     (own_count - added_at_i) / H, own samples since insertion. Only samples with a < l (K > 0)
     are neighbours; a_i falls with i in both modes, so they are exactly those with
@@ -447,6 +467,12 @@ class NSWNNModel(WNNModel):
     """
 
     name = "nswnn"
+
+    def __init__(self, dof, limits, task_dim=2, database=None, **params):
+        super().__init__(dof, limits, task_dim, database, **params)
+        if self._params["age"] == "thesis" and not self._params["l"] < 1.0:
+            # t / l must exceed 1 for every integer age t >= 1, or K(t) hits exp(-inf) at t = l
+            raise ConfigError("nswnn.l", self._params["l"], "a number in (0, 1) with age='thesis'")
 
     def _ages(self, idx: np.ndarray) -> np.ndarray:
         db = self.database
@@ -467,6 +493,8 @@ class NSWNNModel(WNNModel):
         return lo
 
     def _candidates(self) -> _Candidates:
+        if self._params["age"] == "thesis":
+            return _ALL  # a discount, not a window: every sample stays a neighbour
         n = len(self.database)
         first = self._first_live_index()
         if self._params["apply_to"] == "all":
@@ -477,7 +505,10 @@ class NSWNNModel(WNNModel):
         return _Candidates(mask=mask) if mask.any() else _ALL
 
     def _log_age(self, idx: np.ndarray) -> np.ndarray | None:
-        log_k = _log_age_kernel(self._ages(idx), self._params["c"], self._params["l"])
+        if self._params["age"] == "thesis":
+            log_k = thesis_log_weight(len(self.database) - idx, self._params["c"], self._params["l"])
+        else:
+            log_k = _log_age_kernel(self._ages(idx), self._params["c"], self._params["l"])
         if self._params["apply_to"] == "transferred":
             log_k = np.where(self.database.origin[idx] == origins.TRANSFERRED, log_k, 0.0)
         if not np.all(np.isfinite(log_k)):
@@ -523,9 +554,15 @@ class LocalLinearModel(MemoryModel):
         # the intercept, and b at q_c stays an extrapolation of the local mean.
         q_mean = (sw**2) @ q_nb / (sw**2).sum()
         design = np.hstack([np.ones((idx.size, 1)), q_nb - q_mean]) * sw[:, None]
-        coef, *_ = np.linalg.lstsq(design, db.x[idx] * sw[:, None], rcond=None)
+        # rcond: slopes along directions the neighbours barely span (e.g. transferred points
+        # clipped to a joint limit, whose column differs only by rounding) are cut to 0 instead
+        # of fitted to noise, which gave entries of ~1e12 in J.
+        coef, *_ = np.linalg.lstsq(design, db.x[idx] * sw[:, None], rcond=_RCOND)
         J = coef[1:].T  # (m, d)
-        return coef[0] + J @ (q_c - q_mean), J  # b = prediction at q_c (m,)
+        b = coef[0] + J @ (q_c - q_mean)  # prediction at q_c (m,)
+        if not (np.isfinite(b).all() and np.isfinite(J).all()):  # overflow on extreme spreads
+            return None
+        return b, J
 
     def _inverse(self, X):
         _, near = self._knn("x", X, 1)
@@ -573,7 +610,12 @@ class LocalLinearModel(MemoryModel):
         free = np.ones(self.dof, dtype=bool)
         for _ in range(self.dof):
             Jf = J * free
-            dq = Jf.T @ np.linalg.solve(Jf @ Jf.T + lam2 * eye, residual)
+            try:
+                dq = Jf.T @ np.linalg.solve(Jf @ Jf.T + lam2 * eye, residual)
+            except np.linalg.LinAlgError:  # lam2 lost against huge J J^T (or lam2 = 0)
+                dq = _dls_svd(Jf, residual, lam2)
+            if not np.isfinite(dq).all():
+                dq = _dls_svd(Jf, residual, lam2)
             blocked = free & (((q_c <= lo) & (dq < 0)) | ((q_c >= hi) & (dq > 0)))
             if not blocked.any():
                 break
@@ -590,6 +632,17 @@ class LocalLinearModel(MemoryModel):
             else:
                 out[row] = fit[0]
         return out
+
+
+def _dls_svd(J: np.ndarray, residual: np.ndarray, lam2: float) -> np.ndarray:
+    """J^T (J J^T + lam2 I)^-1 r through the SVD, sum_i s_i / (s_i^2 + lam2) v_i u_i^T r:
+    the same step where the normal equations are solvable, finite wherever they are not (tiny
+    singular values are cut as in lstsq)."""
+    u, sv, vt = np.linalg.svd(J, full_matrices=False)
+    keep = sv > _RCOND * (sv[0] if sv.size else 0.0)
+    gain = np.where(keep, sv / (sv**2 + lam2 + (~keep)), 0.0)
+    dq = vt.T @ (gain * (u.T @ residual))
+    return dq if np.isfinite(dq).all() else np.zeros(J.shape[1])
 
 
 _MODELS: dict[str, type[MemoryModel]] = {

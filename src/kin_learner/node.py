@@ -15,6 +15,7 @@ Topics (relative to the robot namespace <r>):
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -36,6 +37,7 @@ from kin_common.runner import run_node
 from kin_learner.babbling import GOALS, GoalBabbler
 from kin_learner.models import MODEL_PARAMS, make_model
 from kin_learner.store import SampleStore
+from kin_learner.trust import TRUST_PARAMS, TrustedModel
 from kin_sim.arm import load_arm
 from kin_sim.node import frame_for
 
@@ -78,12 +80,16 @@ class LearnerNode(Node):
         self.robot = self.get_namespace().strip("/") or "arm"
         self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
         self.model = make_model(model_name, self.arm.dof, self.arm.limits, **model_params)
+        if declare(self, "trust", False, "check transferred samples against the robot's own "
+                   "(kin_learner.trust): retire the contradicted, inconsistent and superseded"):
+            self.model = TrustedModel(self.model, **self._declare_params("trust", TRUST_PARAMS))
         self.model_name = model_name
         self.counters = Counters("samples", "transferred_inserted", "transfer_batches", "rejected_transferred_rows",
                                  "rejected_transfer_batches", "rejected_requests", "inverse_requests",
                                  "checkpoint_timeouts", "transfer_timeouts", "transfer_batches_ignored", "sim_lost")
         self.store = SampleStore(store_path, run=run_id, robot=self.robot) if store_path else None
         restored = self._restore()
+        self._stored_retired = self.model.database.retired_count
         # A resumed learner gets a fresh exploration stream; the data and the model are what persist.
         self.babbler = GoalBabbler.for_arm(self.model, self.arm, seed=seed + restored, n_subtargets=n_sub,
                                            sigma=sigma, sigma_delta_ratio=ratio, p_home=p_home, goals=goals,
@@ -124,8 +130,12 @@ class LearnerNode(Node):
 
     # -- parameters ---------------------------------------------------------------------------
     def _declare_model_params(self, model_name: str) -> dict:
+        return self._declare_params(model_name, MODEL_PARAMS[model_name])
+
+    def _declare_params(self, prefix: str, specs: dict) -> dict:
+        """ROS parameters <prefix>.<key> for kin_learner.models.Param specs; their values."""
         out = {}
-        for key, spec in MODEL_PARAMS[model_name].items():
+        for key, spec in specs.items():
             default = spec.default
             if default is None:  # "derive from dof": ROS parameters cannot be None, 0 stands for it
                 default = 0
@@ -136,7 +146,7 @@ class LearnerNode(Node):
                 lo = spec.low if spec.low is not None else -1e300
                 hi = spec.high if spec.high is not None else (10**9 if spec.kind is int else 1e300)
                 kw.update(lo=0 if spec.nullable else lo, hi=hi)
-            value = declare(self, f"{model_name}.{key}", spec.kind(default), spec.doc, **kw)
+            value = declare(self, f"{prefix}.{key}", spec.kind(default), spec.doc, **kw)
             out[key] = None if (spec.nullable and value == 0) else value
         return out
 
@@ -148,8 +158,19 @@ class LearnerNode(Node):
         rows = self.store.load()
         if len(rows["idx"]) == 0:
             return 0
-        self.model.update_batch(rows["q"], rows["x"], origin=rows["origin"])
+        if isinstance(self.model, TrustedModel):  # the stored decisions, not new checks
+            self.model.load(rows["q"], rows["x"], rows["origin"], json.loads(self.store.note("retired") or "[]"))
+        else:
+            self.model.update_batch(rows["q"], rows["x"], origin=rows["origin"])
         return int(np.count_nonzero(rows["origin"] == origins.OWN))
+
+    def _store_retired(self) -> None:
+        """Keep the store's note of retired samples in step with the database (a restart
+        restores the decisions with the samples)."""
+        db = self.model.database
+        if self.store is not None and db.retired_count != self._stored_retired:
+            self.store.set_note("retired", json.dumps(np.flatnonzero(db.retired).tolist()))
+            self._stored_retired = db.retired_count
 
     def _transfer_already_applied(self) -> bool:
         """Over already (after a restart): transferred samples are stored, or the store notes
@@ -216,6 +237,7 @@ class LearnerNode(Node):
             self._next()
         if self.store is not None:
             self.store.append(index, q_reached, x, origins.OWN, added_at)
+            self._store_retired()
         n = self.own_count
         if n - self._published_own >= self.publish_every:
             self._publish_new_rows()
@@ -340,10 +362,12 @@ class LearnerNode(Node):
         idx = self.model.update_batch(q, x, origin=origins.TRANSFERRED)
         if self.store is not None and len(idx):
             self.store.append_batch(idx, q, x, np.full(len(idx), origins.TRANSFERRED), np.full(len(idx), added_at))
+            self._store_retired()
         self.transfer_applied = True
         self.counters.inc("transferred_inserted", len(idx))
         self.counters.inc("transfer_batches")
-        self.get_logger().info(f"inserted {len(idx)} transferred samples at {self.own_count} own samples")
+        self.get_logger().info(f"inserted {len(idx)} transferred samples at {self.own_count} own samples"
+                               f" ({self.model.database.retired_count} retired on arrival)")
         self._publish_new_rows()
         self._publish_snapshot()
         if self.state == AWAIT_TRANSFER:
@@ -387,6 +411,7 @@ class LearnerNode(Node):
         level = DiagnosticStatus.WARN if self.counters["sim_lost"] else DiagnosticStatus.OK
         db = self.model.database
         return level, self.state, {"own_samples": self.own_count, "samples_total": len(self.model),
+                                   "retired_samples": db.retired_count,
                                    "model": self.model_name, "state": self.state,
                                    "prefetch_hits": db.prefetch_hits, "prefetch_misses": db.prefetch_misses}
 

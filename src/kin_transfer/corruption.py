@@ -15,7 +15,7 @@ import numpy as np
 from kin_common.errors import ConfigError
 from kin_sim.arm import Arm
 
-CORRUPTION_KINDS = ("gaussian_q", "gaussian_x", "swap")
+CORRUPTION_KINDS = ("gaussian_q", "gaussian_x", "swap", "region_offset", "region_rotation")
 
 
 class Corrupted(NamedTuple):
@@ -46,6 +46,10 @@ def corrupt(q, x, fraction: float, rng: np.random.Generator | int, kind: str = "
     to the chosen positions; "swap" re-pairs the chosen commands with the chosen positions by a
     random cyclic shift, so every chosen q gets some other chosen point's x (size is ignored). A
     swap needs two points, so a subset of one is grown to two (mask reports the truth).
+    Systematic kinds, which look like a wrong local map rather than noise: the chosen points
+    are not uniform but one region, the round(fraction * n) points nearest in task space to a
+    random mapped point; "region_offset" shifts all of them by one vector of length size (m),
+    "region_rotation" turns them about the region's centre by size (rad).
     rng: a numpy Generator or an int seed. Inputs are not modified.
     """
     q, x = _points(q, x)
@@ -63,10 +67,23 @@ def corrupt(q, x, fraction: float, rng: np.random.Generator | int, kind: str = "
     k = int(round(fraction * n))
     if kind == "swap" and k == 1:
         k = 2 if n >= 2 else 0
-    idx = np.sort(rng.choice(n, size=k, replace=False)) if k else np.empty(0, dtype=int)
+    if kind.startswith("region") and k:
+        centre = x[rng.integers(n)]
+        idx = np.sort(np.argsort(np.linalg.norm(x - centre, axis=1), kind="stable")[:k])
+    else:
+        idx = np.sort(rng.choice(n, size=k, replace=False)) if k else np.empty(0, dtype=int)
     mask = np.zeros(n, dtype=bool)
     mask[idx] = True
-    if kind == "gaussian_q":
+    if kind == "region_offset" and k:
+        direction = rng.normal(size=x.shape[1])
+        x[idx] += size * direction / (np.linalg.norm(direction) or 1.0)
+    elif kind == "region_rotation" and k:
+        if x.shape[1] != 2:
+            raise ConfigError("kind", kind, "a planar task space (2 columns of x) for region_rotation")
+        c, s_ = np.cos(size), np.sin(size)
+        centre = x[idx].mean(axis=0)
+        x[idx] = (x[idx] - centre) @ np.array([[c, s_], [-s_, c]]) + centre
+    elif kind == "gaussian_q":
         q[idx] += rng.normal(0.0, size, size=(k, q.shape[1]))
     elif kind == "gaussian_x":
         x[idx] += rng.normal(0.0, size, size=(k, x.shape[1]))

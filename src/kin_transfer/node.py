@@ -41,7 +41,9 @@ from kin_sim.node import frame_for
 from kin_transfer.correspondence import build_pairs, source_commands
 from kin_transfer.corruption import CORRUPTION_KINDS, corrupt, oracle_filter
 from kin_transfer.mapping import MAPPERS, make_mapper
-from kin_transfer.quality import transfer_report
+from kin_transfer.procrustes import join_joint
+from kin_transfer.quality import error_summary, transfer_report
+from kin_transfer.support import support_mask
 
 WAITING, COLLECTING, DONE, ABANDONED = "waiting", "collecting", "done", "abandoned"
 WINDOW = 32  # commands in flight on the source during collection
@@ -68,6 +70,9 @@ class TransferNode(Node):
         self.retry_delay = declare(self, "retry_delay_s", 2.0, "wait before a replay is started again (s)", lo=0.0, hi=3600.0)
         self.source_timeout = declare(self, "source_timeout_s", 120.0, "give up waiting for the source database (s)", lo=0.1, hi=1e6)
         self.oracle = declare(self, "oracle_threshold_m", 0.0, "keep mapped points with true error below this (0: off)", lo=0.0, hi=1.0)
+        self.support_quantile = declare(self, "support_quantile", 0.0, "keep mapped points inside the LPA mixture's "
+                                        "support: log-density above this quantile of the pairs' (0: off; kin_transfer.support)",
+                                        lo=0.0, hi=0.999)
         self.c_fraction = declare(self, "corruption.fraction", 0.0, "share of mapped points to corrupt", lo=0.0, hi=1.0)
         self.c_kind = declare(self, "corruption.kind", "gaussian_x", "how to corrupt", choices=CORRUPTION_KINDS)
         self.c_size = declare(self, "corruption.size", 0.05, "corruption noise std (m or rad)", lo=0.0, hi=100.0)
@@ -235,8 +240,15 @@ class TransferNode(Node):
                                 "corrupted_points": int(corrupted.sum()),
                                 "corrupted_indices": np.flatnonzero(corrupted).tolist()}
         keep = np.ones(n_map, dtype=bool)
+        if self.support_quantile > 0:  # judged on the source points, before any corruption
+            inside, threshold = support_mask(self.mapper, zs, join_joint(src.q[:n_map], src.x[:n_map]),
+                                             self.support_quantile)
+            keep &= inside
+            report["support"] = {"quantile": self.support_quantile, "log_density_threshold": threshold,
+                                 "kept": int(inside.sum()), "share_kept": float(inside.mean()) if n_map else 0.0,
+                                 **_kept_quality(q_map[inside], x_map[inside], self.target_arm)}
         if self.oracle > 0:
-            keep = oracle_filter(q_map, x_map, self.target_arm, threshold=self.oracle).kept
+            keep &= oracle_filter(q_map, x_map, self.target_arm, threshold=self.oracle).kept
         report["oracle"] = {"threshold_m": self.oracle or None, "kept": int(keep.sum()),
                             "share_kept": float(keep.mean()) if n_map else 0.0}
         report["published_points"] = int(keep.sum())
@@ -272,6 +284,15 @@ class TransferNode(Node):
             return DiagnosticStatus.ERROR, f"abandoned: {self.reason}", {"state": self.state}
         share = (self.report or {}).get("share_within_0_01_m")
         return DiagnosticStatus.OK, self.state, {"state": self.state, "share_within_0_01_m": share}
+
+
+def _kept_quality(q, x, arm) -> dict:
+    """True errors of the points a filter kept (simulation only: for the report, never used to
+    decide anything)."""
+    from kin_transfer.corruption import true_errors
+
+    e = true_errors(q, x, arm) if len(q) else np.empty(0)
+    return {"kept_error_m": error_summary(e), "kept_share_within_0_005_m": float((e < 0.005).mean()) if e.size else None}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,247 @@
+"""Transfer study in pure code: the three_link_transfer pipeline without the node graph.
+
+Mirrors what the orchestrator runs (source pre-trained by goal babbling, target babbles to
+T_guided, the source replays the target's commands, LPA fitted on the pairs maps the source's
+database, the mapped points go into the target's model, the target babbles on) with the same
+seeds, so conditions can be explored quickly. The published figures come through the graph
+(`kin run`); this is for exploring designs. Evaluation: the fixed test grid, every --every
+samples; the grid never reaches the learner.
+
+    .venv/bin/python bench/transfer_study.py --seeds 0-3 --samples 3000 \\
+        --conditions llm_scratch,llm_lpa,llm_lpa_oracle,llm_lpa_trust [--corrupt 0.3] [--jobs 2]
+
+A condition is `<model>_<transfer>[_<filter>]` with transfer in scratch|lpa, filter in
+oracle|trust|trust:<key>=<value>,... (kin_learner.trust parameters). Prints per-condition means
+and the mean paired difference to the first condition with a 95 % t interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from kin_common import origins
+from kin_eval.grid import test_grid
+from kin_learner.babbling import GoalBabbler
+from kin_learner.models import make_model
+from kin_sim import load_arm
+from kin_transfer.correspondence import build_pairs, source_commands
+from kin_transfer.corruption import corrupt, true_errors
+from kin_transfer.mapping import make_mapper
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = Path(os.environ.get("KIN_STUDY_CACHE", "/tmp/kin_transfer_study"))
+BABBLING = {"n_subtargets": 10, "sigma": 0.2, "sigma_delta_ratio": 1.0}
+
+
+def arms(pair: str):
+    if pair == "three_link":
+        return load_arm(ROOT / "configs/arms/three_link_source.yaml"), load_arm(ROOT / "configs/arms/three_link_target.yaml")
+    if pair == "ten_link":
+        return load_arm(ROOT / "configs/arms/ten_link_source.yaml"), load_arm(ROOT / "configs/arms/ten_link.yaml")
+    raise SystemExit(f"--pair: got {pair!r}; allowed: three_link, ten_link")
+
+
+def source_data(src_arm, seed: int, n: int = 5000):
+    """The source's own database after n samples of WNN goal babbling (orchestrator's seed)."""
+    path = CACHE / f"source_{src_arm.name}_{seed}_{n}.npz"
+    if path.exists():
+        d = np.load(path)
+        return d["q"], d["x"]
+    m = make_model("wnn", src_arm.dof, src_arm.limits)
+    GoalBabbler.for_arm(m, src_arm, seed=seed + 1_000_003, **BABBLING).run(src_arm.fk, n)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    np.savez(path, q=m.database.q, x=m.database.x)
+    return m.database.q.copy(), m.database.x.copy()
+
+
+def parse(cond: str):
+    parts = cond.split("_", 2)
+    model, transfer = parts[0], parts[1]
+    filt = parts[2] if len(parts) > 2 else ""
+    return model, transfer, filt
+
+
+def run(args) -> dict:
+    cond, seed, samples, every, at, corruption, pair = args
+    src_arm, arm = arms(pair)
+    model_name, transfer, filt = parse(cond)
+    grid = test_grid(arm, 100)
+    model = make_model(model_name, arm.dof, arm.limits)
+    trusted = None
+    if "trust" in filt:
+        from kin_learner.trust import TrustedModel
+
+        kw = {}
+        if "trust:" in filt:
+            for kv in filt.split("trust:", 1)[1].split(","):
+                k, v = kv.split("=")
+                kw[k] = v if not v.replace(".", "").replace("e-", "").isdigit() else (int(v) if v.isdigit() else float(v))
+        model = trusted = TrustedModel(model, **kw)
+    bab = GoalBabbler.for_arm(model, arm, seed=seed, **BABBLING)
+    out = {"cond": cond, "seed": seed, "samples": [], "rate": [], "err": []}
+    t0 = time.process_time()
+
+    def evaluate(n):
+        q = model.inverse_batch(grid)
+        e = np.linalg.norm(arm.fk(q) - grid, axis=1)
+        out["samples"].append(n)
+        out["rate"].append(float(np.mean(e < 0.01)))
+        out["err"].append(float(np.mean(e)))
+
+    done = 0
+    if transfer == "lpa":
+        bab.run(arm.fk, at)
+        done = at
+        evaluate(done)  # the "before" point, T_guided, without the transfer
+        qs_src, xs_src = source_data(src_arm, seed)
+        db = model.database
+        own = db.origin == origins.OWN
+        q_t, x_t = db.q[own][:at], db.x[own][:at]
+        q_s = source_commands(q_t, src_arm.dof, lower=src_arm.lower, upper=src_arm.upper)
+        zs, zt = build_pairs(q_t, x_t, src_arm.fk(q_s), q_source=q_s)
+        mapper = make_mapper("lpa", clustering="joint")
+        mapper.fit(zs, zt)
+        qm, xm = mapper.transform_qx(qs_src, xs_src)
+        bad_truth = None
+        if corruption:
+            frac, kind, size = corruption
+            c = corrupt(qm, xm, frac, seed + 17, kind=kind, size=size)
+            qm, xm = c.q, c.x
+        err_true = true_errors(qm, xm, arm)
+        keep = np.ones(len(qm), bool)
+        if filt == "oracle":
+            keep = err_true < 0.005
+        elif filt == "onlyown":
+            keep[:] = False
+        if "support" in filt:  # support[=quantile]
+            from kin_transfer.procrustes import join_joint
+            from kin_transfer.support import support_mask
+
+            qv = 0.05
+            for part in filt.replace(":", "+").split("+"):
+                if part.startswith("support="):
+                    qv = float(part.split("=")[1])
+            keep, _ = support_mask(mapper, zs, join_joint(qs_src, xs_src), qv)
+            out["support_kept"] = float(keep.mean())
+            out["support_bad_kept"] = float((err_true[keep] >= 0.005).mean())
+        if trusted is not None:
+            trusted.insert_transferred(qm[keep], xm[keep])
+            err_true = err_true[keep]
+            retired = trusted.retired_transferred_mask()
+            out["vet"] = _vet_stats(retired, err_true)
+        else:
+            model.update_batch(qm[keep], xm[keep], origin=origins.TRANSFERRED)
+        bad_truth = err_true
+        out["share_bad"] = float(np.mean(bad_truth >= 0.005))
+        evaluate(done)
+    else:
+        bab.run(arm.fk, 1)
+        done = 1
+    nxt = (done // every + 1) * every
+    while nxt <= samples:
+        bab.run(arm.fk, nxt - done)
+        done = nxt
+        evaluate(done)
+        nxt += every
+    if trusted is not None:
+        out["vet_final"] = _vet_stats(trusted.retired_transferred_mask(), err_true)
+    out["cpu_s"] = time.process_time() - t0
+    return out
+
+
+def _vet_stats(retired, err_true):
+    bad = err_true >= 0.005
+    return {"retired": int(retired.sum()), "bad": int(bad.sum()),
+            "bad_retired": int((retired & bad).sum()), "good_retired": int((retired & ~bad).sum())}
+
+
+def seeds_arg(s: str) -> list[int]:
+    out = []
+    for part in s.split(","):
+        if "-" in part:
+            a, b = part.split("-")
+            out += list(range(int(a), int(b) + 1))
+        else:
+            out.append(int(part))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0-3")
+    ap.add_argument("--samples", type=int, default=3000)
+    ap.add_argument("--every", type=int, default=500)
+    ap.add_argument("--at", type=int, default=900)
+    ap.add_argument("--conditions", default="llm_scratch,llm_lpa,llm_lpa_oracle")
+    ap.add_argument("--corrupt", default="", help="fraction[,kind[,size]] e.g. 0.3 or 0.3,gaussian_x,0.05")
+    ap.add_argument("--pair", default="three_link")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--json", default="", help="append raw per-run results to this file")
+    a = ap.parse_args(argv)
+    corruption = None
+    if a.corrupt:
+        p = a.corrupt.split(",")
+        corruption = (float(p[0]), p[1] if len(p) > 1 else "gaussian_x", float(p[2]) if len(p) > 2 else 0.05)
+    seeds = seeds_arg(a.seeds)
+    conds = a.conditions.split(",")
+    src_arm, _ = arms(a.pair)
+    for s in seeds:  # pre-train sources once, before the pool
+        source_data(src_arm, s)
+    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair) for c in conds for s in seeds]
+    with ProcessPoolExecutor(a.jobs) as ex:
+        res = list(ex.map(run, jobs))
+    if a.json:
+        with open(a.json, "a") as f:
+            for r in res:
+                f.write(json.dumps({**r, "corrupt": a.corrupt}) + "\n")
+    by = {c: [r for r in res if r["cond"] == c] for c in conds}
+    base = by[conds[0]]
+    samples = base[0]["samples"]
+    print(f"pair {a.pair}, seeds {a.seeds}, corruption {a.corrupt or 'none'}; reaching rate (mean; paired diff to {conds[0]} [95% CI])")
+    print("condition".ljust(34) + "".join(f"{n:>22}" for n in samples))
+    for c in conds:
+        rows = by[c]
+        line = c.ljust(34)
+        for n in samples:
+            vals = []
+            for r in rows:
+                if n in r["samples"]:
+                    # the last evaluation at n (transfer rows have two at T_guided: before/after)
+                    vals.append(r["rate"][len(r["samples"]) - 1 - r["samples"][::-1].index(n)])
+            m = np.mean(vals)
+            bv = []
+            for r, b in zip(rows, base, strict=True):
+                if n in r["samples"] and n in b["samples"]:
+                    i = len(r["samples"]) - 1 - r["samples"][::-1].index(n)
+                    ib = len(b["samples"]) - 1 - b["samples"][::-1].index(n)
+                    bv.append(r["rate"][i] - b["rate"][ib])
+            if c != conds[0] and len(bv) > 1 and np.std(bv) > 0:
+                lo, hi = stats.t.interval(0.95, len(bv) - 1, loc=np.mean(bv), scale=stats.sem(bv))
+                line += f"{m:7.3f} {np.mean(bv):+.3f}[{lo:+.2f},{hi:+.2f}]"
+            elif c != conds[0] and bv:
+                line += f"{m:7.3f} {np.mean(bv):+.3f}{'':12}"
+            else:
+                line += f"{m:22.3f}"
+        print(line)
+        if "vet" in rows[0]:
+            v = {k: int(np.sum([r['vet'][k] for r in rows])) for k in rows[0]["vet"]}
+            vf = {k: int(np.sum([r['vet_final'][k] for r in rows])) for k in rows[0]["vet_final"]}
+            print(f"{'':34}vetting at transfer: {v}; at the end: {vf}")
+        if "support_kept" in rows[0]:
+            print(f"{'':34}support kept {np.mean([r['support_kept'] for r in rows]):.3f}, bad among kept "
+                  f"{np.mean([r['support_bad_kept'] for r in rows]):.3f} (all: {np.mean([r['share_bad'] for r in rows]):.3f})")
+        print(f"{'':34}cpu {np.mean([r['cpu_s'] for r in rows]):.1f} s/run")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

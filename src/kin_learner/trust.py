@@ -1,0 +1,258 @@
+"""Transferred samples that the target robot checks against its own experience.
+
+`TrustedModel` wraps any model of kin_learner.models. Transferred samples go into the same
+database as the robot's own, but each is checked, when it arrives and again every
+`recheck_every` own samples, against the robot's own samples (origin OWN or CORRESPONDENCE:
+both measured on this robot) around it in motor space:
+
+* contradicted: enough own samples lie close to it (the k-th nearest within `radius`) and a
+  local linear fit of them predicts an end-effector position more than `tolerance_m` away from
+  the transferred one -> retired;
+* superseded (`supersede`): the robot's own data covers the point's neighbourhood densely
+  (`cover` own samples within `cover_radius`) -> retired, whatever it says: the robot's
+  own measurements are then the better evidence, and a transferred point kept among them can
+  only pull a local fit off;
+* otherwise it stays: confirmed, or not yet checkable (the robot has not been there).
+
+Retired samples stay in the database (indices and stores are unchanged) but no search returns
+them (SampleDatabase.retire), so every model stops using them at once.
+Pure numpy/scipy; no rclpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from kin_common import origins
+from kin_common.errors import ConfigError
+from kin_learner.models import MemoryModel, Param
+
+__all__ = ["TRUST_MODELS", "TRUST_PARAMS", "TrustedModel", "own_evidence", "validate_params"]
+
+TRUST_MODELS = ("nn", "wnn", "nswnn", "llm")
+_CONSISTENCY_ROUNDS = 3
+
+TRUST_PARAMS: dict[str, Param] = {
+    "tolerance_m": Param(float, 0.005, low=0.0, low_open=True,
+                         doc="retire a transferred point whose own-evidence prediction differs by more (m)"),
+    "k": Param(int, None, low=2, nullable=True, doc="own neighbours per local check; None: dof + 2"),
+    "radius": Param(float, 0.1, low=0.0, low_open=True,
+                    doc="own evidence counts only if the k-th own neighbour is this close (rad)"),
+    "supersede": Param(str, "on", choices=("on", "off"),
+                       doc="on: retire transferred points once own data covers their neighbourhood"),
+    "cover": Param(int, 3, low=1, doc="own samples within cover_radius that supersede a transferred point"),
+    "cover_radius": Param(float, 0.05, low=0.0, low_open=True, doc="(rad)"),
+    "recheck_every": Param(int, 100, low=1, doc="own samples between rechecks of the live transferred points"),
+    "consistency": Param(str, "on", choices=("on", "off"),
+                         doc="on: on arrival, retire transferred points that a local fit of their "
+                         "transferred neighbours (leaving them out) misses by more than consistency_m"),
+    "consistency_m": Param(float, 0.01, low=0.0, low_open=True, doc="(m)"),
+    "consistency_radius": Param(float, 0.1, low=0.0, low_open=True,
+                                doc="the batch check counts only if the k-th neighbour is this close (rad)"),
+}
+
+
+def validate_params(params: dict) -> dict:
+    """Defaults merged with params, every value checked; raises ConfigError naming trust.<key>."""
+    for key in params:
+        if key not in TRUST_PARAMS:
+            raise ConfigError(f"trust.{key}", params[key], "a parameter of trust: " + ", ".join(TRUST_PARAMS))
+    return {k: p.validate(f"trust.{k}", params.get(k, p.default)) for k, p in TRUST_PARAMS.items()}
+
+
+def own_evidence(q_own: np.ndarray, x_own: np.ndarray, q: np.ndarray, k: int,
+                 tree: cKDTree | None = None, leave_out: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of q: (h, x_hat), the distance to its k-th nearest reference sample
+    (q_own, x_own) and the position a Gaussian-weighted local linear fit of those k samples
+    predicts at q (as the llm model fits them). leave_out[i]: a reference row that row i must
+    not use (itself, for a leave-one-out check of a batch against itself). Rows with fewer than
+    k usable samples get h = inf, x_hat = NaN."""
+    n, d = q.shape
+    m = x_own.shape[1]
+    h = np.full(n, np.inf)
+    x_hat = np.full((n, m), np.nan)
+    extra = 0 if leave_out is None else 1
+    if n == 0 or q_own.shape[0] < k + extra:
+        return h, x_hat
+    tree = cKDTree(q_own) if tree is None else tree
+    dist, idx = tree.query(q, k + extra)
+    dist, idx = dist.reshape(n, k + extra), idx.reshape(n, k + extra)
+    if leave_out is not None:
+        # drop the left-out row where it was found, else the farthest neighbour
+        col = np.where((idx == leave_out[:, None]).any(axis=1), np.argmax(idx == leave_out[:, None], axis=1), k)
+        keep = np.ones(idx.shape, dtype=bool)
+        keep[np.arange(n), col] = False
+        dist, idx = dist[keep].reshape(n, k), idx[keep].reshape(n, k)
+    h = dist[:, -1].copy()
+    scale = np.where(h > 0, h, 1.0)[:, None]
+    sw = np.exp(-0.25 * (dist / scale) ** 2)
+    w2 = sw**2
+    q_nb, x_nb = q_own[idx], x_own[idx]
+    q_mean = np.einsum("nk,nkd->nd", w2, q_nb) / w2.sum(axis=1)[:, None]
+    design = np.concatenate([np.ones((n, k, 1)), q_nb - q_mean[:, None, :]], axis=2) * sw[:, :, None]
+    rhs = x_nb * sw[:, :, None]
+    # lstsq per row through the SVD of the (k, d+1) design: small directions cut as in llm
+    u, s, vt = np.linalg.svd(design, full_matrices=False)
+    keep = s > 1e-9 * s[:, :1]
+    inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
+    coef = np.einsum("nji,nj,nkj,nkm->nim", vt, inv, u, rhs)  # (n, d+1, m)
+    pred = coef[:, 0, :] + np.einsum("nd,ndm->nm", q - q_mean, coef[:, 1:, :])
+    ok = np.isfinite(pred).all(axis=1)
+    x_hat[ok] = pred[ok]
+    h[~ok] = np.inf
+    return h, x_hat
+
+
+class TrustedModel:
+    """A model whose transferred samples are checked against the robot's own (module doc).
+
+    Same API as the wrapped model (update, update_batch, inverse, inverse_batch, forward,
+    forward_batch, prefetch_inverse, database, params, len); update_batch with origin
+    TRANSFERRED rows checks them on arrival. Deterministic: no randomness.
+    """
+
+    def __init__(self, model: MemoryModel, **params):
+        if not isinstance(model, MemoryModel):
+            raise ConfigError("model", type(model).__name__, "a kin_learner.models model")
+        self.model = model
+        self._p = validate_params(params)
+        self._k = self._p["k"] or model.dof + 2
+        self._since_check = 0
+        self.checks = 0  # rechecks run (diagnostics)
+        self.retired_inconsistent = 0
+        self.retired_contradicted = 0
+        self.retired_superseded = 0
+
+    # -- the wrapped model's API ---------------------------------------------------------------
+    name = property(lambda self: self.model.name)
+    dof = property(lambda self: self.model.dof)
+    limits = property(lambda self: self.model.limits)
+    task_dim = property(lambda self: self.model.task_dim)
+    database = property(lambda self: self.model.database)
+
+    def __len__(self) -> int:
+        return len(self.model)
+
+    def __repr__(self) -> str:
+        return f"TrustedModel({self.model!r}, {self._p})"
+
+    def params(self) -> dict:
+        return {**self.model.params(), "trust": dict(self._p)}
+
+    def inverse(self, x):
+        return self.model.inverse(x)
+
+    def inverse_batch(self, X):
+        return self.model.inverse_batch(X)
+
+    def forward(self, q):
+        return self.model.forward(q)
+
+    def forward_batch(self, Q):
+        return self.model.forward_batch(Q)
+
+    def prefetch_inverse(self, x, q_expected=None) -> None:
+        self.model.prefetch_inverse(x, q_expected)
+
+    def update(self, q, x, origin: int = origins.OWN) -> int:
+        if origin == origins.TRANSFERRED:
+            return int(self.update_batch(np.asarray(q, float)[None], np.asarray(x, float)[None], origin)[0])
+        i = self.model.update(q, x, origin)
+        self._own_added(1)
+        return i
+
+    def update_batch(self, Q, X, origin=origins.OWN) -> np.ndarray:
+        idx = self.model.update_batch(Q, X, origin)
+        org = self.database.origin[idx]
+        if np.any(org == origins.TRANSFERRED):
+            if self._p["consistency"] == "on":
+                self._check_batch(idx[org == origins.TRANSFERRED])
+            self.recheck()
+        self._own_added(int(np.count_nonzero(org != origins.TRANSFERRED)))
+        return idx
+
+    def load(self, Q, X, origin, retired) -> None:
+        """Restore a database and the decisions made on it (a restarted learner): the rows
+        go in unchecked, the listed indices are retired again."""
+        self.model.update_batch(Q, X, origin)
+        self.database.retire(np.asarray(retired, dtype=np.int64))
+
+    def insert_transferred(self, Q, X) -> np.ndarray:
+        """Add a transferred batch and check it at once; returns the database indices."""
+        return self.update_batch(Q, X, origins.TRANSFERRED)
+
+    # -- trust ---------------------------------------------------------------------------------
+    def _own_added(self, n: int) -> None:
+        self._since_check += n
+        if self._since_check >= self._p["recheck_every"]:
+            self.recheck()
+
+    def _check_batch(self, idx: np.ndarray) -> int:
+        """Retire the points of a transferred batch that sit off the smooth local map of their
+        transferred neighbours (a corrupted point); returns how many."""
+        db = self.database
+        q, x = db.q[idx], db.x[idx]
+        bad = np.zeros(idx.size, dtype=bool)
+        # Trimmed rounds: a fit among corrupted neighbours misses clean points too, so each
+        # round judges every point against the points the last round kept (itself left out).
+        for _ in range(_CONSISTENCY_ROUNDS):
+            ref = np.flatnonzero(~bad)
+            pos = np.full(idx.size, -1)
+            pos[ref] = np.arange(ref.size)
+            h, x_hat = own_evidence(q[ref], x[ref], q, self._k, leave_out=pos)
+            checkable = h <= self._p["consistency_radius"]
+            err = np.full(idx.size, 0.0)
+            err[checkable] = np.linalg.norm(x_hat[checkable] - x[checkable], axis=1)
+            now = err > self._p["consistency_m"]
+            if np.array_equal(now, bad):
+                break
+            bad = now
+        self.retired_inconsistent += int(bad.sum())
+        return db.retire(idx[bad])
+
+    def recheck(self) -> int:
+        """Check every live transferred sample against the own samples now; returns how many
+        were retired."""
+        self._since_check = 0
+        db = self.database
+        n = len(db)
+        if n == 0:
+            return 0
+        org, dead = db.origin, db.retired
+        live_t = np.flatnonzero((org == origins.TRANSFERRED) & ~dead)
+        own = np.flatnonzero(org != origins.TRANSFERRED)
+        if live_t.size == 0 or own.size == 0:
+            return 0
+        self.checks += 1
+        q_own, x_own = db.q[own], db.x[own]
+        tree = cKDTree(q_own)
+        q_t = db.q[live_t]
+        retire = np.zeros(live_t.size, dtype=bool)
+        if own.size >= self._k:
+            h, x_hat = own_evidence(q_own, x_own, q_t, self._k, tree)
+            checkable = h <= self._p["radius"]
+            err = np.linalg.norm(x_hat[checkable] - db.x[live_t[checkable]], axis=1)
+            contradicted = np.zeros(live_t.size, dtype=bool)
+            contradicted[np.flatnonzero(checkable)[err > self._p["tolerance_m"]]] = True
+            retire |= contradicted
+            self.retired_contradicted += int(contradicted.sum())
+        if self._p["supersede"] == "on" and own.size >= self._p["cover"]:
+            dist, _ = tree.query(q_t, self._p["cover"])
+            kth = dist.reshape(live_t.size, -1)[:, -1]
+            covered = (kth <= self._p["cover_radius"]) & ~retire
+            retire |= covered
+            self.retired_superseded += int(covered.sum())
+        return db.retire(live_t[retire])
+
+    def retired_count(self) -> int:
+        return self.database.retired_count
+
+    def transferred_count(self) -> int:
+        return int(np.count_nonzero(self.database.origin == origins.TRANSFERRED))
+
+    def retired_transferred_mask(self) -> np.ndarray:
+        """Per transferred sample, in insertion order: retired?"""
+        db = self.database
+        return db.retired[db.origin == origins.TRANSFERRED]

@@ -1,0 +1,103 @@
+"""Every model answers every finite database: no exception, no NaN, inverse inside the limits.
+
+Generated databases are built to hit the degenerate cases that real data produces: duplicated
+samples, points clipped to a joint limit (a column with no spread), collinear or all-identical
+neighbourhoods, tiny and huge spreads, joints with lo == hi, and goals far outside the data.
+At least 1000 databases per model (issue "Robust transfer", item 1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from kin_common import origins
+from kin_learner.models import make_model
+from kin_learner.trust import TRUST_MODELS, TrustedModel
+
+# model name, parameters: every model and every variant of one
+VARIANTS = [
+    ("nn", {}),
+    ("wnn", {}),
+    ("wnn", {"inverse_mode": "explauto"}),
+    ("wnn", {"inverse_mode": "direct"}),
+    ("nswnn", {}),
+    ("nswnn", {"age": "rank"}),
+    ("nswnn", {"age": "horizon", "horizon": 3, "apply_to": "transferred"}),
+    ("llm", {}),
+    ("llm", {"k": 2, "damping": 0.0}),
+]
+
+
+@st.composite
+def databases(draw):
+    """(dof, task_dim, limits, Q, X, origin, goals, qs): a database and queries for it."""
+    dof = draw(st.integers(1, 4))
+    task_dim = draw(st.integers(1, 3))
+    scale = 10.0 ** draw(st.integers(-9, 6))  # spread of the data
+    centre = draw(st.floats(-100, 100))
+    lo = draw(st.lists(st.floats(-4, 4), min_size=dof, max_size=dof))
+    width = draw(st.lists(st.sampled_from([0.0, 1e-9, 0.5, 3.0]), min_size=dof, max_size=dof))
+    limits = np.array([[a, a + w] for a, w in zip(lo, width, strict=True)])
+    n = draw(st.integers(1, 30))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    kind = draw(st.sampled_from(["random", "duplicates", "clipped", "collinear", "identical"]))
+    Q = centre * 0.01 + scale * rng.standard_normal((n, dof))
+    if kind == "duplicates":
+        Q = Q[rng.integers(0, max(1, n // 3), n)]
+    elif kind == "clipped":
+        Q = np.clip(Q, limits[:, 0], limits[:, 1])
+    elif kind == "collinear":
+        Q = Q[:1] + np.outer(rng.standard_normal(n), rng.standard_normal(dof)) * scale
+    elif kind == "identical":
+        Q = np.repeat(Q[:1], n, axis=0)
+    X = centre + scale * np.tanh(Q @ rng.standard_normal((dof, task_dim)))
+    if kind in ("collinear", "identical"):
+        X = X[:1] + np.outer(rng.standard_normal(n), np.ones(task_dim)) * scale * (kind == "collinear")
+    origin = rng.choice([origins.OWN, origins.TRANSFERRED, origins.CORRESPONDENCE], n)
+    goal_scale = 10.0 ** draw(st.integers(-9, 6))
+    goals = centre + goal_scale * rng.standard_normal((3, task_dim))
+    goals[0] = X[rng.integers(n)]  # an exact hit
+    qs = np.vstack([Q[rng.integers(n)], scale * rng.standard_normal((2, dof))])
+    return dof, task_dim, limits, Q, X, origin, goals, qs
+
+
+def _check(model, limits, goals, qs, task_dim):
+    for inv in (model.inverse_batch(goals), np.array([model.inverse(g) for g in goals])):
+        assert np.isfinite(inv).all()
+        assert np.all(inv >= limits[:, 0]) and np.all(inv <= limits[:, 1])
+    fwd = model.forward_batch(qs)
+    assert fwd.shape == (qs.shape[0], task_dim) and np.isfinite(fwd).all()
+
+
+@pytest.mark.parametrize(("name", "params"), VARIANTS, ids=[f"{n}-{'-'.join(map(str, p.values())) or 'default'}" for n, p in VARIANTS])
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(db=databases())
+def test_every_model_answers_every_finite_database(name, params, db):
+    dof, task_dim, limits, Q, X, origin, goals, qs = db
+    model = make_model(name, dof, limits, task_dim=task_dim, **params)
+    with np.errstate(all="ignore"):  # overflow warnings on 1e6-scale data are fine; NaN is not
+        model.update_batch(Q, X, origin)
+        _check(model, limits, goals, qs, task_dim)
+
+
+@pytest.mark.parametrize("name", TRUST_MODELS)
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(db=databases(), own_first=st.integers(0, 10))
+def test_trusted_models_answer_every_finite_database(name, db, own_first):
+    """The transfer-vetting wrapper (kin_learner.trust) on the same databases: own samples,
+    then a transferred batch (vetted), then more own samples (rechecks)."""
+    dof, task_dim, limits, Q, X, origin, goals, qs = db
+    model = TrustedModel(make_model(name, dof, limits, task_dim=task_dim), recheck_every=2)
+    with np.errstate(all="ignore"):
+        k = min(own_first, len(Q))
+        model.update_batch(Q[:k], X[:k])
+        model.insert_transferred(Q[k:], X[k:])
+        for q, x in zip(Q[:k], X[:k], strict=True):  # own samples again: rechecks run
+            model.update(q, x)
+        if len(model) == 0:
+            model.update(Q[0], X[0])
+        _check(model, limits, goals, qs, task_dim)
+        assert model.retired_count() <= model.transferred_count()

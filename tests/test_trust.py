@@ -1,0 +1,200 @@
+"""Transfer vetting: retired rows leave every search, and each of the three checks retires what
+it should and keeps what it should (kin_learner.trust, kin_transfer.support)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kin_common.errors import ConfigError
+from kin_learner.database import BruteForceDatabase, SampleDatabase
+from kin_learner.models import make_model
+from kin_learner.trust import TrustedModel, own_evidence, validate_params
+from kin_sim import load_arm
+from kin_transfer.corruption import corrupt
+from kin_transfer.lpa import LocalProcrustesAnalysis
+from kin_transfer.procrustes import join_joint
+from kin_transfer.support import support_mask
+
+ARM = load_arm("configs/arms/two_link.yaml")
+
+
+# -- the database's retired rows -------------------------------------------------------------
+@pytest.mark.parametrize("cls", [SampleDatabase, BruteForceDatabase])
+def test_retired_rows_leave_every_search_and_stay_in_the_arrays(cls):
+    rng = np.random.default_rng(0)
+    db = cls(2, 2) if cls is BruteForceDatabase else cls(2, 2, background=False, buffer_size=8)
+    Q, X = rng.uniform(-1, 1, (300, 2)), rng.uniform(-1, 1, (300, 2))
+    db.add_batch(Q, X)
+    ref = BruteForceDatabase(2, 2)
+    gone = np.arange(0, 300, 3)
+    keep = np.setdiff1d(np.arange(300), gone)
+    ref.add_batch(Q[keep], X[keep])
+    assert db.retire(gone) == gone.size and db.retire(gone[:5]) == 0  # final, counted once
+    for p in rng.uniform(-1, 1, (20, 2)):
+        for space in ("x", "q"):
+            d, i = getattr(db, f"nearest_{space}")(p, 7)
+            d_ref, i_ref = getattr(ref, f"nearest_{space}")(p, 7)
+            np.testing.assert_array_equal(i, keep[i_ref])
+            np.testing.assert_array_equal(d, d_ref)
+    D, ix = db.nearest_q_batch(rng.uniform(-1, 1, (5, 2)), 4)
+    assert not np.isin(ix, gone).any()
+    np.testing.assert_array_equal(db.q[gone], Q[gone])  # still there, same index
+    assert db.retired.sum() == gone.size == db.retired_count
+    # rows added after a retire are live, also past a growth of the arrays
+    db.add_batch(np.full((2000, 2), 5.0), np.full((2000, 2), 5.0))
+    assert db.nearest_x([5.0, 5.0], 1)[1][0] == 300
+    with pytest.raises(ValueError, match="indices: got values"):
+        db.retire([10**6])
+
+
+def test_prefetched_answers_never_hold_rows_retired_later():
+    db = SampleDatabase(1, 1, background=False)
+    db.add_batch(np.arange(10.0)[:, None], np.arange(10.0)[:, None])
+    db.prefetch_x([3.1], 2)  # {3, 4}
+    db.retire([3])
+    d, i = db.nearest_x([3.1], 2)
+    assert i.tolist() == [4, 2]
+
+
+@pytest.mark.parametrize("name", ["nn", "wnn", "nswnn", "llm"])
+def test_models_answer_as_if_retired_rows_were_never_added(name):
+    rng = np.random.default_rng(1)
+    Q = ARM.sample_q(rng, 400)
+    X = ARM.fk(Q)
+    bad = rng.random(400) < 0.3
+    Xb = X + bad[:, None] * 0.2
+    full = make_model(name, 2, ARM.limits)
+    full.update_batch(Q, Xb)
+    full.database.retire(np.flatnonzero(bad))
+    clean = make_model(name, 2, ARM.limits)
+    clean.update_batch(Q[~bad], X[~bad])
+    goals = ARM.fk(ARM.sample_q(rng, 30))
+    if name == "nswnn":  # its ages count every row; the default kernel then differs slightly
+        assert np.all(np.isfinite(full.inverse_batch(goals)))
+        return
+    np.testing.assert_allclose(full.inverse_batch(goals), clean.inverse_batch(goals), atol=1e-12)
+    np.testing.assert_allclose(full.forward_batch(Q[:30]), clean.forward_batch(Q[:30]), atol=1e-12)
+    # the dense batch path and the one-goal path agree
+    np.testing.assert_allclose(np.array([full.inverse(g) for g in goals[:5]]), full.inverse_batch(goals[:5]))
+
+
+# -- own evidence ------------------------------------------------------------------------------
+def test_own_evidence_fits_a_local_linear_map():
+    rng = np.random.default_rng(2)
+    q_own = rng.normal(0, 0.01, (50, 2))
+    A = np.array([[1.0, 2.0], [-0.5, 0.3]])
+    x_own = q_own @ A.T + [0.1, 0.2]
+    q = rng.normal(0, 0.005, (10, 2))
+    h, x_hat = own_evidence(q_own, x_own, q, 5)
+    np.testing.assert_allclose(x_hat, q @ A.T + [0.1, 0.2], atol=1e-12)
+    assert np.all(h > 0) and np.all(h < 0.05)
+    h, x_hat = own_evidence(q_own[:3], x_own[:3], q, 5)  # too few: nothing decided
+    assert np.all(np.isinf(h)) and np.all(np.isnan(x_hat))
+    # leave-one-out: a point's own row is not used for it
+    h1, _ = own_evidence(q_own, x_own, q_own, 1, leave_out=np.arange(50))
+    assert np.all(h1 > 0)
+
+
+def _trusted(**params):
+    m = TrustedModel(make_model("llm", 2, ARM.limits), **params)
+    rng = np.random.default_rng(3)
+    Q = ARM.sample_q(rng, 3000)
+    return m, Q, ARM.fk(Q), rng
+
+
+def test_contradicted_transferred_points_are_retired_confirmed_ones_kept():
+    m, Q, X, rng = _trusted(consistency="off", supersede="off", radius=0.2)
+    m.update_batch(Q, X)  # dense own data everywhere
+    Qt = ARM.sample_q(rng, 200)
+    Xt = ARM.fk(Qt)
+    wrong = np.arange(200) < 50
+    Xt[wrong] += 0.03  # 3 cm off: contradicted by the own fit
+    m.insert_transferred(Qt, Xt)
+    r = m.retired_transferred_mask()
+    assert r[wrong].all() and r[~wrong].mean() < 0.05
+    assert m.retired_contradicted == r.sum()
+
+
+def test_batch_consistency_retires_scattered_corruption():
+    m, Q, X, rng = _trusted(supersede="off", radius=1e-9, consistency_radius=0.4, consistency_m=0.01)
+    m.update_batch(Q[:5], X[:5])  # almost no own data: only the batch check can decide
+    Qt = ARM.sample_q(rng, 3000)
+    c = corrupt(Qt, ARM.fk(Qt), 0.3, 0, kind="gaussian_x", size=0.05)
+    m.insert_transferred(c.q, c.x)
+    r = m.retired_transferred_mask()
+    big = np.linalg.norm(c.x - ARM.fk(c.q), axis=1) > 0.02
+    assert r[big].mean() > 0.9 and r[~c.mask].mean() < 0.15
+    assert m.retired_inconsistent == r.sum()
+
+
+def test_own_data_supersedes_transferred_points_it_covers():
+    m, Q, X, rng = _trusted(consistency="off", radius=1e-9, cover=3, cover_radius=0.05, recheck_every=10)
+    g = np.linspace(-1.4, 1.4, 10)
+    Qt = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)  # 0.31 rad apart: covers are separate
+    m.update(Q[0], X[0])
+    m.insert_transferred(Qt, ARM.fk(Qt))
+    assert m.retired_count() == 0
+    near = Qt[:10]
+    for q in np.repeat(near, 3, axis=0) + 1e-3:  # three own samples by each of the first ten
+        m.update(q, ARM.fk(q))
+    r = m.retired_transferred_mask()
+    assert r[:10].all() and not r[10:].any() and m.retired_superseded == 10 and m.checks >= 3
+
+
+def test_trusted_model_wraps_the_model_api_and_restores_decisions():
+    m, Q, X, rng = _trusted()
+    assert m.name == "llm" and m.dof == 2 and m.params()["trust"]["tolerance_m"] == 0.005
+    m.update_batch(Q[:500], X[:500])
+    Qt = ARM.sample_q(rng, 500)
+    m.insert_transferred(Qt, ARM.fk(Qt) + 0.05)
+    assert m.retired_count() > 0
+    again = TrustedModel(make_model("llm", 2, ARM.limits))
+    db = m.database
+    again.load(db.q, db.x, db.origin, np.flatnonzero(db.retired))
+    np.testing.assert_array_equal(again.database.retired, db.retired)
+    goals = ARM.fk(Q[600:620])
+    np.testing.assert_array_equal(again.inverse_batch(goals), m.inverse_batch(goals))
+    with pytest.raises(ConfigError, match="trust.cover: got 0"):
+        validate_params({"cover": 0})
+    with pytest.raises(ConfigError, match="trust.bogus"):
+        validate_params({"bogus": 1})
+    with pytest.raises(ConfigError, match="model: got 'list'"):
+        TrustedModel([])
+
+
+# -- support of the transfer model -----------------------------------------------------------
+def test_support_mask_keeps_interpolation_and_drops_extrapolation():
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-0.5, 0.5, (300, 2))  # correspondences cover a small motor region
+    zs, zt = join_joint(q, ARM.fk(q) * 0.9), join_joint(q, ARM.fk(q))
+    lpa = LocalProcrustesAnalysis(clustering="joint").fit(zs, zt)
+    inside = rng.uniform(-0.4, 0.4, (100, 2))
+    outside = rng.uniform(1.2, 1.5, (100, 2))
+    pts = join_joint(np.vstack([inside, outside]), ARM.fk(np.vstack([inside, outside])) * 0.9)
+    keep, thr = support_mask(lpa, zs, pts, 0.05)
+    assert keep[:100].mean() > 0.85 and not keep[100:].any() and np.isfinite(thr)
+    assert support_mask(lpa, zs, pts, 0.0)[0].all()
+    with pytest.raises(ConfigError, match="support_quantile: got 1.0"):
+        support_mask(lpa, zs, pts, 1.0)
+
+
+# -- the systematic corruption kinds ---------------------------------------------------------
+@pytest.mark.parametrize("kind", ["region_offset", "region_rotation"])
+def test_region_corruption_moves_one_compact_region(kind):
+    rng = np.random.default_rng(5)
+    Q = ARM.sample_q(rng, 1000)
+    X = ARM.fk(Q)
+    c = corrupt(Q, X, 0.2, 7, kind=kind, size=0.03 if kind == "region_offset" else 0.2)
+    assert c.mask.sum() == 200
+    moved = np.linalg.norm(c.x - X, axis=1) > 1e-9
+    assert np.array_equal(moved & c.mask, moved) and moved.sum() >= 190
+    inside = X[c.mask]
+    centre = inside.mean(axis=0)
+    # compact: every chosen point is nearer the region than the nearest 20 % of the others are
+    far = np.linalg.norm(X[~c.mask] - centre, axis=1)
+    assert np.linalg.norm(inside - centre, axis=1).max() < np.quantile(far, 0.5)
+    if kind == "region_offset":
+        d = c.x[c.mask] - X[c.mask]
+        np.testing.assert_allclose(d, np.broadcast_to(d[0], d.shape))
+        assert np.linalg.norm(d[0]) == pytest.approx(0.03)
