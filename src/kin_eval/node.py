@@ -192,7 +192,9 @@ class EvaluatorNode(Node):
         self._done_counts.add(samples)
         # The rows up to the checkpoint were published before it, but on another topic: they may
         # still be in transit (a big cloud after a transfer). Evaluations leave in order.
-        self._held.append((ev, time.monotonic() + self.samples_wait))
+        # Nobody publishing samples (an evaluator on its own): nothing to wait for.
+        wait = self.samples_wait if self.count_publishers("samples") else 0.0
+        self._held.append((ev, time.monotonic() + wait))
         self._release_held()
         self._send_next()
 
