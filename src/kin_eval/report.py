@@ -40,10 +40,11 @@ _CSS = """
 body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 2em auto; max-width: 1200px;
        padding: 0 1em; color: #222; line-height: 1.4; }
 h1 { margin-bottom: 0.2em; } h2 { border-bottom: 1px solid #ccc; padding-bottom: 0.2em; margin-top: 2em; }
-table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.9em; }
+table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.9em; display: block; overflow-x: auto; max-width: 100%; }
 th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; vertical-align: top; }
 th { background: #f0f0f0; text-align: left; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
 img { max-width: 100%; border: 1px solid #ddd; margin: 0.5em 0; }
+figure { margin: 0.5em 0; } .row { display: flex; flex-wrap: wrap; gap: 1em; } .row figure { flex: 1 1 480px; }
 code, pre { font-family: ui-monospace, Menlo, Consolas, monospace; font-size: 0.9em; }
 pre { background: #f7f7f7; padding: 0.6em; overflow-x: auto; }
 .muted { color: #666; } .bad { color: #b00; }
@@ -318,7 +319,7 @@ def _section_plots(d: Path, names: Sequence[tuple[str, str]], title: str, sectio
     figs = [_img(d / name, alt) for name, alt in names if (d / name).is_file()]
     if not figs:
         return ""
-    return f'<h2 id="{_e(section_id)}">{_e(title)}</h2>' + "\n".join(figs)
+    return f'<h2 id="{_e(section_id)}">{_e(title)}</h2><div class="row">' + "\n".join(figs) + "</div>"
 
 
 def build_report(results_dir: str | Path) -> str:
