@@ -126,7 +126,7 @@ def test_a_baseline_without_runs_gives_empty_lists_and_the_table_says_so():
     section = s["conditions"]["lpa"]["paired"]
     assert section["samples"] == [] and section["reaching_rate"]["n"] == []
     (row,) = final_table(s)
-    assert row.cells(True)[-3:] == ("scratch", "no common evaluation", "")
+    assert row.cells(True)[-4:] == ("scratch", "0", "no common evaluation", "")
 
 
 def test_summary_round_trip_and_final_table_with_the_paired_columns(tmp_path):
@@ -140,10 +140,10 @@ def test_summary_round_trip_and_final_table_with_the_paired_columns(tmp_path):
     lpa = rows[1]
     assert lpa.paired.baseline == "scratch" and lpa.paired.samples == 300 and lpa.paired.n == 1
     cells = lpa.cells(True)
-    assert cells[5] == "scratch" and cells[6] == "+0.100 [no CI] (n=1)"
-    assert rows[0].cells(True)[5:] == ("", "", "")
+    assert cells[5:8] == ("scratch", "1", "+0.100 [no CI]")
+    assert rows[0].cells(True)[5:] == ("", "", "", "")
     text = format_table(rows)
-    assert "Δ rate [95% CI]" in text and "+0.100 [no CI] (n=1)" in text
+    assert "Δ rate [95% CI]" in text and "+0.100 [no CI]" in text
 
 
 def test_final_paired_cell_shows_the_interval():
@@ -153,7 +153,7 @@ def test_final_paired_cell_shows_the_interval():
     half = 12.706204736174707 * 0.1  # t(0.975, df 1) * sem; d = 0.1, 0.3: sd 0.1 sqrt(2), sem 0.1
     assert p.samples == 200 and p.n == 2 and p.rate_diff == pytest.approx(0.2)
     assert p.rate_ci == (pytest.approx(0.2 - half), pytest.approx(0.2 + half))
-    assert final_table(s)[1].cells(True)[6] == f"+0.200 [{0.2 - half:+.3f}, {0.2 + half:+.3f}] (n=2)"
+    assert final_table(s)[1].cells(True)[6:8] == ("2", f"+0.200 [{0.2 - half:+.3f}, {0.2 + half:+.3f}]")
     assert table_headers(final_table(build_summary("demo", two, 1.0))) == TABLE_HEADERS  # no baseline, no columns
 
 

@@ -223,7 +223,7 @@ def load_curves(path: str | Path) -> list[RunCurve]:
 
 TABLE_HEADERS = ("condition", "samples", "runs", "reaching rate", "mean error (m)")
 # with a baseline: the paired difference at the last sample count both conditions have
-PAIRED_HEADERS = ("baseline", "Δ rate [95% CI]", "Δ error (m) [95% CI]")
+PAIRED_HEADERS = ("baseline", "pairs", "Δ rate [95% CI]", "Δ error (m) [95% CI]")
 
 
 @dataclass(frozen=True)
@@ -245,9 +245,9 @@ def _signed(v: float, digits: int) -> str:
     return "n/a" if not math.isfinite(v) else f"{v:+.{digits}f}"
 
 
-def _diff_cell(diff: float, ci: tuple[float, float], digits: int, n: int) -> str:
+def _diff_cell(diff: float, ci: tuple[float, float], digits: int) -> str:
     ci_text = f"[{_signed(ci[0], digits)}, {_signed(ci[1], digits)}]" if all(map(math.isfinite, ci)) else "[no CI]"
-    return f"{_signed(diff, digits)} {ci_text} (n={n})"
+    return f"{_signed(diff, digits)} {ci_text}"
 
 
 @dataclass(frozen=True)
@@ -277,11 +277,11 @@ class TableRow:
             return out
         p = self.paired
         if p is None:
-            return out + ("", "", "")
+            return out + ("", "", "", "")
         if p.samples is None:
-            return out + (p.baseline, "no common evaluation", "")
+            return out + (p.baseline, "0", "no common evaluation", "")
         at = "" if p.samples == self.samples else f" @{p.samples}"
-        return out + (p.baseline + at, _diff_cell(p.rate_diff, p.rate_ci, 3, p.n), _diff_cell(p.error_diff, p.error_ci, 4, p.n))
+        return out + (p.baseline + at, str(p.n), _diff_cell(p.rate_diff, p.rate_ci, 3), _diff_cell(p.error_diff, p.error_ci, 4))
 
 
 def table_headers(rows: Sequence[TableRow]) -> tuple[str, ...]:
