@@ -46,7 +46,7 @@ ORIGIN_STYLE = {  # colour-blind-safe (Okabe-Ito) colours per sample origin
 _CURVE_LABELS = {
     "reaching_rate": "reaching rate (share of goals with error < {t})",
     "mean_error_m": "mean reaching error (m)",
-    "coverage": "coverage (share of the reachable workspace's 5 mm cells visited)",
+    "coverage": "coverage (reachable 5 mm cells within 2 cm of a sample)",
 }
 _SHARES = ("reaching_rate", "coverage")  # metrics in [0, 1]
 
@@ -195,7 +195,7 @@ def plot_workspace(
         sel = origin == code
         if sel.any() and code == origins.OWN:
             dots = ax.scatter(x[sel, 0], x[sel, 1], s=4, c=np.arange(sel.sum()), cmap="viridis", alpha=0.7,
-                              linewidths=0, label=f"{name} ({sel.sum()})")
+                              linewidths=0, zorder=3, label=f"{name} ({sel.sum()})")
             fig.colorbar(dots, ax=ax, shrink=0.6, pad=0.01, label="own sample (order)")
         elif sel.any():
             ax.scatter(x[sel, 0], x[sel, 1], s=4, color=colour, alpha=0.6, linewidths=0, label=f"{name} ({sel.sum()})")
