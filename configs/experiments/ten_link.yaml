@@ -1,0 +1,18 @@
+# Any number of links end to end (issue 13): the ten-link arm from scratch with the best model,
+# and a transfer from a second ten-link arm with other link lengths (same joints and limits).
+name: ten_link
+description: Ten-link arm - llm from scratch, and LPA transfer from a ten-link source with other link lengths
+target_arm: configs/arms/ten_link.yaml
+source_arm: configs/arms/ten_link_source.yaml
+samples: 5000
+eval_every: 500
+runs: 10
+seed: 0
+source: {samples: 5000, model: llm}
+# sigma 0.2, walk 1.0 as in the other experiments; uniform goals: interest goals did not pay on
+# this arm (docs/results.md, Exploration), whose reachable set fills most of the goal box.
+babbling: {T: 10, sigma: 0.2, sigma_delta_ratio: 1.0}
+# LPA clusters in the joint (q, x) space as in three_link_transfer.yaml.
+conditions:
+  llm_scratch: {model: llm}
+  llm_lpa: {model: llm, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
