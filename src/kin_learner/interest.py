@@ -18,6 +18,8 @@ randomness comes from the generator given to the constructor.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from kin_common.errors import ConfigError
@@ -53,6 +55,7 @@ class InterestModel:
         self.task_dim = box.shape[0]
         self.n_regions = self.regions**self.task_dim
         self._cell = (box[:, 1] - box[:, 0]) / self.regions
+        self._lo_cell = [(float(lo), float(c)) for lo, c in zip(box[:, 0], self._cell, strict=True)]
         diagonal = float(np.linalg.norm(box[:, 1] - box[:, 0]))
         self._scale = diagonal if diagonal > 0 else 1.0
         self._history: list[list[float]] = [[] for _ in range(self.n_regions)]
@@ -60,11 +63,12 @@ class InterestModel:
     # -- regions ------------------------------------------------------------------------------
     def region_of(self, x) -> int:
         """Index of the region holding x (points outside the box go to the nearest region)."""
-        x = np.asarray(x, dtype=float).reshape(-1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cell = np.where(self._cell > 0, (x - self.bounds[:, 0]) / self._cell, 0.0)
-        ix = np.clip(np.floor(cell).astype(int), 0, self.regions - 1)
-        return int(np.ravel_multi_index(tuple(ix), (self.regions,) * self.task_dim))
+        # Plain floats: this runs once per sample, and numpy's per-call cost dominates at m = 2.
+        index = 0
+        for v, (lo, c) in zip(np.asarray(x, dtype=float).reshape(-1).tolist(), self._lo_cell, strict=True):
+            i = math.floor((v - lo) / c) if c > 0 and math.isfinite(v) else 0
+            index = index * self.regions + min(max(i, 0), self.regions - 1)
+        return index
 
     def region_box(self, index: int) -> np.ndarray:
         """(m, 2) bounds of region `index`."""
@@ -77,7 +81,7 @@ class InterestModel:
         """Score one attempt at `target` that ended at `reached`; returns its competence."""
         target = np.asarray(target, dtype=float).reshape(-1)
         reached = np.asarray(reached, dtype=float).reshape(-1)
-        c = -float(np.linalg.norm(reached - target)) / self._scale
+        c = -math.dist(reached.tolist(), target.tolist()) / self._scale
         h = self._history[self.region_of(target)]
         h.append(c)
         if len(h) > self.window:
@@ -91,7 +95,7 @@ class InterestModel:
         for i, h in enumerate(self._history):
             if len(h) >= 2:
                 half = len(h) // 2
-                out[i] = abs(np.mean(h[-half:]) - np.mean(h[:half]))
+                out[i] = abs(sum(h[-half:]) - sum(h[:half])) / half
         tried = ~np.isnan(out)
         prior = float(out[tried].max()) if tried.any() else 1.0
         out[~tried] = prior if prior > 0 else 1.0
