@@ -111,6 +111,8 @@ def main() -> None:
               f"   cpu {cpu.mean():.2f} s", flush=True)
         cells_text = "  ".join(f"{n}: {m:.3f}" for n, m in zip(checkpoints, cov.mean(0), strict=True))
         print(f"{'':<14} coverage {cells_text}", flush=True)
+        err_text = "  ".join(f"{n}: {1000 * m:.1f}" for n, m in zip(checkpoints, err.mean(0), strict=True))
+        print(f"{'':<14} mean error (mm) {err_text}", flush=True)
         if name != conds[0][0]:
             diff = rate - results[conds[0][0]]
             text = "  ".join(f"{n}: {diff[:, i].mean():+.3f} [{diff[:, i].mean() - ci95(diff[:, i]):+.3f},"
