@@ -180,7 +180,7 @@ class Endurance:
         mark.header.stamp = fuzz.to_time((MARK_CMD, r))
         self.send("joint_command", "marker", mark)
         # the learner's lockstep: stray replies, and broken replies to the command it awaits
-        for _ in range(c.integer(0, 12)):
+        for _ in range(c.integer(0, 40)):  # with the simulator's replies: within COMMAND's depth 200
             pending = list(self.lock._pending)
             aimed = bool(pending) and c.boolean()
             if c.boolean():
@@ -195,7 +195,7 @@ class Endurance:
             self.lock_sent += 1
             self.send(topic, "broken, awaited stamp" if aimed else "stray stamp", msg)
         # the learner's inverse/request, then a marked valid request
-        for _ in range(c.integer(1, 20)):  # + the evaluator's: their replies within EVENTS' depth 50
+        for _ in range(c.integer(1, 20)):  # their replies, the fuzzer's and the evaluator's: within EVENTS' depth 50
             msg, goals = fuzz.pose_array(c, max_many=200)
             bad = fuzz.request_rejected(goals)
             self.expect["rejected_requests"] += bad
@@ -210,7 +210,7 @@ class Endurance:
         self.send("checkpoint", "checkpoint", UInt64(data=n))
         # the evaluator's request out, the learner's answer not yet in: a window to aim at
         self.spin_until(lambda: self.ev.seen_checkpoints == self.ck_want(), WAIT)
-        for _ in range(c.integer(0, 8)):
+        for _ in range(c.integer(0, 20)):  # with the learner's replies: within EVENTS' depth 50
             pending = self.ev._pending
             if pending is not None and c.boolean():
                 rows, s, kind = fuzz.bad_reply_rows(c, GRID, arm.dof), pending[0], "broken, awaited stamp"
