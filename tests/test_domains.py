@@ -28,3 +28,25 @@ def test_a_child_holding_the_claim_keeps_the_domain_taken_after_the_parent_lets_
     again = claim_domain(start=dom)
     assert again.domain_id == dom
     again.release()
+
+
+def test_a_results_folder_is_claimed_by_one_run_and_its_children(tmp_path):
+    from kin_common.domains import claim_folder
+
+    claim = claim_folder(tmp_path / "out")
+    assert claim is not None
+    assert claim_folder(tmp_path / "out") is None  # a second kin run on the same folder
+    other = claim_folder(tmp_path / "other")
+    assert other is not None
+    other.release()
+    assert not (tmp_path / "out").exists()  # the lock lives outside the folder
+    child = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.read()"], stdin=subprocess.PIPE,
+                             pass_fds=(claim.fd,))
+    try:
+        claim.release()  # the kin run is gone, one of its nodes is not
+        assert claim_folder(tmp_path / "out", wait_s=0.3) is None
+    finally:
+        child.communicate(b"", timeout=10)
+    again = claim_folder(tmp_path / "out" / ".." / "out")  # the same folder, spelled otherwise
+    assert again is not None
+    again.release()

@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from kin_bringup.process import NodeProcess
-from kin_common.domains import claim_domain
+from kin_common.domains import claim_domain, claim_folder
 
 pytestmark = [pytest.mark.ros, pytest.mark.multiprocess]
 
@@ -123,11 +123,14 @@ def test_sigkill_of_kin_run_leaves_no_process_and_frees_its_domain(graph_env, tm
         for pid in _processes_with(str(out)):  # a failing test must not leak its orphans
             os.kill(pid, signal.SIGKILL)
     (dom,) = doms
-    again = claim_domain(start=dom)  # the dead run's claim (a flock its nodes held) is gone
+    again = claim_domain(start=dom)  # the dead run's claims (flocks its nodes held) are gone
     try:
         assert again.domain_id == dom
     finally:
         again.release()
+    folder = claim_folder(out)
+    assert folder is not None
+    folder.release()
 
 
 def test_sighup_stops_kin_run_cleanly_and_keeps_the_finished_runs(graph_env, tmp_path):

@@ -72,11 +72,11 @@ def test_a_killed_sweep_resumed_gives_the_files_of_an_uninterrupted_one(finished
     out = tmp_path / "out"
     cfg = _config(tmp_path)
     log = (tmp_path / "kin.log").open("wb")
-    proc = subprocess.Popen([sys.executable, "-m", "kin_bringup.cli", "run", str(cfg), "--out", str(out)],
-                            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen([sys.executable, "-m", "kin_bringup.cli", "run", str(cfg), "--out", str(out),
+                             "--parallel", "2"], stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + 120
-        while not (out / "runs" / "nswnn_run00.json").exists():  # two of four runs done
+        while not all((out / "runs" / f"{t}_run00.json").exists() for t in ("wnn", "nswnn")):  # two of four done
             assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "kin.log").read_text()
             time.sleep(0.05)  # polling another process's output with a deadline
         proc.send_signal(signal.SIGKILL)
@@ -93,7 +93,7 @@ def test_a_killed_sweep_resumed_gives_the_files_of_an_uninterrupted_one(finished
     assert main(["run", str(cfg), "--out", str(out)]) == 2  # no flag: refused, nothing run
     assert "--resume" in capsys.readouterr().err
     capsys.readouterr()
-    assert main(["run", str(cfg), "--out", str(out), "--resume"]) == 0
+    assert main(["run", str(cfg), "--out", str(out), "--resume", "--parallel", "2"]) == 0
     assert f"keeping {len(kept)} finished run(s) of 4, running {4 - len(kept)}" in capsys.readouterr().out
     for t, body in kept_records.items():  # kept, not run again
         assert (out / "runs" / f"{t}.json").read_bytes() == body

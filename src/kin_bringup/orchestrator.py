@@ -269,7 +269,8 @@ class _Launcher:
             # The source robot's nodes run on the source host; the rest beside the target.
             host = self.orch.exp.hosts.get("source" if ns == SOURCE_NS else "target", {})
             h = start_node(kind, env=dict(self.env, **host.get("env", {})), log_dir=self.orch.logs, name=name,
-                           namespace=ns, params_file=pfile, keep_fds=(self.claim.fd,), prefix=host.get("prefix"))
+                           namespace=ns, params_file=pfile, keep_fds=(self.claim.fd, *self.orch.keep_fds),
+                           prefix=host.get("prefix"))
         self.handles.append(h)
         self.specs[id(h)] = (kind, ns, tag, params)
         return h
@@ -282,8 +283,9 @@ class _Launcher:
 
 class Orchestrator:
     def __init__(self, exp: Experiment, out: Path, progress: Progress | None = None,
-                 log: Callable[[str], None] = print, in_process: bool = False):
+                 log: Callable[[str], None] = print, in_process: bool = False, keep_fds: tuple[int, ...] = ()):
         self.exp, self.out, self.progress, self.log = exp, Path(out), progress, log
+        self.keep_fds = tuple(keep_fds)  # inherited by every node (the results folder's claim)
         self.in_process = in_process
         if in_process and (exp.faults or exp.on_node_death == "restart" or exp.hosts):
             raise ConfigError("faults/on_node_death/hosts", "in-process run",

@@ -8,6 +8,8 @@ everything, written last), samples/*.db
 params/ (every node's ROS parameter file), runs/*.json (one record per finished run, see
 kin_bringup.resume), failures.json when runs failed.
 
+One `kin run` at a time per folder: it claims the folder (kin_common.domains.claim_folder) and
+its node processes inherit the claim, so a resume waits for the nodes of a killed run to end.
 A folder that holds results is never written over silently: `kin run` refuses unless told
 `--resume` (keep the finished runs, run the rest) or `--force` (delete it, start afresh).
 Files that others read are written atomically (kin_common.files). SIGINT, SIGTERM and SIGHUP
@@ -39,12 +41,17 @@ from rich.table import Table
 from kin_bringup.experiment import Experiment, load_experiment
 from kin_bringup.orchestrator import Orchestrator, RunResult, RunSpec
 from kin_bringup.resume import KeptRun, holds_results, plan_resume
+from kin_common.domains import claim_folder
 from kin_common.errors import KinError
 from kin_common.files import write_atomic, write_json_atomic
 from kin_common.provenance import collect, short_provenance, write_provenance
 from kin_eval.plots import plot_results, save_workspace_data
 from kin_eval.report import write_report
 from kin_eval.results import TABLE_HEADERS, RunCurve, final_table, table_headers, write_results
+
+# How long a run waits for the folder's earlier claim (a killed kin run's nodes: they stop
+# within a second or two, SIGKILLed by their lifeline after 5 s).
+FOLDER_WAIT_S = 15.0
 
 
 def results_dir(exp: Experiment, out: str | None) -> Path:
@@ -135,6 +142,20 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
     console = console or Console(stderr=False)
     exp = load_experiment(config, runs=runs, seed=seed, samples=samples, parallel=parallel)
     folder = results_dir(exp, out)
+    claim = claim_folder(folder)
+    if claim is None:
+        console.print(f"waiting for an earlier kin run on {folder} (or its node processes) to end")
+        claim = claim_folder(folder, wait_s=FOLDER_WAIT_S)
+    if claim is None:
+        raise KinError(f"{folder}: in use by another kin run or its node processes (still after {FOLDER_WAIT_S:.0f} s); "
+                       "allowed: one kin run per results folder at a time")
+    try:
+        return _run_claimed(exp, folder, claim, console, resume=resume, force=force)
+    finally:
+        claim.release()
+
+
+def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resume: bool, force: bool) -> int:
     specs = Orchestrator(exp, folder).specs()
     kept = prepare_folder(folder, exp, specs, resume=resume, force=force)
     folder.mkdir(parents=True, exist_ok=True)
@@ -170,7 +191,7 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
             bar.console.print(f"  {res.spec.condition.name} run {res.spec.run} (seed {res.spec.seed}): {status} "
                               f"[{res.wall_time_s:.1f} s]")
 
-        orch = Orchestrator(exp, folder, progress=progress, log=bar.console.print)
+        orch = Orchestrator(exp, folder, progress=progress, log=bar.console.print, keep_fds=(claim.fd,))
         for spec in specs:
             if spec.tag in kept:
                 results.append(_kept_result(orch, spec, kept[spec.tag]))
@@ -190,6 +211,18 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+    hup = previous.get(getattr(signal, "SIGHUP", None))
+    if hup is not None:  # a lost terminal from here on: finish the summary and plots quietly
+        signal.signal(signal.SIGHUP, lambda signum, frame: _quiet_after_hangup(signum))
+    try:
+        return _summarise(console, exp, folder, results, t0, interrupted, record)
+    finally:
+        if hup is not None:
+            signal.signal(signal.SIGHUP, hup)
+
+
+def _summarise(console: Console, exp: Experiment, folder: Path, results: list[RunResult], t0: float,
+               interrupted: bool, record: dict) -> int:
     wall = time.monotonic() - t0
     good = [r for r in results if r.error is None]
     failed = [r for r in results if r.error is not None]

@@ -6,19 +6,24 @@ the claiming process is killed: a crashed run never leaves a domain taken. Node 
 started for the run inherit the locked descriptor (`fd`, see kin_bringup.process), so the
 domain also stays taken while any of them is alive: a node left over from a crashed run can
 never talk into a new run.
+
+claim_folder does the same for a results folder: one `kin run` (and its nodes) at a time.
 """
 
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import os
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
 # DDS port arithmetic allows 0..232 on Linux; stay in the range every RMW accepts.
 FIRST, LAST = 1, 101
 LOCK_DIR = Path(os.environ.get("KIN_DOMAIN_LOCK_DIR", Path(tempfile.gettempdir()) / "kin-domains"))
+FOLDER_LOCK_DIR = LOCK_DIR / "folders"
 
 
 class DomainClaim:
@@ -62,3 +67,32 @@ def private_domain(start: int | None = None):
         yield claim
     finally:
         claim.release()
+
+
+class FolderClaim(DomainClaim):
+    """An exclusive claim on a results folder, shared with node processes like a domain claim."""
+
+    def __init__(self, folder: Path, fd: int):
+        super().__init__(-1, fd)
+        self.folder = folder
+
+
+def claim_folder(folder: str | Path, wait_s: float = 0.0) -> FolderClaim | None:
+    """Claim a results folder for one `kin run` and its nodes: an flock on a lock file named
+    after the folder's resolved path, kept outside it (a refused run leaves the folder as it
+    was). Waits up to `wait_s` (the nodes of a killed run take a moment to end); None if the
+    folder is still claimed then."""
+    folder = Path(folder).resolve()
+    FOLDER_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    name = hashlib.sha256(str(folder).encode()).hexdigest()[:32]
+    fd = os.open(FOLDER_LOCK_DIR / f"{name}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return FolderClaim(folder, fd)
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                os.close(fd)
+                return None
+            time.sleep(0.1)  # waiting for other processes to let go, with a deadline
