@@ -86,3 +86,28 @@ def test_a_node_that_dies_fails_its_run_with_its_name_and_log(graph_env, tmp_pat
     results = Orchestrator(exp, tmp_path / "out").run()
     (r,) = results
     assert r.error is not None and "sim" in r.error and "missing_arm.yaml" in r.error, r.error
+
+
+def test_trusted_transfer_in_process_retires_what_the_checks_reject(graph_env, tmp_path):
+    """transfer.trust end to end: the transfer node's support filter (reported) and the target
+    learner's checks (retired rows noted in its store, restored with it)."""
+    import numpy as np
+
+    from kin_common import origins
+    from kin_learner.store import SampleStore
+
+    cfg = dict(TINY, conditions={"trusted": {"model": "llm", "transfer": {
+        "method": "lpa", "at": 60, "corruption": {"fraction": 0.3, "kind": "gaussian_x", "size": 0.05},
+        "trust": {"support_quantile": 0.05, "consistency_radius": 0.5}}}})
+    exp = experiment_from_dict(cfg, (tmp_path / "t.yaml").resolve())
+    (r,) = Orchestrator(exp, tmp_path / "out", in_process=True).run()
+    assert r.error is None, r.error
+    rep = json.loads((tmp_path / "out" / "transfer" / "trusted_run00.json").read_text())
+    assert rep["support"]["quantile"] == 0.05 and 0 < rep["support"]["kept"] <= rep["mapped_points"]
+    assert rep["published_points"] == rep["support"]["kept"]
+    with SampleStore(tmp_path / "out" / "samples" / "trusted_run00.db", run="trusted_run00", robot="target") as st:
+        rows = st.load()
+        retired = json.loads(st.note("retired") or "[]")
+    transferred = np.flatnonzero(rows["origin"] == origins.TRANSFERRED)
+    assert transferred.size == rep["published_points"]
+    assert retired and set(retired) <= set(transferred.tolist())  # only transferred rows retire

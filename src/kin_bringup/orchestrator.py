@@ -559,7 +559,7 @@ def _trust_params(trust: dict | None) -> dict:
     support filter (support_quantile) is the transfer node's."""
     if not trust:
         return {}
-    return {"trust": True, **{f"trust.{k}": (0 if v is None else v) for k, v in trust.items() if k != "support_quantile"}}
+    return {"trust.enabled": True, **{f"trust.{k}": (0 if v is None else v) for k, v in trust.items() if k != "support_quantile"}}
 
 
 def _by_count(evaluations: list[Evaluation]) -> list[Evaluation]:

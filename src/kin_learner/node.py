@@ -80,7 +80,7 @@ class LearnerNode(Node):
         self.robot = self.get_namespace().strip("/") or "arm"
         self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
         self.model = make_model(model_name, self.arm.dof, self.arm.limits, **model_params)
-        if declare(self, "trust", False, "check transferred samples against the robot's own "
+        if declare(self, "trust.enabled", False, "check transferred samples against the robot's own "
                    "(kin_learner.trust): retire the contradicted, inconsistent and superseded"):
             self.model = TrustedModel(self.model, **self._declare_params("trust", TRUST_PARAMS))
         self.model_name = model_name

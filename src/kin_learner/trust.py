@@ -47,8 +47,8 @@ TRUST_PARAMS: dict[str, Param] = {
     "consistency": Param(str, "on", choices=("on", "off"),
                          doc="on: on arrival, retire transferred points that a local fit of their "
                          "transferred neighbours (leaving them out) misses by more than consistency_m"),
-    "consistency_m": Param(float, 0.01, low=0.0, low_open=True, doc="(m)"),
-    "consistency_radius": Param(float, 0.1, low=0.0, low_open=True,
+    "consistency_m": Param(float, 0.02, low=0.0, low_open=True, doc="(m)"),
+    "consistency_radius": Param(float, 0.4, low=0.0, low_open=True,
                                 doc="the batch check counts only if the k-th neighbour is this close (rad)"),
 }
 
