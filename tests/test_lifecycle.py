@@ -1,11 +1,14 @@
-"""No orphans, whatever ends `kin run`: SIGHUP is a clean stop like Ctrl-C; after a SIGKILL its
-node processes follow it (PR_SET_PDEATHSIG, and the lifeline pipe behind a `hosts:` prefix),
-and the ROS domains they held are free again."""
+"""No orphans, whatever ends `kin run`: a lost terminal (SIGHUP) is a clean stop like Ctrl-C;
+after a SIGKILL its node processes follow it (PR_SET_PDEATHSIG, and the lifeline pipe behind a
+`hosts:` prefix), and the ROS domain and results folder they held are free again."""
 
 from __future__ import annotations
 
 import json
 import os
+import pty
+import select
+import shutil
 import signal
 import subprocess
 import sys
@@ -133,23 +136,42 @@ def test_sigkill_of_kin_run_leaves_no_process_and_frees_its_domain(graph_env, tm
     folder.release()
 
 
-def test_sighup_stops_kin_run_cleanly_and_keeps_the_finished_runs(graph_env, tmp_path):
+def test_a_lost_terminal_stops_kin_run_cleanly_and_keeps_the_finished_runs(graph_env, tmp_path):
+    # kin run on a terminal of its own (setsid -c: its controlling terminal); closing the
+    # terminal's master side hangs it up: the kernel sends SIGHUP, and writing to it fails.
     out = tmp_path / "out"
-    proc = _start_kin_run(tmp_path, TINY, out, tmp_path / "kin.log")
+    cfg = tmp_path / "lifecycle.yaml"
+    cfg.write_text(yaml.safe_dump(TINY))
+    cmd = [sys.executable, "-m", "kin_bringup.cli", "run", str(cfg), "--out", str(out)]
+    setsid = shutil.which("setsid")
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([setsid, "-c", *cmd] if setsid else cmd, stdin=slave, stdout=slave, stderr=slave)
+    os.close(slave)
+    shown = bytearray()
+
+    def drained(pred):  # keep reading the terminal, or kin run blocks on a full one
+        def check():
+            while select.select([master], [], [], 0)[0]:
+                try:
+                    shown.extend(os.read(master, 65536))
+                except OSError:
+                    break
+            return pred()
+        return check
     try:
-        _wait_for(lambda: (out / "runs" / "wnn_run00.json").exists(), 90, "run 0 to finish", proc)
-        _wait_for(_nodes_up(out, 3), 60, "the node processes of run 1", proc)
+        _wait_for(drained(lambda: (out / "runs" / "wnn_run00.json").exists()), 90, "run 0 to finish", proc)
+        _wait_for(drained(_nodes_up(out, 3)), 60, "the node processes of run 1", proc)
         t0 = time.monotonic()
-        proc.send_signal(signal.SIGHUP)
+        os.close(master)
+        if not setsid:
+            proc.send_signal(signal.SIGHUP)
         code = proc.wait(timeout=60)
-        print(f"kin run exited {time.monotonic() - t0:.2f} s after SIGHUP (summary and plots written)")
+        print(f"kin run exited {time.monotonic() - t0:.2f} s after its terminal closed (summary and plots written)")
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    log = (tmp_path / "kin.log").read_text()
-    assert code == 130, log
-    assert "interrupted: keeping the runs that finished" in log
+    assert code == 130, shown.decode(errors="replace")[-2000:]
     summary = json.loads((out / "summary.json").read_text())
     finished = sorted(p.stem for p in (out / "runs").glob("*.json"))
     assert finished and "wnn_run02" not in finished, finished

@@ -121,16 +121,20 @@ def _kept_result(orch: Orchestrator, spec: RunSpec, k: KeptRun) -> RunResult:
     return RunResult(spec, curve, k.wall_time_s, orch.out / "samples" / f"{spec.tag}.db", report, restarts=k.restarts)
 
 
-def _quiet_after_hangup(signum: int) -> None:
-    """After SIGHUP the terminal is gone and writing to it fails (EIO): send our output to
-    /dev/null so the summary is still written."""
-    if signum != getattr(signal, "SIGHUP", None):
+def _terminals() -> tuple[int, ...]:
+    """Which of stdout/stderr are terminals (asked at the start: a hung-up one says no)."""
+    return tuple(fd for fd in (1, 2) if os.isatty(fd))
+
+
+def _quiet_after_hangup(signum: int, terminals: tuple[int, ...]) -> None:
+    """After SIGHUP the terminal is gone and writing to it fails (EIO): send what went there
+    to /dev/null so the summary and plots are still written."""
+    if signum != getattr(signal, "SIGHUP", None) or not terminals:
         return
     null = os.open(os.devnull, os.O_WRONLY)
-    for fd in (1, 2):
+    for fd in terminals:
         try:
-            if os.isatty(fd):
-                os.dup2(null, fd)
+            os.dup2(null, fd)
         except OSError:
             pass
     os.close(null)
@@ -156,6 +160,7 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
 
 
 def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resume: bool, force: bool) -> int:
+    terminals = _terminals()
     specs = Orchestrator(exp, folder).specs()
     kept = prepare_folder(folder, exp, specs, resume=resume, force=force)
     folder.mkdir(parents=True, exist_ok=True)
@@ -199,7 +204,7 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
         interrupted = False
 
         def stop(signum, frame):  # SIGTERM, SIGHUP as Ctrl-C: runs stop cleanly, finished ones are kept
-            _quiet_after_hangup(signum)
+            _quiet_after_hangup(signum, terminals)
             orch.cancel.set()
             raise KeyboardInterrupt
         previous = {sig: signal.signal(sig, stop) for sig in _stop_signals()}
@@ -213,7 +218,7 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
                 signal.signal(sig, handler)
     hup = previous.get(getattr(signal, "SIGHUP", None))
     if hup is not None:  # a lost terminal from here on: finish the summary and plots quietly
-        signal.signal(signal.SIGHUP, lambda signum, frame: _quiet_after_hangup(signum))
+        signal.signal(signal.SIGHUP, lambda signum, frame: _quiet_after_hangup(signum, terminals))
     try:
         return _summarise(console, exp, folder, results, t0, interrupted, record)
     finally:
