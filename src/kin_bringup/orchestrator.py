@@ -37,6 +37,7 @@ from kin_bringup.process import NodeDied, NodeProcess, start_node, stop_all
 from kin_common import dds, qos
 from kin_common.domains import private_domain
 from kin_common.errors import ConfigError, KinError
+from kin_common.files import write_atomic
 from kin_common.runner import shut_down
 from kin_eval.grid import save_grid, test_grid
 from kin_eval.metrics import Evaluation
@@ -98,8 +99,8 @@ def write_params(path: Path, params: dict) -> Path:
             d = d.setdefault(h, {})
         d[last] = value
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": nested}}, sort_keys=False))
-    return path
+    # atomic like every file Kin writes for others to read (a rerun rewrites it in place)
+    return write_atomic(path, yaml.safe_dump({"/**": {"ros__parameters": nested}}, sort_keys=False))
 
 
 class _Graph:
