@@ -9,9 +9,11 @@ eval_every: 500
 runs: 10
 seed: 0
 source: {samples: 5000, model: llm}
-# sigma 0.2, walk 1.0 as in the other experiments; uniform goals: interest goals did not pay on
-# this arm (docs/results.md, Exploration), whose reachable set fills most of the goal box.
-babbling: {T: 10, sigma: 0.2, sigma_delta_ratio: 1.0}
+# Exploration noise per joint: sigma 0.05 (the thesis value) here, not the two-link configs' 0.2:
+# ten joints' noise adds up at the hand (pure-code llm at 5000 samples, seeds 100-104: 0.61 with
+# 0.2, 0.79 with 0.05; docs/results.md, Exploration). Uniform goals: interest goals did not pay on
+# this arm, whose reachable set fills most of the goal box.
+babbling: {T: 10, sigma: 0.05, sigma_delta_ratio: 1.0}
 # LPA clusters in the joint (q, x) space as in three_link_transfer.yaml.
 conditions:
   llm_scratch: {model: llm}
