@@ -11,7 +11,8 @@ samples; the grid never reaches the learner.
         --conditions llm_scratch,llm_lpa,llm_lpa_oracle,llm_lpa_trust [--corrupt 0.3] [--jobs 2]
 
 A condition is `<model>_<transfer>[_<filter>]` with transfer in scratch|lpa, filter in
-oracle|trust|trust:<key>=<value>,... (kin_learner.trust parameters). Prints per-condition means
+oracle|support[=quantile]|trust|trust:<key>=<value>:... (kin_learner.trust parameters), joined
+with + (support=0.05+trust). Prints per-condition means
 and the mean paired difference to the first condition with a 95 % t interval.
 """
 
@@ -82,7 +83,7 @@ def run(args) -> dict:
 
         kw = {}
         if "trust:" in filt:
-            for kv in filt.split("trust:", 1)[1].split(","):
+            for kv in filt.split("trust:", 1)[1].split(":"):  # trust:key=value:key=value
                 k, v = kv.split("=")
                 kw[k] = v if not v.replace(".", "").replace("e-", "").isdigit() else (int(v) if v.isdigit() else float(v))
         model = trusted = TrustedModel(model, **kw)

@@ -129,7 +129,8 @@ def test_batch_consistency_retires_scattered_corruption():
 
 
 def test_own_data_supersedes_transferred_points_it_covers():
-    m, Q, X, rng = _trusted(consistency="off", radius=1e-9, cover=3, cover_radius=0.05, recheck_every=10)
+    m, Q, X, rng = _trusted(consistency="off", radius=1e-9, probe="off", supersede="on", cover=3,
+                            cover_radius=0.05, recheck_every=10)
     g = np.linspace(-1.4, 1.4, 10)
     Qt = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)  # 0.31 rad apart: covers are separate
     m.update(Q[0], X[0])
@@ -140,6 +141,22 @@ def test_own_data_supersedes_transferred_points_it_covers():
         m.update(q, ARM.fk(q))
     r = m.retired_transferred_mask()
     assert r[:10].all() and not r[10:].any() and m.retired_superseded == 10 and m.checks >= 3
+
+
+def test_each_own_sample_probes_the_transferred_points_around_it():
+    m, Q, X, rng = _trusted(consistency="off", contradiction="off", probe_m=0.01, probe_radius=0.1)
+    g = np.linspace(-1.4, 1.4, 60)
+    Qt = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)  # 0.047 rad apart
+    Xt = ARM.fk(Qt)
+    region = np.linalg.norm(Qt - [0.5, 0.5], axis=1) < 0.3
+    Xt[region] += [0.03, 0.0]  # a wrong local map: one region shifted 3 cm, locally consistent
+    m.update(Q[0], X[0])
+    m.insert_transferred(Qt, Xt)
+    assert m.retired_count() == 0  # nothing own near it yet
+    for q in [[0.5, 0.5], [0.45, 0.6], [-1.0, 0.2], [0.0, -0.5]]:  # two own samples in it, two outside
+        m.update(q, ARM.fk(np.array(q)))
+    r = m.retired_transferred_mask()
+    assert r[region].sum() >= 2 * 5 - 2 and not r[~region].any() and m.retired_probed == r.sum()
 
 
 def test_trusted_model_wraps_the_model_api_and_restores_decisions():

@@ -1,31 +1,36 @@
-# The thesis's central question: does age weighting (NSWNN) protect a learner against corrupt
-# transferred points? Three-link pair, 0/10/30/50 % of the mapped points perturbed in task space.
+# The thesis's central question, and this project's answer: does the learner survive corrupt
+# transferred points? Three-link pair, LPA at 900 samples, 10/30/50 % of the mapped points
+# perturbed in task space (Gaussian, 5 cm), and a systematic error that looks like a wrong
+# local map (30 % of the points, one region, shifted by 3 cm). Plain LPA against the transfer
+# checked by the target (transfer.trust), each compared per seed with scratch (baseline).
+# The clean (0 %) conditions are in three_link_transfer.yaml.
 name: corrupt_transfer
-description: Corrupted LPA transfer on the three-link pair, WNN vs NSWNN
+description: Corrupted LPA transfer on the three-link pair - plain, checked (trust), NSWNN
 target_arm: configs/arms/three_link_target.yaml
 source_arm: configs/arms/three_link_source.yaml
-samples: 3000
+samples: 5000
 eval_every: 100
 runs: 10
 seed: 0
+baseline: llm_scratch
 source: {samples: 5000, model: wnn}
 # Exploration noise: the thesis sigma = 0.05 with a 0.1 walk leaves most of the workspace
 # unvisited within these budgets (docs/results.md); 0.2 with a walk step of 1.0 covers it.
 babbling: {T: 10, sigma: 0.2, sigma_delta_ratio: 1.0}
-# LPA clusters in the joint (q, x) space here: on goal-babbling data it maps 72-82 % of the
-# three-link points within 1 cm against 41-54 % for the paper's motor-space clustering
-# (docs/results.md); the library default stays the paper's.
 conditions:
-  wnn_0: {model: wnn, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
-  nswnn_0: {model: nswnn, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
-  wnn_10: {model: wnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.1, kind: gaussian_x, size: 0.05}}}
-  nswnn_10: {model: nswnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.1, kind: gaussian_x, size: 0.05}}}
-  wnn_30: {model: wnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
-  nswnn_30: {model: nswnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
-  wnn_50: {model: wnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
-  nswnn_50: {model: nswnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
-  # nswnnh: only the transferred points age (a = own samples since the transfer / H, weight 0 at
-  # a = l = 0.5, i.e. 500 own samples after the transfer); the robot's own points keep weight 1
-  nswnnh_0: {model: nswnn, params: {age: horizon, horizon: 1000, apply_to: transferred}, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
-  nswnnh_30: {model: nswnn, params: {age: horizon, horizon: 1000, apply_to: transferred}, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
-  nswnnh_50: {model: nswnn, params: {age: horizon, horizon: 1000, apply_to: transferred}, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_scratch: {model: llm}
+  wnn_scratch: {model: wnn}
+  llm_lpa_10: {model: llm, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.1, kind: gaussian_x, size: 0.05}}}
+  llm_trust_10: {model: llm, transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.1, kind: gaussian_x, size: 0.05}}}
+  llm_lpa_30: {model: llm, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_trust_30: {model: llm, transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_lpa_50: {model: llm, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_trust_50: {model: llm, transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_lpa_region: {model: llm, label: "llm, LPA, 30 % in one region shifted 3 cm",
+                   transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  llm_trust_region: {model: llm, label: "llm, LPA checked, 30 % in one region shifted 3 cm",
+                     transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # the thesis's mechanism against the same 30 % (its kernel as printed), and WNN with and without the checks
+  nswnn_lpa_30: {model: nswnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  wnn_lpa_30: {model: wnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  wnn_trust_30: {model: wnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}

@@ -1,7 +1,9 @@
 # Thesis 4.2.2 (Fig. 4.7) / Makondo & Rosman 2019: a source pre-trained on 5000 samples hands
-# its database, mapped by LPA, to the three-link target after 900 target samples.
+# its database, mapped by LPA, to the three-link target after 900 target samples. Every model
+# from scratch, with plain LPA, and with the transfer checked by the target (transfer.trust);
+# each transfer condition is compared per seed with its model's scratch run (baseline).
 name: three_link_transfer
-description: Thesis 4.2.2 / Makondo & Rosman 2019 - LPA transfer on the three-link pair
+description: Thesis 4.2.2 / Makondo & Rosman 2019 - LPA transfer on the three-link pair, plain and checked
 target_arm: configs/arms/three_link_target.yaml
 source_arm: configs/arms/three_link_source.yaml
 samples: 5000
@@ -18,11 +20,20 @@ babbling: {T: 10, sigma: 0.2, sigma_delta_ratio: 1.0}
 conditions:
   wnn_scratch: {model: wnn}
   nswnn_scratch: {model: nswnn}
-  wnn_lpa: {model: wnn, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
-  nswnn_lpa: {model: nswnn, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
-  wnn_pa: {model: wnn, transfer: {method: pa, at: 900}, label: "wnn, global PA"}
-  nswnn_lpa_horizon: {model: nswnn, params: {age: horizon, horizon: 1000, apply_to: transferred},
-                      transfer: {method: lpa, params: {clustering: joint}, at: 900},
-                      label: "nswnn, transferred points age out (weight 0 after 500 own samples: H = 1000, l = 0.5), LPA"}
-  wnn_lpa_oracle: {model: wnn, transfer: {method: lpa, params: {clustering: joint}, at: 900, oracle_threshold_m: 0.005},
-                   label: "wnn, LPA + oracle filter (< 5 mm)"}
+  llm_scratch: {model: llm}
+  wnn_lpa: {model: wnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
+  nswnn_lpa: {model: nswnn, baseline: nswnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
+  llm_lpa: {model: llm, baseline: llm_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
+  # the transfer checked by the target: the LPA support filter, then the batch, own-evidence
+  # and supersede checks of kin_learner.trust (defaults)
+  wnn_lpa_trust: {model: wnn, baseline: wnn_scratch, label: "wnn, LPA checked (trust)",
+                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
+  llm_lpa_trust: {model: llm, baseline: llm_scratch, label: "llm, LPA checked (trust)",
+                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
+  # ablation: the support filter alone, the learner's checks off
+  llm_lpa_support: {model: llm, baseline: llm_scratch, label: "llm, LPA support filter only",
+                    transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                               trust: {consistency: "off", contradiction: "off", supersede: "off"}}}
+  # the bar: Makondo & Rosman's oracle filter (true error < 5 mm; simulation only)
+  llm_lpa_oracle: {model: llm, baseline: llm_scratch, label: "llm, LPA + oracle filter (< 5 mm)",
+                   transfer: {method: lpa, params: {clustering: joint}, at: 900, oracle_threshold_m: 0.005}}

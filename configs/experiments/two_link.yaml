@@ -7,6 +7,7 @@ samples: 1000
 eval_every: 100
 runs: 10
 seed: 0
+baseline: wnn  # paired differences (per seed) of every other condition to WNN
 # Exploration noise: the thesis sigma = 0.05 with a 0.1 walk leaves most of the workspace
 # unvisited within these budgets (docs/results.md); 0.2 with a walk step of 1.0 covers it.
 babbling: {T: 10, sigma: 0.2, sigma_delta_ratio: 1.0}

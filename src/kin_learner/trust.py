@@ -1,22 +1,27 @@
 """Transferred samples that the target robot checks against its own experience.
 
 `TrustedModel` wraps any model of kin_learner.models. Transferred samples go into the same
-database as the robot's own, but each is checked, when it arrives and again every
-`recheck_every` own samples, against the robot's own samples (origin OWN or CORRESPONDENCE:
-both measured on this robot) around it in motor space:
+database as the robot's own (origin OWN or CORRESPONDENCE: both measured on this robot); a
+transferred sample is retired when one of these checks rejects it:
 
-* contradicted: enough own samples lie close to it (the k-th nearest within `radius`) and a
-  local linear fit of them predicts an end-effector position more than `tolerance_m` away from
-  the transferred one -> retired;
-* superseded (`supersede`): the robot's own data covers the point's neighbourhood densely
-  (`cover` own samples within `cover_radius`) -> retired, whatever it says: the robot's
-  own measurements are then the better evidence, and a transferred point kept among them can
-  only pull a local fit off;
-* otherwise it stays: confirmed, or not yet checkable (the robot has not been there).
+* inconsistent (`consistency`, on arrival): a local linear fit of its transferred neighbours
+  in motor space (itself left out; trimmed rounds, so corrupted neighbours do not condemn
+  clean points) misses it by more than `consistency_m`: scattered corruption;
+* probed (`probe`, on every own sample): the k live transferred points nearest to the command
+  just executed, fitted locally, must predict the position just measured within `probe_m`;
+  where they do not, those k go: a wrong local map over a region (it is locally consistent,
+  so only the robot's own measurements can expose it), found where the robot goes;
+* contradicted (`contradiction`, on arrival and every `recheck_every` own samples): enough own
+  samples lie close to it (the k-th within `radius`) and their local fit predicts a position
+  more than `tolerance_m` away from the transferred one;
+* superseded (`supersede`, off by default: it measured no gain): own data covers its
+  neighbourhood densely (`cover` own samples within `cover_radius`).
+Otherwise it stays: confirmed, or not yet checkable (the robot has not been there).
+The transfer node's support filter (kin_transfer.support) comes before all of these.
 
 Retired samples stay in the database (indices and stores are unchanged) but no search returns
-them (SampleDatabase.retire), so every model stops using them at once.
-Pure numpy/scipy; no rclpy.
+them (SampleDatabase.retire), so every model stops using them at once. Deterministic; pure
+numpy/scipy, no rclpy.
 """
 
 from __future__ import annotations
@@ -37,9 +42,17 @@ TRUST_PARAMS: dict[str, Param] = {
     "tolerance_m": Param(float, 0.005, low=0.0, low_open=True,
                          doc="retire a transferred point whose own-evidence prediction differs by more (m)"),
     "k": Param(int, None, low=2, nullable=True, doc="own neighbours per local check; None: dof + 2"),
+    "contradiction": Param(str, "on", choices=("on", "off"),
+                           doc="on: retire transferred points that the robot's own samples around them contradict"),
     "radius": Param(float, 0.1, low=0.0, low_open=True,
                     doc="own evidence counts only if the k-th own neighbour is this close (rad)"),
-    "supersede": Param(str, "on", choices=("on", "off"),
+    "probe": Param(str, "on", choices=("on", "off"),
+                   doc="on: every own sample tests the live transferred points around it: if a local "
+                   "fit of the k nearest (within probe_radius) misses the measured position by more "
+                   "than probe_m, they are retired"),
+    "probe_m": Param(float, 0.01, low=0.0, low_open=True, doc="(m)"),
+    "probe_radius": Param(float, 0.1, low=0.0, low_open=True, doc="(rad)"),
+    "supersede": Param(str, "off", choices=("on", "off"),
                        doc="on: retire transferred points once own data covers their neighbourhood"),
     "cover": Param(int, 3, low=1, doc="own samples within cover_radius that supersede a transferred point"),
     "cover_radius": Param(float, 0.05, low=0.0, low_open=True, doc="(rad)"),
@@ -120,8 +133,10 @@ class TrustedModel:
         self._p = validate_params(params)
         self._k = self._p["k"] or model.dof + 2
         self._since_check = 0
+        self._n_transferred = int(np.count_nonzero(model.database.origin == origins.TRANSFERRED))
         self.checks = 0  # rechecks run (diagnostics)
         self.retired_inconsistent = 0
+        self.retired_probed = 0
         self.retired_contradicted = 0
         self.retired_superseded = 0
 
@@ -160,12 +175,15 @@ class TrustedModel:
         if origin == origins.TRANSFERRED:
             return int(self.update_batch(np.asarray(q, float)[None], np.asarray(x, float)[None], origin)[0])
         i = self.model.update(q, x, origin)
+        if self._p["probe"] == "on" and self._transferred_live:
+            self._probe(np.asarray(q, float).reshape(-1), np.asarray(x, float).reshape(-1))
         self._own_added(1)
         return i
 
     def update_batch(self, Q, X, origin=origins.OWN) -> np.ndarray:
         idx = self.model.update_batch(Q, X, origin)
         org = self.database.origin[idx]
+        self._n_transferred += int(np.count_nonzero(org == origins.TRANSFERRED))
         if np.any(org == origins.TRANSFERRED):
             if self._p["consistency"] == "on":
                 self._check_batch(idx[org == origins.TRANSFERRED])
@@ -176,8 +194,13 @@ class TrustedModel:
     def load(self, Q, X, origin, retired) -> None:
         """Restore a database and the decisions made on it (a restarted learner): the rows
         go in unchecked, the listed indices are retired again."""
-        self.model.update_batch(Q, X, origin)
+        idx = self.model.update_batch(Q, X, origin)
+        self._n_transferred += int(np.count_nonzero(self.database.origin[idx] == origins.TRANSFERRED))
         self.database.retire(np.asarray(retired, dtype=np.int64))
+
+    @property
+    def _transferred_live(self) -> bool:
+        return self._n_transferred > self.database.retired_count
 
     def insert_transferred(self, Q, X) -> np.ndarray:
         """Add a transferred batch and check it at once; returns the database indices."""
@@ -188,6 +211,18 @@ class TrustedModel:
         self._since_check += n
         if self._since_check >= self._p["recheck_every"]:
             self.recheck()
+
+    def _probe(self, q: np.ndarray, x: np.ndarray) -> None:
+        """One own sample (q, x) against the transferred points around q: the transfer is
+        asked to predict what the robot just measured; where it fails, its points there go."""
+        db = self.database
+        org = db.origin
+        d, idx = db.nearest_q(q, self._k, accept=lambda i: org[i] == origins.TRANSFERRED)
+        if idx.size < self._k or d[-1] > self._p["probe_radius"]:
+            return
+        _, x_hat = own_evidence(db.q[idx], db.x[idx], q[None], self._k)
+        if np.isfinite(x_hat).all() and np.linalg.norm(x_hat[0] - x) > self._p["probe_m"]:
+            self.retired_probed += db.retire(idx)
 
     def _check_batch(self, idx: np.ndarray) -> int:
         """Retire the points of a transferred batch that sit off the smooth local map of their
@@ -230,7 +265,7 @@ class TrustedModel:
         tree = cKDTree(q_own)
         q_t = db.q[live_t]
         retire = np.zeros(live_t.size, dtype=bool)
-        if own.size >= self._k:
+        if self._p["contradiction"] == "on" and own.size >= self._k:
             h, x_hat = own_evidence(q_own, x_own, q_t, self._k, tree)
             checkable = h <= self._p["radius"]
             err = np.linalg.norm(x_hat[checkable] - db.x[live_t[checkable]], axis=1)
