@@ -33,7 +33,7 @@ conditions:
   # ablation: the support filter alone, the learner's checks off
   llm_lpa_support: {model: llm, baseline: llm_scratch, label: "llm, LPA support filter only",
                     transfer: {method: lpa, params: {clustering: joint}, at: 900,
-                               trust: {consistency: "off", contradiction: "off", supersede: "off"}}}
+                               trust: {consistency: "off", probe: "off", contradiction: "off"}}}
   # the bar: Makondo & Rosman's oracle filter (true error < 5 mm; simulation only)
   llm_lpa_oracle: {model: llm, baseline: llm_scratch, label: "llm, LPA + oracle filter (< 5 mm)",
                    transfer: {method: lpa, params: {clustering: joint}, at: 900, oracle_threshold_m: 0.005}}
