@@ -22,6 +22,7 @@ import json
 import os
 import shutil
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -143,7 +144,9 @@ def _quiet_after_hangup(signum: int, terminals: tuple[int, ...]) -> None:
 def run_experiment(config: str, *, runs: int | None = None, seed: int | None = None, out: str | None = None,
                    samples: int | None = None, parallel: int | None = None, console: Console | None = None,
                    resume: bool = False, force: bool = False) -> int:
-    console = console or Console(stderr=False)
+    # Piped into a log (make run in CI, nohup), rich would wrap the results table to 80
+    # columns; a terminal keeps its own width. COLUMNS still overrides.
+    console = console or Console(stderr=False, width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 132)
     exp = load_experiment(config, runs=runs, seed=seed, samples=samples, parallel=parallel)
     folder = results_dir(exp, out)
     claim = claim_folder(folder)
