@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from kin_common import origins
-from kin_learner.models import make_model
+from kin_learner.models import EmptyModelError, make_model
 from kin_learner.trust import TRUST_MODELS, TrustedModel
 
 # model name, parameters: every model and every variant of one
@@ -97,7 +97,9 @@ def test_trusted_models_answer_every_finite_database(name, db, own_first):
         model.insert_transferred(Q[k:], X[k:])
         for q, x in zip(Q[:k], X[:k], strict=True):  # own samples again: rechecks run
             model.update(q, x)
-        if len(model) == 0:
+        if model.database.live_count == 0:  # e.g. a whole batch judged inconsistent
+            with pytest.raises(EmptyModelError):
+                model.inverse(goals[0])
             model.update(Q[0], X[0])
         _check(model, limits, goals, qs, task_dim)
         assert model.retired_count() <= model.transferred_count()

@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from kin_common import origins
 from kin_common.errors import ConfigError
 from kin_learner.database import BruteForceDatabase, SampleDatabase
-from kin_learner.models import make_model
+from kin_learner.models import EmptyModelError, make_model
 from kin_learner.trust import TrustedModel, own_evidence, validate_params
 from kin_sim import load_arm
 from kin_transfer.corruption import corrupt
@@ -43,6 +44,7 @@ def test_retired_rows_leave_every_search_and_stay_in_the_arrays(cls):
     assert db.retired.sum() == gone.size == db.retired_count
     # rows added after a retire are live, also past a growth of the arrays
     db.add_batch(np.full((2000, 2), 5.0), np.full((2000, 2), 5.0))
+    assert db.retired.shape == (len(db),) and db.live_count == len(db) - gone.size  # before any search
     assert db.nearest_x([5.0, 5.0], 1)[1][0] == 300
     with pytest.raises(ValueError, match="indices: got values"):
         db.retire([10**6])
@@ -156,7 +158,8 @@ def test_each_own_sample_probes_the_transferred_points_around_it():
     for q in [[0.5, 0.5], [0.45, 0.6], [-1.0, 0.2], [0.0, -0.5]]:  # two own samples in it, two outside
         m.update(q, ARM.fk(np.array(q)))
     r = m.retired_transferred_mask()
-    assert r[region].sum() >= 2 * 5 - 2 and not r[~region].any() and m.retired_probed == r.sum()
+    k = 2 + 2  # dof + 2 points per probe; two probes inside the region (their sets may share a few)
+    assert r[region].sum() >= 2 * k - 2 and not r[~region].any() and m.retired_probed == r.sum()
 
 
 def test_trusted_model_wraps_the_model_api_and_restores_decisions():
@@ -208,10 +211,47 @@ def test_region_corruption_moves_one_compact_region(kind):
     assert np.array_equal(moved & c.mask, moved) and moved.sum() >= 190
     inside = X[c.mask]
     centre = inside.mean(axis=0)
-    # compact: every chosen point is nearer the region than the nearest 20 % of the others are
+    # compact: every chosen point is nearer the region's centre than half of the others are
     far = np.linalg.norm(X[~c.mask] - centre, axis=1)
     assert np.linalg.norm(inside - centre, axis=1).max() < np.quantile(far, 0.5)
     if kind == "region_offset":
         d = c.x[c.mask] - X[c.mask]
         np.testing.assert_allclose(d, np.broadcast_to(d[0], d.shape))
         assert np.linalg.norm(d[0]) == pytest.approx(0.03)
+
+
+@pytest.mark.parametrize(("name", "params"), [("nn", {}), ("wnn", {}), ("llm", {}), ("nswnn", {}),
+                                              ("nswnn", {"age": "rank"}),
+                                              ("nswnn", {"age": "rank", "apply_to": "transferred"})])
+def test_retired_rows_are_not_samples_to_answer_from(name, params):
+    m = make_model(name, 2, ARM.limits, **params)
+    Q = ARM.sample_q(np.random.default_rng(6), 40)
+    m.update_batch(Q, ARM.fk(Q), origins.TRANSFERRED)
+    m.database.retire(np.arange(40))
+    with pytest.raises(EmptyModelError):
+        m.inverse([0.5, 0.5])
+    m.update(Q[0], ARM.fk(Q[0]))  # one own sample: the newest-share window holds only it
+    m.update_batch(Q[1:5], ARM.fk(Q[1:5]), origins.TRANSFERRED)
+    m.database.retire(np.arange(41, 45))  # every newer row retired again
+    assert np.allclose(m.inverse([0.5, 0.5]), Q[0]) or name == "llm"  # the only live sample
+    assert np.isfinite(m.forward(Q[0])).all()
+
+
+def test_unquoted_yaml_on_off_and_config_errors():
+    assert validate_params({"probe": False, "consistency": True})["probe"] == "off"
+    with pytest.raises(ConfigError, match="trust.probe: got 'maybe'"):
+        validate_params({"probe": "maybe"})
+
+
+def test_a_sample_and_the_retired_note_commit_together(tmp_path):
+    from kin_learner.store import SampleStore
+
+    with SampleStore(tmp_path / "s.db", run="r", robot="t") as st:
+        st.append_batch([0], np.zeros((1, 2)), np.zeros((1, 2)), note=("retired", "[0]"))
+        assert st.note("retired") == "[0]" and st.count() == 1
+        with pytest.raises(ValueError, match="note: got"):
+            st.append_batch([1], np.zeros((1, 2)), np.zeros((1, 2)), note=("retired",))
+        assert st.count() == 1  # refused before anything was written
+    m = TrustedModel(make_model("wnn", 2, ARM.limits))
+    assert m.load(np.zeros((3, 2)), np.zeros((3, 2)), [0, 1, 1], [1, 2, 7, 0]) == 2  # 0 is own, 7 absent
+    assert m.database.retired.tolist() == [False, True, True]

@@ -24,8 +24,8 @@ conditions:
   wnn_lpa: {model: wnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
   nswnn_lpa: {model: nswnn, baseline: nswnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
   llm_lpa: {model: llm, baseline: llm_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
-  # the transfer checked by the target: the LPA support filter, then the batch, own-evidence
-  # and supersede checks of kin_learner.trust (defaults)
+  # the transfer checked by the target: the LPA support filter, then the batch consistency,
+  # own-sample probe and contradiction checks of kin_learner.trust (its defaults)
   wnn_lpa_trust: {model: wnn, baseline: wnn_scratch, label: "wnn, LPA checked (trust)",
                   transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
   llm_lpa_trust: {model: llm, baseline: llm_scratch, label: "llm, LPA checked (trust)",

@@ -230,8 +230,8 @@ def _check_trust(path: str, trust, method: str, source: str) -> dict:
         raise ConfigError(path, trust, "a mapping of trust parameters", source)
     body = dict(trust)
     sq = body.pop("support_quantile", SUPPORT_QUANTILE_DEFAULT if method == "lpa" else 0.0)
-    if isinstance(sq, bool) or not isinstance(sq, int | float) or not 0.0 <= sq < 1.0:
-        raise ConfigError(f"{path}.support_quantile", sq, "a number in [0, 1)", source)
+    if isinstance(sq, bool) or not isinstance(sq, int | float) or not 0.0 <= sq <= 0.999:
+        raise ConfigError(f"{path}.support_quantile", sq, "a number in [0, 0.999]", source)
     if sq and method != "lpa":
         raise ConfigError(f"{path}.support_quantile", sq, "0 with method pa (no mixture to judge the support by)", source)
     try:

@@ -85,11 +85,16 @@ class _Samples:
         """Per row: retired (kept, but no longer answered by any search). See retire()."""
         if self._retired is None:
             return np.zeros(self._n, dtype=bool)
-        return self._retired[: self._n]
+        return self._size_retired()[: self._n]
 
     @property
     def retired_count(self) -> int:
         return self._n_retired
+
+    @property
+    def live_count(self) -> int:
+        """Rows a search can return (all but the retired)."""
+        return self._n - self._n_retired
 
     def retire(self, indices) -> int:
         """Take rows out of every later search (nearest_*, prefetch, the models' dense scans)

@@ -127,7 +127,7 @@ MODEL_PARAMS: dict[str, dict[str, Param]] = {
             "thesis",
             choices=("thesis", "rank", "horizon"),
             doc="thesis: w = 1 / (d K(t)) with integer age t = 1 (newest), 2, ... as printed in the "
-            "thesis (a bounded discount, w from 1/d to e^-c/d); rank: w = K(a) / d, a = age rank / N "
+            "thesis (with l = 0.5 a bounded discount, w from 1/d to e^-c/d); rank: w = K(a) / d, a = age rank / N "
             "(a window: weight 0 from a = l); horizon: a = own samples since insertion / H",
         ),
         "horizon": Param(int, 1000, low=1, doc="H of age='horizon', in own samples"),
@@ -166,8 +166,9 @@ def age_kernel(a, c: float = 0.5, l: float = 0.5) -> np.ndarray:  # noqa: E741 (
 
 def thesis_log_weight(t, c: float = 0.5, l: float = 0.5) -> np.ndarray:  # noqa: E741
     """log of the thesis's age factor 1 / K(t), K(t) = exp(c - c / (1 - t/l)^2), for integer
-    ages t >= 1 (1 = newest) and 0 < l < 1 (so t / l > 1 and K is finite): 0 at t = 1 when
-    l = 0.5, rising to the limit -c, i.e. w = 1 / (d K) falls from 1/d towards e^-c / d."""
+    ages t >= 1 (1 = newest) and 0 < l < 1 (so t / l > 1 and K is finite): with l = 0.5 it is
+    0 at t = 1 and falls towards -c, i.e. w = 1 / (d K) falls from 1/d towards e^-c / d; a
+    larger l (towards 1) weighs the newest samples far above the rest."""
     t = np.asarray(t, dtype=float)
     return -(c - c / (1.0 - t / l) ** 2)
 
@@ -336,7 +337,7 @@ class MemoryModel:
             db.prefetch_q(q_expected, k, min_index)
 
     def _require_samples(self) -> None:
-        if len(self.database) == 0:
+        if self.database.live_count == 0:  # (retired rows are not samples to answer from)
             raise EmptyModelError(f"{self.name}: the model holds no samples; add one (e.g. the home posture) first")
 
     def _knn(self, space: str, P: np.ndarray, k: int, cand: _Candidates = _ALL):
@@ -454,7 +455,7 @@ class NSWNNModel(WNNModel):
     """Non-stationary WNN (thesis 3.2.4, algorithms.md 3).
 
     'thesis' (default): w = 1 / (d K(t)) as printed, integer age t_i = N - i (newest 1); every
-    sample stays a candidate, older ones weigh up to e^-c less (thesis_log_weight).
+    sample stays a candidate; with l = 0.5 older ones weigh up to e^-c less (thesis_log_weight).
     The windowed variants weigh w = K(a) / d with K(a) = exp(c - c / (1 - a/l)^2), 0 from a = l.
     Age a_i: 'rank' -> (N - i) / N for sample i of N (newest 1/N, oldest 1); 'horizon' ->
     (own_count - added_at_i) / H, own samples since insertion. Only samples with a < l (K > 0)
@@ -495,13 +496,18 @@ class NSWNNModel(WNNModel):
     def _candidates(self) -> _Candidates:
         if self._params["age"] == "thesis":
             return _ALL  # a discount, not a window: every sample stays a neighbour
-        n = len(self.database)
+        db = self.database
+        n = len(db)
         first = self._first_live_index()
+        dead = db.retired if db.retired_count else None
         if self._params["apply_to"] == "all":
-            return _Candidates(min_index=first) if first < n else _ALL
-        ageless = self.database.origin != origins.TRANSFERRED
-        mask = ageless.copy()
+            if first < n and (dead is None or not dead[first:].all()):
+                return _Candidates(min_index=first)
+            return _ALL
+        mask = db.origin != origins.TRANSFERRED
         mask[first:] = True
+        if dead is not None:
+            mask &= ~dead
         return _Candidates(mask=mask) if mask.any() else _ALL
 
     def _log_age(self, idx: np.ndarray) -> np.ndarray | None:

@@ -159,18 +159,22 @@ class LearnerNode(Node):
         if len(rows["idx"]) == 0:
             return 0
         if isinstance(self.model, TrustedModel):  # the stored decisions, not new checks
-            self.model.load(rows["q"], rows["x"], rows["origin"], json.loads(self.store.note("retired") or "[]"))
+            ignored = self.model.load(rows["q"], rows["x"], rows["origin"], json.loads(self.store.note("retired") or "[]"))
+            if ignored:
+                self.get_logger().warn(f"store note 'retired': {ignored} indices are not transferred rows; ignored")
         else:
             self.model.update_batch(rows["q"], rows["x"], origin=rows["origin"])
         return int(np.count_nonzero(rows["origin"] == origins.OWN))
 
-    def _store_retired(self) -> None:
-        """Keep the store's note of retired samples in step with the database (a restart
-        restores the decisions with the samples)."""
+    def _retired_note(self) -> tuple[str, str] | None:
+        """The store note of retired samples, if it changed since last stored: written in the
+        same transaction as the rows that changed it, so a restart restores the samples and
+        the decisions together."""
         db = self.model.database
-        if self.store is not None and db.retired_count != self._stored_retired:
-            self.store.set_note("retired", json.dumps(np.flatnonzero(db.retired).tolist()))
-            self._stored_retired = db.retired_count
+        if db.retired_count == self._stored_retired:
+            return None
+        self._stored_retired = db.retired_count
+        return "retired", json.dumps(np.flatnonzero(db.retired).tolist())
 
     def _transfer_already_applied(self) -> bool:
         """Over already (after a restart): transferred samples are stored, or the store notes
@@ -236,8 +240,11 @@ class LearnerNode(Node):
         if pipelined:
             self._next()
         if self.store is not None:
-            self.store.append(index, q_reached, x, origins.OWN, added_at)
-            self._store_retired()
+            note = self._retired_note()
+            if note is None:
+                self.store.append(index, q_reached, x, origins.OWN, added_at)
+            else:
+                self.store.append_batch([index], q_reached[None], x[None], origins.OWN, added_at, note=note)
         n = self.own_count
         if n - self._published_own >= self.publish_every:
             self._publish_new_rows()
@@ -361,8 +368,8 @@ class LearnerNode(Node):
         added_at = self.own_count
         idx = self.model.update_batch(q, x, origin=origins.TRANSFERRED)
         if self.store is not None and len(idx):
-            self.store.append_batch(idx, q, x, np.full(len(idx), origins.TRANSFERRED), np.full(len(idx), added_at))
-            self._store_retired()
+            self.store.append_batch(idx, q, x, np.full(len(idx), origins.TRANSFERRED), np.full(len(idx), added_at),
+                                    note=self._retired_note())
         self.transfer_applied = True
         self.counters.inc("transferred_inserted", len(idx))
         self.counters.inc("transfer_batches")
@@ -381,7 +388,7 @@ class LearnerNode(Node):
             self.get_logger().warn("inverse request with no goals or non-finite goals rejected", throttle_duration_sec=1.0)
             return
         self.counters.inc("inverse_requests")
-        if len(self.model) == 0:  # not seeded yet: the babbler's first answer is home too
+        if self.model.database.live_count == 0:  # not seeded yet: the babbler's first answer is home too
             q = np.tile(self.arm.home, (goals.shape[0], 1))
         else:
             q = self.model.inverse_batch(goals)

@@ -54,6 +54,7 @@ CREATE TABLE IF NOT EXISTS notes (
 _INSERT = ("INSERT OR IGNORE INTO samples (run, robot, idx, origin, q, x, added_at, wall) "
            "VALUES (?, ?, ?, ?, ?, ?, ?, ?)")
 _SYNC_MODES = ("NORMAL", "FULL")
+_NOTE = "INSERT OR REPLACE INTO notes (run, robot, key, value) VALUES (?, ?, ?, ?)"
 
 
 def _ints(name: str, v, m: int, lo: int, hi: int = 2**62) -> np.ndarray:
@@ -125,9 +126,12 @@ class SampleStore:
         q_a, x_a = _floats("q", np.asarray(q, dtype=float)[None], 1), _floats("x", np.asarray(x, dtype=float)[None], 1)
         self._conn.execute(_INSERT, (self.run, self.robot, idx, origin, q_a.tobytes(), x_a.tobytes(), added_at, time.time()))
 
-    def append_batch(self, idx, q, x, origin=origins.OWN, added_at=0) -> int:
-        """Append m samples in one transaction (all visible or none). Returns rows inserted
-        (already stored indices are ignored, so a replay inserts 0)."""
+    def append_batch(self, idx, q, x, origin=origins.OWN, added_at=0, note: tuple[str, str] | None = None) -> int:
+        """Append m samples in one transaction (all visible or none), with note = (key, value)
+        recorded in the same transaction if given. Returns rows inserted (already stored
+        indices are ignored, so a replay inserts 0)."""
+        if note is not None and not (isinstance(note, tuple) and len(note) == 2 and all(isinstance(v, str) for v in note)):
+            raise ValueError(f"note: got {note!r}; allowed: None or a (key, value) pair of str")
         idx_a = np.asarray(idx)
         m = int(idx_a.size) if idx_a.ndim else 1
         idx_a = _ints("idx", idx, m, 0)
@@ -135,6 +139,8 @@ class SampleStore:
         org = _ints("origin", origin, m, 0, 127)
         add = _ints("added_at", added_at, m, 0)
         if m == 0:
+            if note is not None:
+                self.set_note(*note)
             return 0
         wall = time.time()
         rows = self._rows(idx_a, q_a, x_a, org, add, wall)
@@ -143,6 +149,8 @@ class SampleStore:
         cur.execute("BEGIN IMMEDIATE")
         try:
             cur.executemany(_INSERT, rows)
+            if note is not None:
+                cur.execute(_NOTE, (self.run, self.robot, *note))
             cur.execute("COMMIT")
         except BaseException:
             cur.execute("ROLLBACK")
@@ -166,8 +174,7 @@ class SampleStore:
         """Record (and commit) a run event for this (run, robot); a later one replaces it."""
         if not isinstance(key, str) or not isinstance(value, str):
             raise ValueError(f"key, value: got {key!r}, {value!r}; allowed: str")
-        self._conn.execute("INSERT OR REPLACE INTO notes (run, robot, key, value) VALUES (?, ?, ?, ?)",
-                           (self.run, self.robot, key, value))
+        self._conn.execute(_NOTE, (self.run, self.robot, key, value))
 
     def note(self, key: str) -> str | None:
         """The value recorded with set_note for this (run, robot), or None."""

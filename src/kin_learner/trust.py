@@ -7,8 +7,9 @@ transferred sample is retired when one of these checks rejects it:
 * inconsistent (`consistency`, on arrival): a local linear fit of its transferred neighbours
   in motor space (itself left out; trimmed rounds, so corrupted neighbours do not condemn
   clean points) misses it by more than `consistency_m`: scattered corruption;
-* probed (`probe`, on every own sample): the k live transferred points nearest to the command
-  just executed, fitted locally, must predict the position just measured within `probe_m`;
+* probed (`probe`, on every own sample added one at a time, i.e. while babbling): the k live
+  transferred points nearest to the command just executed (within `probe_radius`), fitted
+  locally, must predict the position just measured within `probe_m`;
   where they do not, those k go: a wrong local map over a region (it is locally consistent,
   so only the robot's own measurements can expose it), found where the robot goes;
 * contradicted (`contradiction`, on arrival and every `recheck_every` own samples): enough own
@@ -17,6 +18,9 @@ transferred sample is retired when one of these checks rejects it:
 * superseded (`supersede`, off by default: it measured no gain): own data covers its
   neighbourhood densely (`cover` own samples within `cover_radius`).
 Otherwise it stays: confirmed, or not yet checkable (the robot has not been there).
+The tolerances assume noise-free measurements (the simulator's default): with measurement
+noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
+tolerance_m accordingly.
 The transfer node's support filter (kin_transfer.support) comes before all of these.
 
 Retired samples stay in the database (indices and stores are unchanged) but no search returns
@@ -31,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from kin_common import origins
 from kin_common.errors import ConfigError
-from kin_learner.models import MemoryModel, Param
+from kin_learner.models import _RCOND, MemoryModel, Param
 
 __all__ = ["TRUST_MODELS", "TRUST_PARAMS", "TrustedModel", "own_evidence", "validate_params"]
 
@@ -67,7 +71,10 @@ TRUST_PARAMS: dict[str, Param] = {
 
 
 def validate_params(params: dict) -> dict:
-    """Defaults merged with params, every value checked; raises ConfigError naming trust.<key>."""
+    """Defaults merged with params, every value checked; raises ConfigError naming trust.<key>.
+    YAML reads an unquoted on/off as a bool: taken as 'on'/'off' for the on/off switches."""
+    params = {k: ({True: "on", False: "off"}[v] if isinstance(v, bool) and TRUST_PARAMS.get(k) is not None
+                  and TRUST_PARAMS[k].choices == ("on", "off") else v) for k, v in params.items()}
     for key in params:
         if key not in TRUST_PARAMS:
             raise ConfigError(f"trust.{key}", params[key], "a parameter of trust: " + ", ".join(TRUST_PARAMS))
@@ -108,7 +115,7 @@ def own_evidence(q_own: np.ndarray, x_own: np.ndarray, q: np.ndarray, k: int,
     rhs = x_nb * sw[:, :, None]
     # lstsq per row through the SVD of the (k, d+1) design: small directions cut as in llm
     u, s, vt = np.linalg.svd(design, full_matrices=False)
-    keep = s > 1e-9 * s[:, :1]
+    keep = s > _RCOND * s[:, :1]
     inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
     coef = np.einsum("nji,nj,nkj,nkm->nim", vt, inv, u, rhs)  # (n, d+1, m)
     pred = coef[:, 0, :] + np.einsum("nd,ndm->nm", q - q_mean, coef[:, 1:, :])
@@ -133,6 +140,8 @@ class TrustedModel:
         self._p = validate_params(params)
         self._k = self._p["k"] or model.dof + 2
         self._since_check = 0
+        self._tree_key: tuple | None = None
+        self._tree: tuple[cKDTree, np.ndarray] | None = None
         self._n_transferred = int(np.count_nonzero(model.database.origin == origins.TRANSFERRED))
         self.checks = 0  # rechecks run (diagnostics)
         self.retired_inconsistent = 0
@@ -191,12 +200,18 @@ class TrustedModel:
         self._own_added(int(np.count_nonzero(org != origins.TRANSFERRED)))
         return idx
 
-    def load(self, Q, X, origin, retired) -> None:
+    def load(self, Q, X, origin, retired) -> int:
         """Restore a database and the decisions made on it (a restarted learner): the rows
-        go in unchecked, the listed indices are retired again."""
+        go in unchecked, the listed transferred rows are retired again. Returns how many
+        listed indices were ignored (not a transferred row of this database)."""
         idx = self.model.update_batch(Q, X, origin)
-        self._n_transferred += int(np.count_nonzero(self.database.origin[idx] == origins.TRANSFERRED))
-        self.database.retire(np.asarray(retired, dtype=np.int64))
+        db = self.database
+        self._n_transferred += int(np.count_nonzero(db.origin[idx] == origins.TRANSFERRED))
+        r = np.asarray(retired, dtype=np.int64).reshape(-1)
+        ok = (r >= 0) & (r < len(db))
+        ok[ok] = db.origin[r[ok]] == origins.TRANSFERRED
+        db.retire(r[ok])
+        return int(np.count_nonzero(~ok))
 
     @property
     def _transferred_live(self) -> bool:
@@ -216,13 +231,30 @@ class TrustedModel:
         """One own sample (q, x) against the transferred points around q: the transfer is
         asked to predict what the robot just measured; where it fails, its points there go."""
         db = self.database
-        org = db.origin
-        d, idx = db.nearest_q(q, self._k, accept=lambda i: org[i] == origins.TRANSFERRED)
-        if idx.size < self._k or d[-1] > self._p["probe_radius"]:
+        tree, rows = self._live_transferred_tree()
+        if rows.size < self._k:
             return
+        d, j = tree.query(q, self._k, distance_upper_bound=self._p["probe_radius"])
+        if not np.isfinite(d[-1]):  # fewer than k within the radius: nothing to test
+            return
+        # the database's order (distance, then the older row), so the fit is the same as a search's
+        order = np.lexsort((rows[j], d))
+        idx = rows[j][order]
         _, x_hat = own_evidence(db.q[idx], db.x[idx], q[None], self._k)
         if np.isfinite(x_hat).all() and np.linalg.norm(x_hat[0] - x) > self._p["probe_m"]:
             self.retired_probed += db.retire(idx)
+
+    def _live_transferred_tree(self) -> tuple[cKDTree, np.ndarray]:
+        """A k-d tree of the live transferred rows' q, rebuilt only when they change (a
+        transfer, a retirement): the probe's search, bounded by its radius, costs a tree
+        query instead of a filtered search over the whole database."""
+        db = self.database
+        key = (self._n_transferred, db.retired_count)
+        if self._tree_key != key:
+            rows = np.flatnonzero((db.origin == origins.TRANSFERRED) & ~db.retired)
+            self._tree = (cKDTree(db.q[rows] if rows.size else np.empty((0, self.dof))), rows)
+            self._tree_key = key
+        return self._tree
 
     def _check_batch(self, idx: np.ndarray) -> int:
         """Retire the points of a transferred batch that sit off the smooth local map of their
