@@ -62,7 +62,7 @@ def test_corruption_rejects_bad_arguments():
     q, x = exact_points(10)
     with pytest.raises(ValueError, match=r"^fraction: got 1.5; allowed: "):
         corrupt(q, x, 1.5, 0)
-    with pytest.raises(ValueError, match=r"^kind: got 'flip'; allowed: gaussian_q \| gaussian_x \| swap$"):
+    with pytest.raises(ValueError, match=r"^kind: got 'flip'; allowed: gaussian_q \| gaussian_x \| swap \| region_offset \| region_rotation$"):
         corrupt(q, x, 0.1, 0, kind="flip")
     with pytest.raises(ValueError, match=r"^size: got -1; allowed: "):
         corrupt(q, x, 0.1, 0, size=-1)
