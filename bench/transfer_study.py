@@ -11,8 +11,8 @@ samples; the grid never reaches the learner.
         --conditions llm_scratch,llm_lpa,llm_lpa_oracle,llm_lpa_trust [--corrupt 0.3] [--jobs 2]
 
 A condition is `<model>_<transfer>[_<filter>]` with transfer in scratch|lpa, filter in
-oracle|support[=quantile]|trust|trust:<key>=<value>:... (kin_learner.trust parameters), joined
-with + (support=0.05+trust). Prints per-condition means
+oracle|support[=quantile]|trust|trust:<key>=<value>:... (kin_learner.trust parameters)|verify=<share>
+(babbling visits untested transferred postures, with trust), joined with + (support=0.05+trust+verify=0.3). Prints per-condition means
 and the mean paired difference to the first condition with a 95 % t interval.
 """
 
@@ -83,11 +83,15 @@ def run(args) -> dict:
 
         kw = {}
         if "trust:" in filt:
-            for kv in filt.split("trust:", 1)[1].split(":"):  # trust:key=value:key=value
+            for kv in filt.split("trust:", 1)[1].split("+")[0].split(":"):  # trust:key=value:key=value
                 k, v = kv.split("=")
                 kw[k] = v if not v.replace(".", "").replace("e-", "").isdigit() else (int(v) if v.isdigit() else float(v))
         model = trusted = TrustedModel(model, **kw)
-    bab = GoalBabbler.for_arm(model, arm, seed=seed, **BABBLING)
+    verify = 0.0
+    for part in filt.split("+"):  # verify=<share>: babbling visits untested transferred points
+        if part.startswith("verify="):
+            verify = float(part.split("=")[1])
+    bab = GoalBabbler.for_arm(model, arm, seed=seed, verify=verify, **BABBLING)
     out = {"cond": cond, "seed": seed, "samples": [], "rate": [], "err": []}
     t0 = time.process_time()
 

@@ -80,6 +80,8 @@ BAD = [
     ("corruption kind", with_("conditions.b.transfer.corruption", {"fraction": 0.1, "kind": "flip"}), "conditions.b.transfer.corruption.kind"),
     ("corruption missing fraction", with_("conditions.b.transfer.corruption", {"kind": "swap"}), "conditions.b.transfer.corruption.fraction"),
     ("oracle threshold negative", with_("conditions.b.transfer.oracle_threshold_m", -0.1), "conditions.b.transfer.oracle_threshold_m"),
+    ("trust verify > 1", with_("conditions.b.transfer.trust", {"verify": 1.5}), "conditions.b.transfer.trust.verify"),
+    ("trust unknown key", with_("conditions.b.transfer.trust", {"probe_rad": 0.1}), "conditions.b.transfer.trust.probe_rad"),
     ("sim mode", with_("sim", {"mode": "warp"}), "sim.mode"),
     ("sim noise negative", with_("sim", {"noise_std": -1.0}), "sim.noise_std"),
     ("babbling unknown key", with_("babbling", {"sigmaa": 0.1}), "babbling.sigmaa"),

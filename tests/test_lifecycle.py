@@ -194,3 +194,29 @@ def test_a_node_stops_when_its_lifeline_closes(graph_env, tmp_path):
         assert n.proc.wait(timeout=10) == -signal.SIGTERM
     finally:
         n.kill()
+
+
+def test_console_writes_to_a_hung_up_terminal_are_dropped_not_raised():
+    # The terminal can fail a write (EIO) before the SIGHUP handler has run; a progress line
+    # written then must not end kin run with a traceback (exit 1 instead of 130).
+    import errno
+    import io
+
+    from kin_bringup.run import _TerminalOut
+
+    class HungUp(io.StringIO):
+        fail = errno.EIO
+
+        def write(self, text):
+            raise OSError(self.fail, "Input/output error")
+
+        def isatty(self):
+            return True
+
+    out = _TerminalOut(HungUp())
+    assert out.isatty() and out.write("progress\n") == 9 and out.hung_up and not out.isatty()
+    out.flush()
+    other = HungUp()
+    other.fail = errno.ENOSPC  # anything but a lost terminal still raises
+    with pytest.raises(OSError):
+        _TerminalOut(other).write("x")

@@ -88,6 +88,14 @@ def test_a_node_that_dies_fails_its_run_with_its_name_and_log(graph_env, tmp_pat
     assert r.error is not None and "sim" in r.error and "missing_arm.yaml" in r.error, r.error
 
 
+def test_a_trust_block_splits_between_the_transfer_node_and_the_target_learner():
+    from kin_bringup.orchestrator import _trust_params
+
+    p = _trust_params({"support_quantile": 0.05, "verify": 0.3, "probe_m": 0.01, "k": None})
+    assert p == {"trust.enabled": True, "babbling.verify": 0.3, "trust.probe_m": 0.01, "trust.k": 0}
+    assert _trust_params(None) == {}
+
+
 def test_trusted_transfer_in_process_retires_what_the_checks_reject(graph_env, tmp_path):
     """transfer.trust end to end: the transfer node's support filter (reported) and the target
     learner's checks (retired rows noted in its store, restored with it)."""
@@ -98,7 +106,7 @@ def test_trusted_transfer_in_process_retires_what_the_checks_reject(graph_env, t
 
     cfg = dict(TINY, conditions={"trusted": {"model": "llm", "transfer": {
         "method": "lpa", "at": 60, "corruption": {"fraction": 0.3, "kind": "gaussian_x", "size": 0.05},
-        "trust": {"support_quantile": 0.05, "consistency_radius": 0.5}}}})
+        "trust": {"support_quantile": 0.05, "consistency_radius": 0.5, "verify": 0.5}}}})
     exp = experiment_from_dict(cfg, (tmp_path / "t.yaml").resolve())
     (r,) = Orchestrator(exp, tmp_path / "out", in_process=True).run()
     assert r.error is None, r.error

@@ -162,6 +162,84 @@ def test_each_own_sample_probes_the_transferred_points_around_it():
     assert r[region].sum() >= 2 * k - 2 and not r[~region].any() and m.retired_probed == r.sum()
 
 
+def test_probed_points_are_tested_and_verification_goals_head_to_the_untested():
+    m, Q, X, rng = _trusted(consistency="off", contradiction="off", probe_m=0.01, probe_radius=0.1)
+    g = np.linspace(-1.4, 1.4, 30)
+    Qt = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)  # 0.097 rad apart
+    Xt = ARM.fk(Qt)
+    m.update(Q[0], X[0])
+    assert m.untested_count() == 0 and m.untested_sample(rng) is None  # no transfer yet
+    rows = m.insert_transferred(Qt, Xt)
+    assert m.untested_count() == Qt.shape[0]
+    m.update([0.0, 0.0], ARM.fk(np.zeros(2)))  # confirms the k points around it: tested
+    assert m.retired_count() == 0 and m.untested_count() == Qt.shape[0] - 4
+    db = m.database
+    untested = rows[np.linalg.norm(Qt, axis=1) > 0.2]
+    for _ in range(50):
+        goal = m.untested_sample(rng)[1]
+        hit = np.flatnonzero((db.x == goal).all(axis=1))
+        assert hit.size == 1 and db.origin[hit[0]] == origins.TRANSFERRED and not db.retired[hit[0]]
+    near = np.flatnonzero(np.linalg.norm(Qt, axis=1) < 0.07)
+    goal_rows = {int(np.flatnonzero((db.x == m.untested_sample(rng)[1]).all(axis=1))[0]) for _ in range(200)}
+    assert near.size == 4 and goal_rows.isdisjoint(rows[near].tolist())
+    db.retire(untested)  # retired points are no goals either
+    assert m.untested_count() == Qt.shape[0] - 4 - untested.size
+
+
+def test_the_babbler_visits_untested_transferred_points_with_verify():
+    from kin_learner.babbling import GoalBabbler
+
+    def babbler(model, verify):
+        return GoalBabbler.for_arm(model, ARM, seed=4, sigma=0.0, verify=verify)
+
+    with pytest.raises(ConfigError, match="verify: got 0.5"):
+        babbler(make_model("llm", 2, ARM.limits), 0.5)  # no checked transfer to verify
+    with pytest.raises(ConfigError, match="verify: got 1.5"):
+        babbler(_trusted()[0], 1.5)
+    plain, checked = make_model("llm", 2, ARM.limits), _trusted()[0]
+    ref, bab = babbler(plain, 0.0), babbler(checked, 1.0)
+    ref.run(ARM.fk, 40)
+    bab.run(ARM.fk, 40)  # no transfer yet: verify changes nothing
+    np.testing.assert_array_equal(plain.database.q, checked.database.q)
+    Qt = ARM.sample_q(np.random.default_rng(1), 200)
+    far = Qt[np.linalg.norm(Qt - checked.database.q[-1], axis=1) > 0.5][:100]
+    checked.insert_transferred(far, ARM.fk(far))
+    bab.run(ARM.fk, 1)  # the movement under way ends (home + 3 movements + 9 of 10 steps before)
+    for _ in range(10):  # the next one visits a transferred posture
+        q = bab.next_command()
+        bab.observe(q, ARM.fk(q))
+    assert (far == q).all(axis=1).any()
+
+
+def test_a_visit_goes_without_noise_to_an_untested_transferred_posture_and_tests_it():
+    from kin_learner.babbling import GoalBabbler
+
+    m = _trusted(consistency="off", contradiction="off", probe_radius=0.2)[0]
+    bab = GoalBabbler.for_arm(m, ARM, seed=2, sigma=0.2, verify=1.0)
+    bab.run(ARM.fk, 11)  # home and one goal movement
+    g = np.linspace(-1.2, 1.2, 25)
+    Qt = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+    Xt = ARM.fk(Qt)
+    shifted = Qt[:, 0] > 0.3
+    Xt[shifted] += [0.03, 0.0]  # a wrong local map over a region
+    rows = m.insert_transferred(Qt, Xt)
+    start, before = bab.q_last.copy(), m.untested_count()
+    line = []
+    for _ in range(10):
+        q = bab.next_command()
+        line.append(q)
+        bab.observe(q, ARM.fk(q))
+    line = np.array(line)
+    end = np.flatnonzero((Qt == line[-1]).all(axis=1))  # it ends exactly on a transferred posture
+    assert end.size == 1
+    np.testing.assert_allclose(line, start + np.outer(np.arange(1, 11) / 10, line[-1] - start), atol=1e-12)
+    db = m.database
+    assert db.retired[rows[end[0]]] == shifted[end[0]]  # a shifted point is retired, a true one confirmed
+    assert m.untested_count() < before
+    state = bab.state_dict()
+    assert state["kind"] in ("visit", "goal")
+
+
 def test_trusted_model_wraps_the_model_api_and_restores_decisions():
     m, Q, X, rng = _trusted()
     assert m.name == "llm" and m.dof == 2 and m.params()["trust"]["tolerance_m"] == 0.005

@@ -25,11 +25,13 @@ conditions:
   nswnn_lpa: {model: nswnn, baseline: nswnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
   llm_lpa: {model: llm, baseline: llm_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
   # the transfer checked by the target: the LPA support filter, then the batch consistency,
-  # own-sample probe and contradiction checks of kin_learner.trust (its defaults)
+  # own-sample probe and contradiction checks of kin_learner.trust (its defaults, except
+  # probe_radius: these figures were published with 0.1, before the default became 0.2;
+  # docs/results.md section 6 compares the two on the tuning seeds)
   wnn_lpa_trust: {model: wnn, baseline: wnn_scratch, label: "wnn, LPA checked (trust)",
-                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
+                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {probe_radius: 0.1}}}
   llm_lpa_trust: {model: llm, baseline: llm_scratch, label: "llm, LPA checked (trust)",
-                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
+                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {probe_radius: 0.1}}}
   # ablation: the support filter alone, the learner's checks off
   llm_lpa_support: {model: llm, baseline: llm_scratch, label: "llm, LPA support filter only",
                     transfer: {method: lpa, params: {clustering: joint}, at: 900,

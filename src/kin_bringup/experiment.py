@@ -222,8 +222,9 @@ def _check_mapping(path: str, method: str, params: dict, source: str) -> dict:
 
 
 def _check_trust(path: str, trust, method: str, source: str) -> dict:
-    """support_quantile (the transfer node's support filter) and kin_learner.trust's
-    parameters (the target learner's checks), every value checked; defaults filled in."""
+    """support_quantile (the transfer node's support filter), verify (the target learner's
+    verification goals, kin_learner.babbling) and kin_learner.trust's parameters (the target
+    learner's checks), every value checked; defaults filled in."""
     from kin_learner.trust import validate_params as validate_trust
 
     if not isinstance(trust, dict):
@@ -234,11 +235,14 @@ def _check_trust(path: str, trust, method: str, source: str) -> dict:
         raise ConfigError(f"{path}.support_quantile", sq, "a number in [0, 0.999]", source)
     if sq and method != "lpa":
         raise ConfigError(f"{path}.support_quantile", sq, "0 with method pa (no mixture to judge the support by)", source)
+    verify = body.pop("verify", 0.0)  # the target learner's babbler: goals at untested transferred points
+    if isinstance(verify, bool) or not isinstance(verify, int | float) or not 0.0 <= verify <= 1.0:
+        raise ConfigError(f"{path}.verify", verify, "a probability in [0, 1]", source)
     try:
         checked = validate_trust(body)
     except ConfigError as e:  # named by its place in the config
         raise ConfigError(f"{path}.{e.key.split('.', 1)[-1]}", e.value, e.allowed, source) from None
-    return {"support_quantile": float(sq), **checked}
+    return {"support_quantile": float(sq), "verify": float(verify), **checked}
 
 
 def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) -> Experiment:

@@ -556,11 +556,13 @@ class Orchestrator:
 
 
 def _trust_params(trust: dict | None) -> dict:
-    """The target learner's share of a transfer's trust block (kin_learner.trust); the
-    support filter (support_quantile) is the transfer node's."""
+    """The target learner's share of a transfer's trust block: its checks (kin_learner.trust)
+    and its verification goals (babbling.verify); the support filter (support_quantile) is
+    the transfer node's."""
     if not trust:
         return {}
-    return {"trust.enabled": True, **{f"trust.{k}": (0 if v is None else v) for k, v in trust.items() if k != "support_quantile"}}
+    return {"trust.enabled": True, "babbling.verify": float(trust.get("verify", 0.0)),
+            **{f"trust.{k}": (0 if v is None else v) for k, v in trust.items() if k not in ("support_quantile", "verify")}}
 
 
 def _by_count(evaluations: list[Evaluation]) -> list[Evaluation]:

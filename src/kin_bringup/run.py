@@ -18,6 +18,8 @@ Files that others read are written atomically (kin_common.files). SIGINT, SIGTER
 
 from __future__ import annotations
 
+import errno
+import io
 import json
 import os
 import shutil
@@ -141,12 +143,55 @@ def _quiet_after_hangup(signum: int, terminals: tuple[int, ...]) -> None:
     os.close(null)
 
 
+class _TerminalOut(io.TextIOBase):
+    """stdout for the console, tolerant of a terminal that hangs up.
+
+    Closing the terminal fails every write to it with EIO at once, while the SIGHUP that
+    stops the runs is handled a moment later (at the main thread's next bytecode); a write
+    from a progress callback in between must not end `kin run` with a traceback. After the
+    first EIO the console writes nowhere; the SIGHUP handler does the rest."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.hung_up = False
+
+    def write(self, text: str) -> int:
+        if not self.hung_up:
+            try:
+                self._stream.write(text)
+            except OSError as e:
+                if e.errno != errno.EIO:
+                    raise
+                self.hung_up = True
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.hung_up:
+            try:
+                self._stream.flush()
+            except OSError as e:
+                if e.errno != errno.EIO:
+                    raise
+                self.hung_up = True
+
+    def isatty(self) -> bool:
+        return not self.hung_up and self._stream.isatty()
+
+    def fileno(self) -> int:
+        return self._stream.fileno()
+
+    @property
+    def encoding(self):  # rich asks, to pick its box characters
+        return getattr(self._stream, "encoding", "utf-8")
+
+
 def run_experiment(config: str, *, runs: int | None = None, seed: int | None = None, out: str | None = None,
                    samples: int | None = None, parallel: int | None = None, console: Console | None = None,
                    resume: bool = False, force: bool = False) -> int:
     # Piped into a log (make run in CI, nohup), rich would wrap the results table to 80
     # columns; a terminal keeps its own width. COLUMNS still overrides.
-    console = console or Console(stderr=False, width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 132)
+    console = console or Console(file=_TerminalOut(sys.stdout), stderr=False,
+                                 width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 132)
     exp = load_experiment(config, runs=runs, seed=seed, samples=samples, parallel=parallel)
     folder = results_dir(exp, out)
     claim = claim_folder(folder)

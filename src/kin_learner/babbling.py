@@ -21,9 +21,16 @@ draws them from a competence-progress interest model over regions of the box
 (kin_learner.interest, SAGG-RIAC in spirit) that scores every sub-target of a goal movement by
 how close the robot got to it.
 
-Determinism: all randomness comes from four generators spawned from `seed` (goals, noise,
-home decisions, interest goals; the fourth is spawned after the first three, so their streams and
-`goals="uniform"` babbling are what they were before it existed). A command is planned once (the first next_command() after an observe(), which
+Verification visits (`verify`, with a checked transfer, kin_learner.trust): while the model
+holds transferred samples that no own sample has tested yet, a share of the movements goes on
+a straight joint-space line, without noise, to the posture of one of them, so that the robot's
+own measurement there checks the transfer where it would otherwise not go (docs/results.md
+section 6: measured no gain; off by default).
+
+Determinism: all randomness comes from five generators spawned from `seed` (goals, noise,
+home decisions, interest goals, verification visits; each later one is spawned after the ones
+before it, so their streams and `goals="uniform"` babbling are what they were before it
+existed). A command is planned once (the first next_command() after an observe(), which
 may draw a new goal) and handed out again until it is observed; the noise walks and the state
 advance in observe(). Inverse queries made on the model by an evaluator between steps do not
 affect any of it (the models themselves are pure).
@@ -40,7 +47,7 @@ from kin_learner.interest import InterestModel
 
 __all__ = ["GOALS", "GoalBabbler"]
 
-_HOME, _GOAL, _RETURN = "home", "goal", "return"  # kinds of movement
+_HOME, _GOAL, _RETURN, _VISIT = "home", "goal", "return", "visit"  # kinds of movement
 GOALS = ("uniform", "interest")  # how goals are chosen
 
 
@@ -67,6 +74,8 @@ class GoalBabbler:
       goals: "uniform" or "interest" (active goal selection, kin_learner.interest).
       regions, window, uniform_share: the interest model's cells per task axis, competences
         kept per region, share of uniform goals (used with goals="interest").
+      verify: probability that a movement visits a transferred sample the robot has not
+        tested yet (model.untested_sample, a kin_learner.trust.TrustedModel); 0: off.
     """
 
     def __init__(
@@ -84,6 +93,7 @@ class GoalBabbler:
         regions: int = 6,
         window: int = 12,
         uniform_share: float = 0.2,
+        verify: float = 0.0,
     ):
         lim = np.array(limits, dtype=float)
         if lim.ndim != 2 or lim.shape[1] != 2 or np.any(lim[:, 0] > lim[:, 1]):
@@ -106,14 +116,20 @@ class GoalBabbler:
             raise ConfigError("p_home", p_home, "a probability in [0, 1]")
         if goals not in GOALS:
             raise ConfigError("goals", goals, " or ".join(GOALS))
+        self.verify = _number("verify", verify, 0.0)
+        if self.verify > 1:
+            raise ConfigError("verify", verify, "a probability in [0, 1]")
+        if self.verify > 0 and not callable(getattr(model, "untested_sample", None)):
+            raise ConfigError("verify", verify, "0 unless the model checks its transfer (transfer.trust)")
         self.model = model
         self.limits, self.home, self.bounds = lim, home, box
         self.seed, self.n_subtargets = int(seed), int(n_subtargets)
         self.dof, self.task_dim = d, box.shape[0]
-        goal_ss, noise_ss, home_ss, interest_ss = np.random.SeedSequence(self.seed).spawn(4)
+        goal_ss, noise_ss, home_ss, interest_ss, verify_ss = np.random.SeedSequence(self.seed).spawn(5)
         self._goal_rng = np.random.default_rng(goal_ss)
         self._noise_rng = np.random.default_rng(noise_ss)
         self._home_rng = np.random.default_rng(home_ss)
+        self._verify_rng = np.random.default_rng(verify_ss)
         self.goals = goals
         self.interest = None if goals == "uniform" else InterestModel(
             box, np.random.default_rng(interest_ss), regions=regions, window=window, uniform_share=uniform_share)
@@ -129,6 +145,7 @@ class GoalBabbler:
         self._step = 0  # sub-targets of the current movement already observed
         self._pending: np.ndarray | None = None  # command handed out, not yet observed
         self._pending_target: np.ndarray | None = None
+        self._visit_q: np.ndarray | None = None  # q of the transferred sample a visit heads to
 
     @classmethod
     def for_arm(cls, model, arm, bounds=None, **kwargs) -> GoalBabbler:
@@ -182,15 +199,30 @@ class GoalBabbler:
             if self.p_home > 0 and self._home_rng.random() < self.p_home:
                 self._kind, self._start, self.goal = _RETURN, self.q_last.copy(), None
             else:
-                self._kind, self._start = _GOAL, self.x_last.copy()
-                self.goal = (self._goal_rng.uniform(self.bounds[:, 0], self.bounds[:, 1]) if self.interest is None
-                             else self.interest.sample())
+                visit = self._verify_sample()
+                if visit is not None:  # a noise-free line to an untested transferred posture
+                    self._kind, self._start, self.goal = _VISIT, self.q_last.copy(), None
+                    self._visit_q = visit[0]
+                else:
+                    self._kind, self._start = _GOAL, self.x_last.copy()
+                    self.goal = (self._goal_rng.uniform(self.bounds[:, 0], self.bounds[:, 1]) if self.interest is None
+                                 else self.interest.sample())
         frac = (self._step + 1) / self.n_subtargets
         if self._kind == _RETURN:
             return self._start + frac * (self.home - self._start), None
+        if self._kind == _VISIT:  # ends exactly on the visited posture, the probe's test point
+            q = self._visit_q.copy() if self._step + 1 == self.n_subtargets else self._start + frac * (self._visit_q - self._start)
+            return np.clip(q, self.limits[:, 0], self.limits[:, 1]), None
         target = self._start + frac * (self.goal - self._start)
         q = self.model.inverse(target) + self.noise(target)
         return np.clip(q, self.limits[:, 0], self.limits[:, 1]), target
+
+    def _verify_sample(self) -> tuple[np.ndarray, np.ndarray] | None:
+        # Drawn only while the model holds untested transferred samples, from a generator of
+        # its own: without a transfer, babbling (and its uniform or interest goals) is unchanged.
+        if self.verify == 0 or self.model.untested_count() == 0 or self._verify_rng.random() >= self.verify:
+            return None
+        return self.model.untested_sample(self._verify_rng)
 
     def observe(self, q_executed, x_reached) -> int:
         """Feed back the executed command and the reached position; returns the model index."""
@@ -235,6 +267,7 @@ class GoalBabbler:
             "kind": self._kind, "start": arr(self._start), "goal": arr(self.goal), "step": self._step,
             "pending": arr(self._pending), "pending_target": arr(self._pending_target),
             "interest": None if self.interest is None else self.interest.state_dict(),
+            "verify_rng": self._verify_rng.bit_generator.state, "visit_q": arr(self._visit_q),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -250,6 +283,9 @@ class GoalBabbler:
         self._kind, self._start, self.goal = state["kind"], arr(state["start"]), arr(state["goal"])
         self._step = int(state["step"])
         self._pending, self._pending_target = arr(state["pending"]), arr(state["pending_target"])
+        if state.get("verify_rng") is not None:
+            self._verify_rng.bit_generator.state = state["verify_rng"]
+        self._visit_q = arr(state.get("visit_q"))
         if self.interest is not None and state.get("interest") is not None:
             self.interest.load_state_dict(state["interest"])
 

@@ -67,6 +67,8 @@ class LearnerNode(Node):
         regions = declare(self, "babbling.regions", 6, "interest goals: regions per task axis", lo=1, hi=1000)
         window = declare(self, "babbling.window", 12, "interest goals: competences kept per region", lo=2, hi=100_000)
         uniform_share = declare(self, "babbling.uniform_share", 0.2, "interest goals: share of uniform goals", lo=0.0, hi=1.0)
+        verify = declare(self, "babbling.verify", 0.0, "share of goals at transferred samples not yet tested "
+                         "by own ones (needs trust.enabled)", lo=0.0, hi=1.0)
         reply_timeout = declare(self, "reply_timeout_s", 2.0, "simulator reply timeout (s)", lo=0.01, hi=600.0)
         retries = declare(self, "retries", 2, "resends of a command before it counts as lost", lo=0, hi=1000)
         store_path = declare(self, "store", "", "SQLite sample store ('' for none); reopened on restart")
@@ -93,7 +95,8 @@ class LearnerNode(Node):
         # A resumed learner gets a fresh exploration stream; the data and the model are what persist.
         self.babbler = GoalBabbler.for_arm(self.model, self.arm, seed=seed + restored, n_subtargets=n_sub,
                                            sigma=sigma, sigma_delta_ratio=ratio, p_home=p_home, goals=goals,
-                                           regions=regions, window=window, uniform_share=uniform_share)
+                                           regions=regions, window=window, uniform_share=uniform_share,
+                                           verify=verify)
         if restored:  # the arm is where the last own sample left it, not at a transferred point
             last_own = int(np.flatnonzero(self.model.database.origin == origins.OWN)[-1])
             self.babbler.resume_from(self.model.database.q[last_own], self.model.database.x[last_own],

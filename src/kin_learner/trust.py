@@ -55,7 +55,9 @@ TRUST_PARAMS: dict[str, Param] = {
                    "fit of the k nearest (within probe_radius) misses the measured position by more "
                    "than probe_m, they are retired"),
     "probe_m": Param(float, 0.01, low=0.0, low_open=True, doc="(m)"),
-    "probe_radius": Param(float, 0.1, low=0.0, low_open=True, doc="(rad)"),
+    # 0.2: at 0.1 a third of the transferred points have fewer than k neighbours that close
+    # and cannot be probed (results.md section 6, tuning seeds).
+    "probe_radius": Param(float, 0.2, low=0.0, low_open=True, doc="(rad)"),
     "supersede": Param(str, "off", choices=("on", "off"),
                        doc="on: retire transferred points once own data covers their neighbourhood"),
     "cover": Param(int, 3, low=1, doc="own samples within cover_radius that supersede a transferred point"),
@@ -148,6 +150,7 @@ class TrustedModel:
         self.retired_probed = 0
         self.retired_contradicted = 0
         self.retired_superseded = 0
+        self._tested = np.zeros(0, dtype=bool)  # per row: a probe has tested it (grows with the database)
 
     # -- the wrapped model's API ---------------------------------------------------------------
     name = property(lambda self: self.model.name)
@@ -243,6 +246,37 @@ class TrustedModel:
         _, x_hat = own_evidence(db.q[idx], db.x[idx], q[None], self._k)
         if np.isfinite(x_hat).all() and np.linalg.norm(x_hat[0] - x) > self._p["probe_m"]:
             self.retired_probed += db.retire(idx)
+        else:
+            self._mark_tested(idx)
+
+    def _mark_tested(self, idx: np.ndarray) -> None:
+        if self._tested.shape[0] < len(self.database):
+            grown = np.zeros(max(len(self.database), 2 * self._tested.shape[0]), dtype=bool)
+            grown[: self._tested.shape[0]] = self._tested
+            self._tested = grown
+        self._tested[idx] = True
+
+    def untested_count(self) -> int:
+        """Live transferred samples that no probe has tested yet."""
+        return int(self._untested_rows().size)
+
+    def _untested_rows(self) -> np.ndarray:
+        _, rows = self._live_transferred_tree()
+        tested = np.zeros(rows.size, dtype=bool)
+        flagged = rows < self._tested.shape[0]  # rows past the flags' end are untested
+        tested[flagged] = self._tested[rows[flagged]]
+        return rows[~tested]
+
+    def untested_sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
+        """(q, x) of a live transferred sample that no probe has tested yet (drawn uniformly
+        with rng), or None when there is none. The babbler's verification movements go there
+        (kin_learner.babbling, verify): a wrong local map over a region is locally consistent,
+        and only the robot's own measurements where it lies can expose it."""
+        rows = self._untested_rows()
+        if rows.size == 0:
+            return None
+        i = rows[rng.integers(rows.size)]
+        return self.database.q[i].copy(), self.database.x[i].copy()
 
     def _live_transferred_tree(self) -> tuple[cKDTree, np.ndarray]:
         """A k-d tree of the live transferred rows' q, rebuilt only when they change (a
