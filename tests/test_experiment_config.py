@@ -45,6 +45,15 @@ def test_good_config_fills_defaults():
     assert exp.conditions["b"].transfer["method"] == "lpa" and exp.needs_source
 
 
+def test_a_condition_babbles_its_own_way_over_the_top_level_babbling():
+    exp = experiment_from_dict(with_("conditions.a.babbling", {"goals": "interest", "regions": 4}), Path("x.yaml").resolve())
+    a, b = exp.conditions["a"].babbling, exp.conditions["b"].babbling
+    assert a["goals"] == "interest" and a["regions"] == 4 and a["sigma"] == exp.babbling["sigma"]
+    assert b == exp.babbling and exp.babbling["goals"] == "uniform"  # the others and the source unchanged
+    again = experiment_from_dict(exp.resolved(), Path("x.yaml").resolve())  # config.yaml loads back the same
+    assert again.conditions["a"].babbling == a
+
+
 BAD = [
     ("unknown top key", with_("colour", "red"), "colour"),
     ("missing name", with_("name", None), "name"),
@@ -82,6 +91,9 @@ BAD = [
     ("oracle threshold negative", with_("conditions.b.transfer.oracle_threshold_m", -0.1), "conditions.b.transfer.oracle_threshold_m"),
     ("trust verify > 1", with_("conditions.b.transfer.trust", {"verify": 1.5}), "conditions.b.transfer.trust.verify"),
     ("trust unknown key", with_("conditions.b.transfer.trust", {"probe_rad": 0.1}), "conditions.b.transfer.trust.probe_rad"),
+    ("condition babbling key", with_("conditions.a.babbling", {"goal": "interest"}), "conditions.a.babbling.goal"),
+    ("condition babbling goals", with_("conditions.a.babbling", {"goals": "curious"}), "conditions.a.babbling.goals"),
+    ("condition babbling a list", with_("conditions.a.babbling", ["interest"]), "conditions.a.babbling"),
     ("sim mode", with_("sim", {"mode": "warp"}), "sim.mode"),
     ("sim noise negative", with_("sim", {"noise_std": -1.0}), "sim.noise_std"),
     ("babbling unknown key", with_("babbling", {"sigmaa": 0.1}), "babbling.sigmaa"),

@@ -88,6 +88,18 @@ def test_a_node_that_dies_fails_its_run_with_its_name_and_log(graph_env, tmp_pat
     assert r.error is not None and "sim" in r.error and "missing_arm.yaml" in r.error, r.error
 
 
+def test_a_condition_babbling_reaches_the_target_learner_only(tmp_path):
+    cfg = dict(TINY, conditions={"curious": {"model": "wnn", "babbling": {"goals": "interest"}}, "plain": {"model": "wnn"}})
+    exp = experiment_from_dict(cfg, (tmp_path / "t.yaml").resolve())
+    orch = Orchestrator(exp, tmp_path / "out")
+
+    def goals(cond):
+        c = exp.conditions[cond] if cond else None
+        return orch._learner_params(exp.target_arm_path, "wnn", {}, 10, 0, tmp_path / "s.db", "r", 0, 0,
+                                    c.babbling if c else None)["babbling.goals"]
+    assert (goals("curious"), goals("plain"), goals(None)) == ("interest", "uniform", "uniform")
+
+
 def test_a_trust_block_splits_between_the_transfer_node_and_the_target_learner():
     from kin_bringup.orchestrator import _trust_params
 

@@ -25,13 +25,11 @@ conditions:
   nswnn_lpa: {model: nswnn, baseline: nswnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
   llm_lpa: {model: llm, baseline: llm_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
   # the transfer checked by the target: the LPA support filter, then the batch consistency,
-  # own-sample probe and contradiction checks of kin_learner.trust (its defaults, except
-  # probe_radius: these figures were published with 0.1, before the default became 0.2;
-  # docs/results.md section 6 compares the two on the tuning seeds)
+  # own-sample probe and contradiction checks of kin_learner.trust (its defaults)
   wnn_lpa_trust: {model: wnn, baseline: wnn_scratch, label: "wnn, LPA checked (trust)",
-                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {probe_radius: 0.1}}}
+                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
   llm_lpa_trust: {model: llm, baseline: llm_scratch, label: "llm, LPA checked (trust)",
-                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {probe_radius: 0.1}}}
+                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
   # ablation: the support filter alone, the learner's checks off
   llm_lpa_support: {model: llm, baseline: llm_scratch, label: "llm, LPA support filter only",
                     transfer: {method: lpa, params: {clustering: joint}, at: 900,
@@ -39,3 +37,10 @@ conditions:
   # the bar: Makondo & Rosman's oracle filter (true error < 5 mm; simulation only)
   llm_lpa_oracle: {model: llm, baseline: llm_scratch, label: "llm, LPA + oracle filter (< 5 mm)",
                    transfer: {method: lpa, params: {clustering: joint}, at: 900, oracle_threshold_m: 0.005}}
+  # exploration and transfer together: the target's goals from the interest model
+  # (kin_learner.interest: competence progress over 6 x 6 task-space regions, 20 % uniform);
+  # the source pre-trains as above. Compared per seed with llm from scratch with the same goals.
+  llm_scratch_interest: {model: llm, baseline: llm_scratch, label: "llm, interest goals",
+                         babbling: {goals: interest}}
+  llm_lpa_trust_interest: {model: llm, baseline: llm_scratch_interest, label: "llm, LPA checked, interest goals",
+                           babbling: {goals: interest}, transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}

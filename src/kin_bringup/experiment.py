@@ -104,6 +104,8 @@ CONDITION = {
     "transfer": Field(dict, None, nullable=True),
     "label": Field(str, None, nullable=True),
     "baseline": Field(str, None, nullable=True, help="this condition's baseline (default: the top-level baseline)"),
+    "babbling": Field(dict, None, nullable=True,
+                      help="the target's babbling in this condition: keys of the top-level babbling that replace it"),
 }
 ARMS = {"target": Field(dict, None, nullable=True), "source": Field(dict, None, nullable=True)}
 TRANSFER = {
@@ -131,6 +133,7 @@ class Condition:
     transfer: dict | None
     label: str
     baseline: str | None = None  # the condition it is compared with (never itself)
+    babbling: dict | None = None  # the target learner's babbling (the top-level one unless overridden)
 
     @property
     def uses_transfer(self) -> bool:
@@ -189,7 +192,7 @@ class Experiment:
                     "babbling", "source", "timeouts", "on_node_death", "max_restarts", "faults", "hosts"):
             out[key] = getattr(self, key)
         out["conditions"] = {n: {"model": c.model, "params": c.params, "transfer": c.transfer, "label": c.label,
-                                 "baseline": c.baseline} for n, c in self.conditions.items()}
+                                 "baseline": c.baseline, "babbling": c.babbling} for n, c in self.conditions.items()}
         return out
 
 
@@ -223,7 +226,7 @@ def _check_mapping(path: str, method: str, params: dict, source: str) -> dict:
 
 def _check_trust(path: str, trust, method: str, source: str) -> dict:
     """support_quantile (the transfer node's support filter), verify (the target learner's
-    verification goals, kin_learner.babbling) and kin_learner.trust's parameters (the target
+    verification visits, kin_learner.babbling) and kin_learner.trust's parameters (the target
     learner's checks), every value checked; defaults filled in."""
     from kin_learner.trust import validate_params as validate_trust
 
@@ -268,6 +271,7 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
     names = [str(n) for n in conds_raw]
     if top["baseline"] is not None and top["baseline"] not in names:
         raise ConfigError("baseline", top["baseline"], "one of the conditions: " + ", ".join(names), src)
+    babbling = check_mapping("babbling", top["babbling"], BABBLING, src)
     conditions: dict[str, Condition] = {}
     for name, body in conds_raw.items():
         p = f"conditions.{name}"
@@ -290,7 +294,11 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
             raise ConfigError(f"{p}.baseline", baseline, "another condition: " + ", ".join(n for n in names if n != str(name)), src)
         if baseline is None and top["baseline"] != str(name):
             baseline = top["baseline"]
-        conditions[str(name)] = Condition(str(name), c["model"], params, transfer, c["label"] or str(name), baseline)
+        own_babbling = babbling
+        if c["babbling"] is not None:  # over the top-level babbling; the source's stays the top-level one
+            own_babbling = check_mapping(f"{p}.babbling", {**babbling, **c["babbling"]}, BABBLING, src)
+        conditions[str(name)] = Condition(str(name), c["model"], params, transfer, c["label"] or str(name), baseline,
+                                          own_babbling)
     source = check_mapping("source", top["source"], SOURCE, src)
     if source_arm is not None:
         _check_model("source", source["model"], source["params"] or {}, source_arm, src)
@@ -322,7 +330,7 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
         eval_every=top["eval_every"], runs=top["runs"], seed=top["seed"],
         parallel=default_parallel() if top["parallel"] is None else top["parallel"],
         threshold_m=top["threshold_m"], grid=check_mapping("grid", top["grid"], GRID, src),
-        sim=check_mapping("sim", top["sim"], SIM, src), babbling=check_mapping("babbling", top["babbling"], BABBLING, src),
+        sim=check_mapping("sim", top["sim"], SIM, src), babbling=babbling,
         source=source, timeouts=check_mapping("timeouts", top["timeouts"], TIMEOUTS, src),
         conditions=conditions, raw=data, baseline=top["baseline"], target_arm_data=target_data,
         source_arm_data=source_data,

@@ -319,8 +319,8 @@ class Orchestrator:
         return {"arm": str(arm_path), "mode": s["mode"], "noise_std": s["noise_std"], "max_steps": s["max_steps"], "seed": seed}
 
     def _learner_params(self, arm_path: Path, model: str, params: dict, samples: int, seed: int, store: Path,
-                        run_id: str, eval_every: int, transfer_at: int) -> dict:
-        b, t = self.exp.babbling, self.exp.timeouts
+                        run_id: str, eval_every: int, transfer_at: int, babbling: dict | None = None) -> dict:
+        b, t = babbling or self.exp.babbling, self.exp.timeouts
         out = {"arm": str(arm_path), "model": model, "samples": samples, "seed": seed, "store": str(store),
                "run_id": run_id, "eval_every": eval_every, "transfer_at": transfer_at,
                "transfer_timeout_s": t["transfer_s"], "reply_timeout_s": t["reply_s"],
@@ -385,7 +385,7 @@ class Orchestrator:
                 nodes.start("sim", TARGET_NS, spec.tag, self._sim_params(exp.target_arm_path, spec.seed))
                 transfer = cond.transfer or {}
                 lp = self._learner_params(exp.target_arm_path, cond.model, cond.params, exp.samples, spec.seed, store,
-                                          spec.tag, exp.eval_every, transfer.get("at", 0))
+                                          spec.tag, exp.eval_every, transfer.get("at", 0), cond.babbling)
                 lp.update(_trust_params(transfer.get("trust")))
                 nodes.start("learner", TARGET_NS, spec.tag, lp)
                 nodes.start("evaluator", TARGET_NS, spec.tag, {
@@ -557,7 +557,7 @@ class Orchestrator:
 
 def _trust_params(trust: dict | None) -> dict:
     """The target learner's share of a transfer's trust block: its checks (kin_learner.trust)
-    and its verification goals (babbling.verify); the support filter (support_quantile) is
+    and its verification visits (babbling.verify); the support filter (support_quantile) is
     the transfer node's."""
     if not trust:
         return {}

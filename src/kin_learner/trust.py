@@ -55,8 +55,8 @@ TRUST_PARAMS: dict[str, Param] = {
                    "fit of the k nearest (within probe_radius) misses the measured position by more "
                    "than probe_m, they are retired"),
     "probe_m": Param(float, 0.01, low=0.0, low_open=True, doc="(m)"),
-    # 0.2: at 0.1 a third of the transferred points have fewer than k neighbours that close
-    # and cannot be probed (results.md section 6, tuning seeds).
+    # 0.2: at 0.1, 42 % of the transferred points have fewer than k transferred points that
+    # close and cannot be probed (docs/results.md section 6, tuning seeds).
     "probe_radius": Param(float, 0.2, low=0.0, low_open=True, doc="(rad)"),
     "supersede": Param(str, "off", choices=("on", "off"),
                        doc="on: retire transferred points once own data covers their neighbourhood"),
