@@ -238,7 +238,7 @@ def _check_trust(path: str, trust, method: str, source: str) -> dict:
         raise ConfigError(f"{path}.support_quantile", sq, "a number in [0, 0.999]", source)
     if sq and method != "lpa":
         raise ConfigError(f"{path}.support_quantile", sq, "0 with method pa (no mixture to judge the support by)", source)
-    verify = body.pop("verify", 0.0)  # the target learner's babbler: goals at untested transferred points
+    verify = body.pop("verify", 0.0)  # the target learner's babbler: visits to untested transferred points
     if isinstance(verify, bool) or not isinstance(verify, int | float) or not 0.0 <= verify <= 1.0:
         raise ConfigError(f"{path}.verify", verify, "a probability in [0, 1]", source)
     try:
