@@ -47,11 +47,22 @@ def test_good_config_fills_defaults():
 
 def test_a_condition_babbles_its_own_way_over_the_top_level_babbling():
     exp = experiment_from_dict(with_("conditions.a.babbling", {"goals": "interest", "regions": 4}), Path("x.yaml").resolve())
-    a, b = exp.conditions["a"].babbling, exp.conditions["b"].babbling
+    a, b = exp.babbling_of("a"), exp.babbling_of("b")
     assert a["goals"] == "interest" and a["regions"] == 4 and a["sigma"] == exp.babbling["sigma"]
     assert b == exp.babbling and exp.babbling["goals"] == "uniform"  # the others and the source unchanged
-    again = experiment_from_dict(exp.resolved(), Path("x.yaml").resolve())  # config.yaml loads back the same
-    assert again.conditions["a"].babbling == a
+    resolved = exp.resolved()  # config.yaml: only the override, and only where there is one
+    assert resolved["conditions"]["a"]["babbling"] == {"goals": "interest", "regions": 4}
+    assert "babbling" not in resolved["conditions"]["b"]
+    again = experiment_from_dict(resolved, Path("x.yaml").resolve())
+    assert again.babbling_of("a") == a and again.babbling_of("b") == b
+
+
+def test_trust_verify_needs_the_probe_and_unknown_trust_keys_list_every_key():
+    with pytest.raises(ConfigError, match="verify: got 0.3.*probe off"):
+        experiment_from_dict(with_("conditions.b.transfer.trust", {"verify": 0.3, "probe": "off"}), Path("x.yaml").resolve())
+    with pytest.raises(ConfigError) as e:
+        experiment_from_dict(with_("conditions.b.transfer.trust", {"verfy": 0.3}), Path("x.yaml").resolve())
+    assert "support_quantile, verify, tolerance_m" in str(e.value)
 
 
 BAD = [

@@ -94,9 +94,8 @@ def test_a_condition_babbling_reaches_the_target_learner_only(tmp_path):
     orch = Orchestrator(exp, tmp_path / "out")
 
     def goals(cond):
-        c = exp.conditions[cond] if cond else None
         return orch._learner_params(exp.target_arm_path, "wnn", {}, 10, 0, tmp_path / "s.db", "r", 0, 0,
-                                    c.babbling if c else None)["babbling.goals"]
+                                    exp.babbling_of(cond) if cond else None)["babbling.goals"]
     assert (goals("curious"), goals("plain"), goals(None)) == ("interest", "uniform", "uniform")
 
 

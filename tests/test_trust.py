@@ -170,9 +170,10 @@ def test_probed_points_are_tested_and_verification_goals_head_to_the_untested():
     m.update(Q[0], X[0])
     assert m.untested_count() == 0 and m.untested_sample(rng) is None  # no transfer yet
     rows = m.insert_transferred(Qt, Xt)
-    assert m.untested_count() == Qt.shape[0]
+    corners = 4  # with two neighbours within 0.1 rad no probe can test them: never untested goals
+    assert m.untested_count() == Qt.shape[0] - corners
     m.update([0.0, 0.0], ARM.fk(np.zeros(2)))  # confirms the k points around it: tested
-    assert m.retired_count() == 0 and m.untested_count() == Qt.shape[0] - 4
+    assert m.retired_count() == 0 and m.untested_count() == Qt.shape[0] - corners - 4
     db = m.database
     untested = rows[np.linalg.norm(Qt, axis=1) > 0.2]
     for _ in range(50):
@@ -183,7 +184,7 @@ def test_probed_points_are_tested_and_verification_goals_head_to_the_untested():
     goal_rows = {int(np.flatnonzero((db.x == m.untested_sample(rng)[1]).all(axis=1))[0]) for _ in range(200)}
     assert near.size == 4 and goal_rows.isdisjoint(rows[near].tolist())
     db.retire(untested)  # retired points are no goals either
-    assert m.untested_count() == Qt.shape[0] - 4 - untested.size
+    assert set(m._untested_rows().tolist()) <= set(rows[np.linalg.norm(Qt, axis=1) <= 0.2].tolist()) - set(rows[near])
 
 
 def test_the_babbler_visits_untested_transferred_points_with_verify():
@@ -236,8 +237,36 @@ def test_a_visit_goes_without_noise_to_an_untested_transferred_posture_and_tests
     db = m.database
     assert db.retired[rows[end[0]]] == shifted[end[0]]  # a shifted point is retired, a true one confirmed
     assert m.untested_count() < before
-    state = bab.state_dict()
-    assert state["kind"] in ("visit", "goal")
+
+
+def test_points_no_probe_can_test_are_never_visited_and_a_visit_resumes_identically():
+    import json
+
+    from kin_learner.babbling import GoalBabbler
+
+    m = _trusted(consistency="off", contradiction="off")[0]
+    bab = GoalBabbler.for_arm(m, ARM, seed=5, sigma=0.1, verify=1.0)
+    bab.run(ARM.fk, 11)
+    g = np.linspace(-1.0, 1.0, 21)
+    dense = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)  # 0.1 rad apart: probeable at 0.2
+    lonely = np.array([[2.5, -2.5], [-2.5, 2.5]])  # no transferred neighbour within 0.2 rad
+    Qt = np.vstack([dense, lonely])
+    rows = m.insert_transferred(Qt, ARM.fk(Qt))
+    untested = set(m._untested_rows().tolist())
+    assert untested == set(rows[: dense.shape[0]].tolist())  # the lonely two are no targets
+    bab.run(ARM.fk, 5)  # in the middle of a visit
+    assert bab.state_dict()["kind"] == "visit"
+    db = m.database
+    m2 = TrustedModel(make_model("llm", 2, ARM.limits), consistency="off", contradiction="off")
+    m2.load(db.q, db.x, db.origin, np.flatnonzero(db.retired))
+    twin = GoalBabbler.for_arm(m2, ARM, seed=5, sigma=0.1, verify=1.0)
+    twin.load_state_dict(json.loads(json.dumps(bab.state_dict())))
+    for _ in range(5):  # the rest of the visit, from the saved state alone
+        q = bab.next_command()
+        np.testing.assert_array_equal(twin.next_command(), q)
+        bab.observe(q, ARM.fk(q))
+        twin.observe(q, ARM.fk(q))
+    assert (Qt == q).all(axis=1).any()  # it ended on the transferred posture
 
 
 def test_trusted_model_wraps_the_model_api_and_restores_decisions():

@@ -133,7 +133,7 @@ class Condition:
     transfer: dict | None
     label: str
     baseline: str | None = None  # the condition it is compared with (never itself)
-    babbling: dict | None = None  # the target learner's babbling (the top-level one unless overridden)
+    babbling: dict | None = None  # keys of the top-level babbling this condition's target replaces
 
     @property
     def uses_transfer(self) -> bool:
@@ -192,8 +192,13 @@ class Experiment:
                     "babbling", "source", "timeouts", "on_node_death", "max_restarts", "faults", "hosts"):
             out[key] = getattr(self, key)
         out["conditions"] = {n: {"model": c.model, "params": c.params, "transfer": c.transfer, "label": c.label,
-                                 "baseline": c.baseline, "babbling": c.babbling} for n, c in self.conditions.items()}
+                                 "baseline": c.baseline, **({"babbling": c.babbling} if c.babbling else {})}
+                             for n, c in self.conditions.items()}
         return out
+
+    def babbling_of(self, condition: str) -> dict:
+        """The target's babbling in a condition: the top-level babbling with its overrides."""
+        return {**self.babbling, **(self.conditions[condition].babbling or {})}
 
 
 def _resolve_path(value: str, config_path: Path, key: str, source: str) -> Path:
@@ -228,6 +233,7 @@ def _check_trust(path: str, trust, method: str, source: str) -> dict:
     """support_quantile (the transfer node's support filter), verify (the target learner's
     verification visits, kin_learner.babbling) and kin_learner.trust's parameters (the target
     learner's checks), every value checked; defaults filled in."""
+    from kin_learner.trust import TRUST_PARAMS
     from kin_learner.trust import validate_params as validate_trust
 
     if not isinstance(trust, dict):
@@ -244,7 +250,11 @@ def _check_trust(path: str, trust, method: str, source: str) -> dict:
     try:
         checked = validate_trust(body)
     except ConfigError as e:  # named by its place in the config
-        raise ConfigError(f"{path}.{e.key.split('.', 1)[-1]}", e.value, e.allowed, source) from None
+        key = e.key.split(".", 1)[-1]
+        allowed = e.allowed if key in TRUST_PARAMS else "a parameter of trust: support_quantile, verify, " + ", ".join(TRUST_PARAMS)
+        raise ConfigError(f"{path}.{key}", e.value, allowed, source) from None
+    if verify and checked["probe"] == "off":
+        raise ConfigError(f"{path}.verify", verify, "0 with probe off (only the probe tests the visited points)", source)
     return {"support_quantile": float(sq), "verify": float(verify), **checked}
 
 
@@ -294,11 +304,12 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
             raise ConfigError(f"{p}.baseline", baseline, "another condition: " + ", ".join(n for n in names if n != str(name)), src)
         if baseline is None and top["baseline"] != str(name):
             baseline = top["baseline"]
-        own_babbling = babbling
+        override = None
         if c["babbling"] is not None:  # over the top-level babbling; the source's stays the top-level one
-            own_babbling = check_mapping(f"{p}.babbling", {**babbling, **c["babbling"]}, BABBLING, src)
+            merged = check_mapping(f"{p}.babbling", {**babbling, **c["babbling"]}, BABBLING, src)
+            override = {k: merged[k] for k in c["babbling"]}
         conditions[str(name)] = Condition(str(name), c["model"], params, transfer, c["label"] or str(name), baseline,
-                                          own_babbling)
+                                          override)
     source = check_mapping("source", top["source"], SOURCE, src)
     if source_arm is not None:
         _check_model("source", source["model"], source["params"] or {}, source_arm, src)

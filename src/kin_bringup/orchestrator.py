@@ -385,7 +385,7 @@ class Orchestrator:
                 nodes.start("sim", TARGET_NS, spec.tag, self._sim_params(exp.target_arm_path, spec.seed))
                 transfer = cond.transfer or {}
                 lp = self._learner_params(exp.target_arm_path, cond.model, cond.params, exp.samples, spec.seed, store,
-                                          spec.tag, exp.eval_every, transfer.get("at", 0), cond.babbling)
+                                          spec.tag, exp.eval_every, transfer.get("at", 0), exp.babbling_of(cond.name))
                 lp.update(_trust_params(transfer.get("trust")))
                 nodes.start("learner", TARGET_NS, spec.tag, lp)
                 nodes.start("evaluator", TARGET_NS, spec.tag, {

@@ -160,9 +160,7 @@ class _TerminalOut(io.TextIOBase):
             try:
                 self._stream.write(text)
             except OSError as e:
-                if e.errno != errno.EIO:
-                    raise
-                self.hung_up = True
+                self._lost(e)
         return len(text)
 
     def flush(self) -> None:
@@ -170,9 +168,21 @@ class _TerminalOut(io.TextIOBase):
             try:
                 self._stream.flush()
             except OSError as e:
-                if e.errno != errno.EIO:
-                    raise
-                self.hung_up = True
+                self._lost(e)
+
+    def _lost(self, e: OSError) -> None:
+        if e.errno != errno.EIO:
+            raise e
+        self.hung_up = True
+        try:  # what the stream still buffers goes nowhere too, not into a failing flush at exit
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, self._stream.fileno())
+            os.close(null)
+        except (OSError, ValueError, io.UnsupportedOperation):
+            pass
+
+    def writable(self) -> bool:
+        return True
 
     def isatty(self) -> bool:
         return not self.hung_up and self._stream.isatty()

@@ -244,7 +244,9 @@ class TrustedModel:
         order = np.lexsort((rows[j], d))
         idx = rows[j][order]
         _, x_hat = own_evidence(db.q[idx], db.x[idx], q[None], self._k)
-        if np.isfinite(x_hat).all() and np.linalg.norm(x_hat[0] - x) > self._p["probe_m"]:
+        if not np.isfinite(x_hat).all():
+            return
+        if np.linalg.norm(x_hat[0] - x) > self._p["probe_m"]:
             self.retired_probed += db.retire(idx)
         else:
             self._mark_tested(idx)
@@ -261,11 +263,21 @@ class TrustedModel:
         return int(self._untested_rows().size)
 
     def _untested_rows(self) -> np.ndarray:
-        _, rows = self._live_transferred_tree()
+        """Live transferred rows that no probe has tested yet and that a probe standing on
+        them could test (k live transferred points within probe_radius, themselves included);
+        none with the probe off. Not kept across load(): a restarted learner tests again."""
+        tree, rows = self._live_transferred_tree()
+        if self._p["probe"] == "off" or rows.size < self._k:
+            return rows[:0]
         tested = np.zeros(rows.size, dtype=bool)
         flagged = rows < self._tested.shape[0]  # rows past the flags' end are untested
         tested[flagged] = self._tested[rows[flagged]]
-        return rows[~tested]
+        cand = np.flatnonzero(~tested)
+        if cand.size == 0:
+            return rows[:0]
+        d, _ = tree.query(self.database.q[rows[cand]], self._k, distance_upper_bound=self._p["probe_radius"])
+        probeable = np.isfinite(d.reshape(cand.size, self._k)[:, -1])
+        return rows[cand[probeable]]
 
     def untested_sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
         """(q, x) of a live transferred sample that no probe has tested yet (drawn uniformly
