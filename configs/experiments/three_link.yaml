@@ -18,3 +18,10 @@ conditions:
   # data with l = 0.5; with l = 2 every point keeps some weight (the oldest exp(-1.5) = 0.22)
   nswnn_rank: {model: nswnn, params: {k: 3, age: rank, c: 0.5, l: 0.5}}
   nswnn_rank_l2: {model: nswnn, params: {k: 3, age: rank, c: 0.5, l: 2.0}}
+  # exploration (issue "Exploration"): the accurate model, with uniform and interest-driven goals
+  # and, with interest goals, the smaller noise that suits the redundant arm (docs/results.md,
+  # "Exploration"); compared per seed with llm
+  llm: {model: llm}
+  llm_interest: {model: llm, baseline: llm, label: "llm, interest goals", babbling: {goals: interest}}
+  llm_interest_sigma01: {model: llm, baseline: llm, label: "llm, interest goals, sigma 0.1",
+                         babbling: {goals: interest, sigma: 0.1}}

@@ -21,3 +21,5 @@ conditions:
   nswnn_rank_l2: {model: nswnn, params: {k: 3, age: rank, c: 0.5, l: 2.0}}
   nn: {model: nn}
   llm: {model: llm}
+  # exploration (issue "Exploration"): llm with interest-driven goals, compared per seed with llm
+  llm_interest: {model: llm, baseline: llm, label: "llm, interest goals", babbling: {goals: interest}}
