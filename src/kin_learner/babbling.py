@@ -220,9 +220,9 @@ class GoalBabbler:
     def _verify_sample(self) -> tuple[np.ndarray, np.ndarray] | None:
         # Drawn only while the model holds untested transferred samples, from a generator of
         # its own: without a transfer, babbling (and its uniform or interest goals) is unchanged.
-        if self.verify == 0 or self.model.untested_count() == 0 or self._verify_rng.random() >= self.verify:
+        if self.verify == 0:
             return None
-        return self.model.untested_sample(self._verify_rng)
+        return self.model.untested_sample(self._verify_rng, share=self.verify)
 
     def observe(self, q_executed, x_reached) -> int:
         """Feed back the executed command and the reached position; returns the model index."""

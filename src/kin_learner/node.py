@@ -67,8 +67,8 @@ class LearnerNode(Node):
         regions = declare(self, "babbling.regions", 6, "interest goals: regions per task axis", lo=1, hi=1000)
         window = declare(self, "babbling.window", 12, "interest goals: competences kept per region", lo=2, hi=100_000)
         uniform_share = declare(self, "babbling.uniform_share", 0.2, "interest goals: share of uniform goals", lo=0.0, hi=1.0)
-        verify = declare(self, "babbling.verify", 0.0, "share of goals at transferred samples not yet tested "
-                         "by own ones (needs trust.enabled)", lo=0.0, hi=1.0)
+        verify = declare(self, "babbling.verify", 0.0, "share of movements that visit a transferred sample "
+                         "no own one has tested yet (needs trust.enabled)", lo=0.0, hi=1.0)
         reply_timeout = declare(self, "reply_timeout_s", 2.0, "simulator reply timeout (s)", lo=0.01, hi=600.0)
         retries = declare(self, "retries", 2, "resends of a command before it counts as lost", lo=0, hi=1000)
         store_path = declare(self, "store", "", "SQLite sample store ('' for none); reopened on restart")

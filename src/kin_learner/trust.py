@@ -279,13 +279,15 @@ class TrustedModel:
         probeable = np.isfinite(d.reshape(cand.size, self._k)[:, -1])
         return rows[cand[probeable]]
 
-    def untested_sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
+    def untested_sample(self, rng: np.random.Generator, share: float | None = None
+                        ) -> tuple[np.ndarray, np.ndarray] | None:
         """(q, x) of a live transferred sample that no probe has tested yet (drawn uniformly
-        with rng), or None when there is none. The babbler's verification movements go there
+        with rng), or None when there is none or, given share, when a draw of rng falls at or
+        above it (made only if there is one). The babbler's verification movements go there
         (kin_learner.babbling, verify): a wrong local map over a region is locally consistent,
         and only the robot's own measurements where it lies can expose it."""
         rows = self._untested_rows()
-        if rows.size == 0:
+        if rows.size == 0 or (share is not None and rng.random() >= share):
             return None
         i = rows[rng.integers(rows.size)]
         return self.database.q[i].copy(), self.database.x[i].copy()
