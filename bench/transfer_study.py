@@ -12,7 +12,8 @@ samples; the grid never reaches the learner.
 
 A condition is `<model>_<transfer>[_<filter>]` with transfer in scratch|lpa, filter in
 oracle|support[=quantile]|trust|trust:<key>=<value>:... (kin_learner.trust parameters)|verify=<share>
-(babbling visits untested transferred postures, with trust)|interest (interest-driven goals), joined with
+(babbling visits untested transferred postures, with trust)|interest (interest-driven goals)|motor=<share>
+(that share of the movements motor babbling, random postures), joined with
 + (support=0.05+trust+verify=0.3); a scratch condition takes them too (llm_scratch_interest). Prints per-condition means
 and the mean paired difference to the first condition with a 95 % t interval.
 """
@@ -93,7 +94,11 @@ def run(args) -> dict:
         if part.startswith("verify="):
             verify = float(part.split("=")[1])
     goals = "interest" if "interest" in filt.split("+") else "uniform"  # kin_learner.interest goals
-    bab = GoalBabbler.for_arm(model, arm, seed=seed, verify=verify, goals=goals, **BABBLING)
+    motor = 0.0
+    for part in filt.split("+"):  # motor=<share>: that share of the movements are motor babbling
+        if part.startswith("motor="):
+            motor = float(part.split("=")[1])
+    bab = GoalBabbler.for_arm(model, arm, seed=seed, verify=verify, goals=goals, motor=motor, **BABBLING)
     out = {"cond": cond, "seed": seed, "samples": [], "rate": [], "err": []}
     t0 = time.process_time()
 

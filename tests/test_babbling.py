@@ -227,3 +227,70 @@ def test_uniform_goals_are_bit_identical_to_the_three_generator_babbler():
     assert qs[-1].tolist() == [0.49696684231354815, 0.42091089003072046]
     digest = hashlib.sha256(np.array(qs).tobytes()).hexdigest()
     assert digest == "dc18ad952a131f537c84f155846a3b215669af5b6e828219b3466ad0e5427e0a"
+
+
+def _movements(n_sub, seed, n_movements, **kw):
+    """Commands of a babbler with a fixed-answer model, grouped by movement (home excluded)."""
+    b = GoalBabbler(Recorder([0.1, 0.5]), ARM.home, ARM.limits, BOX, seed=seed, n_subtargets=n_sub, **kw)
+    q = b.next_command()
+    b.observe(q, ARM.fk(q))
+    moves = []
+    for _ in range(n_movements):
+        move = []
+        for _ in range(n_sub):
+            q = b.next_command()
+            move.append((q, b.sub_target))
+            b.observe(q, ARM.fk(q))
+        moves.append(move)
+    return moves
+
+
+def test_motor_jump_movements_are_independent_uniform_postures_without_goals():
+    moves = _movements(5, 3, 40, motor=1.0, sigma=0.2)
+    qs = np.array([q for m in moves for q, _ in m])
+    assert all(t is None for m in moves for _, t in m)  # no goal, no interest score, no inverse
+    assert np.all(qs >= ARM.limits[:, 0]) and np.all(qs <= ARM.limits[:, 1])
+    assert len(np.unique(qs, axis=0)) == len(qs)  # a new posture every sample
+    # uniform over the limits: each joint's mean near the middle of its range (200 draws)
+    mid, half = ARM.limits.mean(axis=1), np.diff(ARM.limits, axis=1)[:, 0] / 2
+    assert np.all(np.abs(qs.mean(axis=0) - mid) < 0.25 * half)
+
+
+def test_motor_line_movements_end_on_a_random_posture_on_a_straight_line():
+    moves = _movements(4, 5, 10, motor=1.0, motor_path="line", sigma=0.2)
+    start = ARM.home
+    for m in moves:
+        qs = np.array([q for q, _ in m])
+        steps = np.diff(np.vstack([start, qs]), axis=0)
+        assert np.allclose(steps, steps[0])  # equal steps along one joint-space line, no noise
+        start = qs[-1]
+
+
+def test_motor_share_is_the_share_of_movements_and_leaves_the_goal_streams_alone():
+    moves = _movements(2, 11, 400, motor=0.3)
+    share = np.mean([m[0][1] is None for m in moves])
+    assert 0.22 < share < 0.38
+    # goal movements draw from the goal generator as before: with motor=0 the commands are
+    # those of a babbler that never had the option (the pinned digest above covers uniform goals)
+    plain = _movements(2, 11, 30)
+    off = _movements(2, 11, 30, motor=0.0, motor_path="line")
+    assert all(np.array_equal(a[0], b[0]) for ma, mb in zip(plain, off, strict=True) for a, b in zip(ma, mb, strict=True))
+
+
+def test_motor_babbling_resumes_identically_mid_movement():
+    model, b = babble(4, 23, motor=0.5, n_subtargets=5)
+    state = json.loads(json.dumps(b.state_dict()))
+    twin_model = make_model("wnn", ARM.dof, ARM.limits)
+    twin_model.update_batch(model.database.q, model.database.x)
+    twin = GoalBabbler(twin_model, ARM.home, ARM.limits, BOX, seed=0, motor=0.5, n_subtargets=5)
+    twin.load_state_dict(state)
+    b.run(ARM.fk, 40)
+    twin.run(ARM.fk, 40)
+    assert np.array_equal(model.database.q, twin_model.database.q)
+
+
+@pytest.mark.parametrize(("kw", "key"), [({"motor": 1.5}, "motor: got 1.5"), ({"motor": -0.1}, "motor: got -0.1"),
+                                         ({"motor_path": "walk"}, "motor_path: got 'walk'")])
+def test_motor_options_are_validated(kw, key):
+    with pytest.raises(ConfigError, match=key):
+        GoalBabbler.for_arm(Recorder([0.0, 0.0]), ARM, **kw)

@@ -110,6 +110,8 @@ BAD = [
     ("babbling unknown key", with_("babbling", {"sigmaa": 0.1}), "babbling.sigmaa"),
     ("babbling T zero", with_("babbling", {"T": 0}), "babbling.T"),
     ("babbling p_home > 1", with_("babbling", {"p_home": 2.0}), "babbling.p_home"),
+    ("babbling motor > 1", with_("babbling", {"motor": 1.5}), "babbling.motor"),
+    ("condition babbling motor_path", with_("conditions.a.babbling", {"motor_path": "walk"}), "conditions.a.babbling.motor_path"),
     ("grid count tiny", with_("grid", {"count": 1}), "grid.count"),
     ("source model", with_("source", {"model": "gp"}), "source.model"),
     ("source store missing", with_("source", {"store": "nope.db"}), "source.store"),

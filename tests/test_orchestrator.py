@@ -89,14 +89,17 @@ def test_a_node_that_dies_fails_its_run_with_its_name_and_log(graph_env, tmp_pat
 
 
 def test_a_condition_babbling_reaches_the_target_learner_only(tmp_path):
-    cfg = dict(TINY, conditions={"curious": {"model": "wnn", "babbling": {"goals": "interest"}}, "plain": {"model": "wnn"}})
+    cfg = dict(TINY, conditions={"curious": {"model": "wnn", "babbling": {"goals": "interest", "motor": 0.5}},
+                                 "plain": {"model": "wnn"}})
     exp = experiment_from_dict(cfg, (tmp_path / "t.yaml").resolve())
     orch = Orchestrator(exp, tmp_path / "out")
 
-    def goals(cond):
-        return orch._learner_params(exp.target_arm_path, "wnn", {}, 10, 0, tmp_path / "s.db", "r", 0, 0,
-                                    exp.babbling_of(cond) if cond else None)["babbling.goals"]
-    assert (goals("curious"), goals("plain"), goals(None)) == ("interest", "uniform", "uniform")
+    def babbling(cond):
+        p = orch._learner_params(exp.target_arm_path, "wnn", {}, 10, 0, tmp_path / "s.db", "r", 0, 0,
+                                 exp.babbling_of(cond) if cond else None)
+        return p["babbling.goals"], p["babbling.motor"], p["babbling.motor_path"]
+    assert babbling("curious") == ("interest", 0.5, "jump")
+    assert babbling("plain") == babbling(None) == ("uniform", 0.0, "jump")
 
 
 def test_a_trust_block_splits_between_the_transfer_node_and_the_target_learner():

@@ -189,3 +189,14 @@ def test_plot_results_redraws_everything_from_the_folder(tmp_path):
     assert [p.name for p in written] == ["reaching_rate.png", "mean_error.png", "workspace.png"]
     for p in written:
         assert_png(p)
+
+
+def test_learner_cpu_is_summarised_where_measured():
+    curves = make_curves()
+    assert all("learner_cpu_s" not in c for c in build_summary("demo", curves, 1.0)["conditions"].values())
+    for c, cpu in zip(curves, (0.5, 1.5, None, 2.0, 4.0, 3.0), strict=True):
+        c.learner_cpu_s = cpu
+    s = build_summary("demo", curves, 1.0)["conditions"]
+    assert s["wnn"]["learner_cpu_s"] == {"mean": 1.0, "std": 0.5, "per_run": [0.5, 1.5, None]}
+    assert s["lpa"]["learner_cpu_s"]["mean"] == pytest.approx(3.0)
+    json.dumps(s, allow_nan=False)

@@ -32,6 +32,7 @@ TINY = {
     "conditions": {"wnn": {"model": "wnn"}, "nswnn": {"model": "nswnn"}},
 }
 WALL = ("wall_time_s", "provenance")  # when and with what it ran, not what it gave
+CPU = "learner_cpu_s"  # per condition and run: measured, like the wall time
 
 
 def _config(tmp: Path, **changes) -> Path:
@@ -50,6 +51,8 @@ def _per_run(folder: Path) -> dict:
     s = json.loads((folder / "summary.json").read_text())
     for k in WALL:
         s.pop(k, None)
+    for cond in s["conditions"].values():
+        cond.pop(CPU, None)
     return s
 
 
@@ -102,6 +105,15 @@ def test_a_killed_sweep_resumed_gives_the_files_of_an_uninterrupted_one(finished
     assert sorted(p.name for p in (out / "samples").glob("*.db")) == sorted(p.name for p in (finished / "samples").glob("*.db"))
     for name in ("reaching_rate.png", "mean_error.png", "workspace.png"):
         assert (out / name).is_file()
+
+
+def test_every_run_records_its_learner_cpu(finished):
+    """The target learner's CPU from start to the last evaluation, per run and per condition."""
+    records = [json.loads(p.read_text()) for p in sorted((finished / "runs").glob("*.json"))]
+    assert len(records) == 4 and all(0 < r[CPU] < r["wall_time_s"] * 4 for r in records), [r[CPU] for r in records]
+    for name, cond in json.loads((finished / "summary.json").read_text())["conditions"].items():
+        per_run = [r[CPU] for r in records if r["condition"] == name]
+        assert sorted(cond[CPU]["per_run"]) == sorted(per_run)
 
 
 def test_resuming_a_finished_folder_runs_nothing_and_changes_no_result(finished, tmp_path, capsys):

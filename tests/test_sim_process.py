@@ -57,3 +57,26 @@ def test_stop_escalates_when_sigint_is_ignored(graph_env, tmp_path):
         time.sleep(0.02)  # polling a file the child writes; no ROS executor to spin here
     code = stubborn.stop(grace=0.5)
     assert code != 0 and not stubborn.alive()
+
+
+def test_cpu_seconds_counts_the_node_process_cpu(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    from kin_bringup.process import NodeProcess
+    busy = NodeProcess("busy", "unused", [], {}, tmp_path / "b.log")
+    assert busy.cpu_seconds() is None  # not started
+    busy.proc = subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while (busy.cpu_seconds() or 0.0) < 0.3:  # a spinning child accumulates CPU
+            assert time.monotonic() < deadline, busy.cpu_seconds()
+            time.sleep(0.05)
+        first = busy.cpu_seconds()
+        while busy.cpu_seconds() <= first:  # and keeps doing so
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+    finally:
+        busy.stop(grace=0.5)
+    assert busy.cpu_seconds() is None  # exited

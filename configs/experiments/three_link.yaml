@@ -25,3 +25,5 @@ conditions:
   llm_interest: {model: llm, baseline: llm, label: "llm, interest goals", babbling: {goals: interest}}
   llm_interest_sigma01: {model: llm, baseline: llm, label: "llm, interest goals, sigma 0.1",
                          babbling: {goals: interest, sigma: 0.1}}
+  # half of the movements motor babbling (random postures; chosen on tuning seeds, docs/results.md)
+  llm_motor_half: {model: llm, baseline: llm, label: "llm, half motor babbling", babbling: {motor: 0.5}}

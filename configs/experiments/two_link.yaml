@@ -23,3 +23,7 @@ conditions:
   llm: {model: llm}
   # exploration (issue "Exploration"): llm with interest-driven goals, compared per seed with llm
   llm_interest: {model: llm, baseline: llm, label: "llm, interest goals", babbling: {goals: interest}}
+  # motor babbling (issue "Exploration"): every movement T uniformly random postures, and half of
+  # the movements so; on this arm random postures cover faster than goals (docs/results.md)
+  llm_motor: {model: llm, baseline: llm, label: "llm, motor babbling", babbling: {motor: 1.0}}
+  llm_motor_half: {model: llm, baseline: llm, label: "llm, half motor babbling", babbling: {motor: 0.5}}

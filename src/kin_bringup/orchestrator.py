@@ -327,7 +327,8 @@ class Orchestrator:
                "babbling.T": b["T"], "babbling.sigma": b["sigma"],
                "babbling.sigma_delta_ratio": b["sigma_delta_ratio"], "babbling.p_home": b["p_home"],
                "babbling.goals": b["goals"], "babbling.regions": b["regions"], "babbling.window": b["window"],
-               "babbling.uniform_share": b["uniform_share"]}
+               "babbling.uniform_share": b["uniform_share"], "babbling.motor": b["motor"],
+               "babbling.motor_path": b["motor_path"]}
         for k, v in params.items():
             out[f"{model}.{k}"] = 0 if v is None else v
         return out
@@ -431,6 +432,8 @@ class Orchestrator:
                 # can cost a retry of seconds, and the learner runs meanwhile.
                 graph.call_trigger(f"{TARGET_NS}/learner/start", procs, self.cancel, startup,
                                    tick=tick, on_death=on_death)
+                learner = nodes.find("learner", TARGET_NS)
+                cpu_at_start = learner.cpu_seconds() if isinstance(learner, NodeProcess) else None
                 graph.watch_checkpoint(TARGET_NS)
                 learner_done_at: list[float] = []  # when the learner was first seen at the end
 
@@ -449,6 +452,10 @@ class Orchestrator:
                 graph.spin_until(finished, exp.timeouts["run_s"], procs, self.cancel,
                                  f"the evaluation at {exp.samples} samples", tick, on_death)
                 tick()
+                # Learner CPU of the run (issue targets): only when the same process ran it all.
+                if cpu_at_start is not None and nodes.find("learner", TARGET_NS) is learner:
+                    cpu_at_end = learner.cpu_seconds()
+                    curve.learner_cpu_s = None if cpu_at_end is None else cpu_at_end - cpu_at_start
             except (NodeDied, RunFailed, KinError) as e:
                 curve.evaluations = _by_count(graph.evaluations)
                 return RunResult(spec, curve, time.monotonic() - t0, store, report, error=str(e))
@@ -470,7 +477,8 @@ class Orchestrator:
         files = [res.store] + ([res.transfer_report] if res.transfer_report is not None and res.transfer_report.exists() else [])
         resume.write_record(self.out, tag=spec.tag, condition=spec.condition.name, run=spec.run, seed=spec.seed,
                             config_fingerprint=self.fingerprint, evaluations=res.curve.evaluations, own_samples=own,
-                            wall_time_s=res.wall_time_s, files=files, restarts=res.restarts)
+                            wall_time_s=res.wall_time_s, files=files, restarts=res.restarts,
+                            learner_cpu_s=res.curve.learner_cpu_s)
 
     def _transfer_params(self, spec: RunSpec, report: Path) -> dict:
         t = spec.condition.transfer

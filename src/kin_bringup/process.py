@@ -102,6 +102,18 @@ class NodeProcess:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
+    def cpu_seconds(self) -> float | None:
+        """User + system CPU the node process has used so far (Linux /proc), None if unknown
+        (not started, exited, or no /proc). With a host prefix the pid is still the node's."""
+        if not self.alive():
+            return None
+        try:
+            with open(f"/proc/{self.proc.pid}/stat") as f:
+                fields = f.read().rpartition(")")[2].split()  # the command name may hold spaces
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
+        except (OSError, ValueError, IndexError):
+            return None
+
     def check(self) -> None:
         """Raise NodeDied if the process has exited."""
         if self.proc is not None and self.proc.poll() is not None:

@@ -88,12 +88,12 @@ def record_path(out: Path, tag: str) -> Path:
 
 def write_record(out: Path, *, tag: str, condition: str, run: int, seed: int, config_fingerprint: str,
                  evaluations: list[Evaluation], own_samples: int, wall_time_s: float,
-                 files: list[Path], restarts: list[str]) -> Path:
+                 files: list[Path], restarts: list[str], learner_cpu_s: float | None = None) -> Path:
     """runs/<tag>.json for a run that finished; `files` are hashed (paths relative to `out`)."""
     rec = {
         "format": RECORD_FORMAT, "tag": tag, "condition": condition, "run": run, "seed": seed,
         "config_sha256": config_fingerprint, "own_samples": own_samples, "wall_time_s": wall_time_s,
-        "restarts": list(restarts),
+        "restarts": list(restarts), "learner_cpu_s": learner_cpu_s,
         "evaluations": [e.to_dict() for e in evaluations],
         "files": {str(f.relative_to(out)): sha256_file(f) for f in files},
     }
@@ -109,6 +109,7 @@ class KeptRun:
     evaluations: list[Evaluation]
     wall_time_s: float
     restarts: list[str] = field(default_factory=list)
+    learner_cpu_s: float | None = None
 
 
 def _refuse(folder: Path, what: str) -> KinError:
@@ -157,6 +158,8 @@ def kept_run(folder: Path, tag: str, config_fingerprint: str, counts: list[int])
         evaluations = [Evaluation.from_dict(e) for e in rec["evaluations"]]
         files: dict[str, str] = dict(rec["files"])
         wall = float(rec["wall_time_s"])
+        cpu = rec.get("learner_cpu_s")  # absent from records written before it was measured
+        cpu = None if cpu is None else float(cpu)
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise _refuse(folder, f"run {tag}: {rel} is corrupted ({' '.join(str(e).split())[:120]})") from None
     if rec.get("config_sha256") != config_fingerprint:
@@ -169,7 +172,7 @@ def kept_run(folder: Path, tag: str, config_fingerprint: str, counts: list[int])
             raise _refuse(folder, f"run {tag}: {name} is missing (the run's record lists it)")
         if sha256_file(f) != digest:
             raise _refuse(folder, f"run {tag}: {name} changed or is corrupted since the run finished (sha256 differs)")
-    return KeptRun(tag, evaluations, wall, list(rec.get("restarts", [])))
+    return KeptRun(tag, evaluations, wall, list(rec.get("restarts", [])), cpu)
 
 
 def plan_resume(folder: Path, resolved: dict, tags: list[str], samples: int, eval_every: int) -> dict[str, KeptRun]:

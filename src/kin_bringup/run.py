@@ -120,7 +120,8 @@ def prepare_folder(folder: Path, exp: Experiment, specs: list[RunSpec], *, resum
 
 def _kept_result(orch: Orchestrator, spec: RunSpec, k: KeptRun) -> RunResult:
     report = orch.out / "transfer" / f"{spec.tag}.json" if spec.condition.uses_transfer else None
-    curve = RunCurve(spec.condition.name, spec.run, spec.seed, evaluations=list(k.evaluations))
+    curve = RunCurve(spec.condition.name, spec.run, spec.seed, evaluations=list(k.evaluations),
+                     learner_cpu_s=k.learner_cpu_s)
     return RunResult(spec, curve, k.wall_time_s, orch.out / "samples" / f"{spec.tag}.db", report, restarts=k.restarts)
 
 

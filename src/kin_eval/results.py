@@ -5,6 +5,10 @@ summary.json follows the contract schema; per condition it adds these keys:
   length (an interrupted run) are aligned on sample counts; mean and std at a point are over
   the runs that have it, and the run's per_run entries are null where it has none.
 - "seeds": the seed of each run, in the order of per_run.
+- "learner_cpu_s" (when measured): CPU seconds of the target learner process from the start of
+  babbling to the run's last evaluation (babbling, model updates, answering the evaluator),
+  {"mean", "std", "per_run"} over the runs that have it (null where a run has none, e.g. a
+  restarted learner).
 - "paired" (only for a condition that has a baseline, see kin_eval.paired): the baseline's
   name, the sample counts and seeds both conditions have, and per metric the mean paired
   difference (condition minus baseline) with its 95 % t interval, n and the paired t-test p:
@@ -53,6 +57,7 @@ class RunCurve:
     run: int
     seed: int
     evaluations: list[Evaluation] = field(default_factory=list)
+    learner_cpu_s: float | None = None  # the target learner's CPU from its start to the last evaluation
 
 
 def _nan_to_none(v: float) -> float | None:
@@ -89,6 +94,11 @@ def condition_summary(curves: Sequence[RunCurve]) -> dict[str, Any]:
             "std": [_nan_to_none(v) for v in std],
             "per_run": [[_nan_to_none(v) for v in row] for row in table],
         }
+    cpu = [c.learner_cpu_s for c in curves]
+    if any(v is not None for v in cpu):  # measured (node processes on Linux)
+        known = [v for v in cpu if v is not None]
+        out["learner_cpu_s"] = {"mean": float(np.mean(known)), "std": float(np.std(known)),
+                                "per_run": [_nan_to_none(v) if v is not None else None for v in cpu]}
     out["runs_per_point"] = present.sum(axis=0).astype(int).tolist()
     out["seeds"] = [int(c.seed) for c in curves]
     return out

@@ -27,8 +27,14 @@ a straight joint-space line, without noise, to the posture of one of them, so th
 own measurement there checks the transfer where it would otherwise not go (docs/results.md
 section 6: measured no gain; off by default).
 
-Determinism: all randomness comes from five generators spawned from `seed` (goals, noise,
-home decisions, interest goals, verification visits; each later one is spawned after the ones
+Motor babbling (`motor`): a share of the movements are T uniformly random postures within the
+limits (`motor_path="jump"`, classic motor babbling: every sample an independent command) or a
+noise-free joint line to one (`"line"`), instead of a goal movement. On arms with little
+redundancy random postures cover the workspace faster than goals do; on very redundant arms
+they waste samples in postures goal babbling never needs (docs/results.md, Exploration).
+
+Determinism: all randomness comes from six generators spawned from `seed` (goals, noise,
+home decisions, interest goals, verification visits, motor babbling; each later one is spawned after the ones
 before it, so their streams and `goals="uniform"` babbling are what they were before it
 existed). A command is planned once (the first next_command() after an observe(), which
 may draw a new goal) and handed out again until it is observed; the noise walks and the state
@@ -45,10 +51,11 @@ import numpy as np
 from kin_common.errors import ConfigError
 from kin_learner.interest import InterestModel
 
-__all__ = ["GOALS", "GoalBabbler"]
+__all__ = ["GOALS", "MOTOR_PATHS", "GoalBabbler"]
 
-_HOME, _GOAL, _RETURN, _VISIT = "home", "goal", "return", "visit"  # kinds of movement
+_HOME, _GOAL, _RETURN, _VISIT, _MOTOR = "home", "goal", "return", "visit", "motor"  # kinds of movement
 GOALS = ("uniform", "interest")  # how goals are chosen
+MOTOR_PATHS = ("jump", "line")  # motor movements: T random postures, or a joint line to one
 
 
 def _number(name: str, value, low: float, low_open: bool = False) -> float:
@@ -76,6 +83,9 @@ class GoalBabbler:
         kept per region, share of uniform goals (used with goals="interest").
       verify: probability that a movement visits a transferred sample the robot has not
         tested yet (model.untested_sample, a kin_learner.trust.TrustedModel); 0: off.
+      motor: probability that a movement is motor babbling instead of a goal movement; 0: off.
+      motor_path: "jump" (T independent uniformly random postures) or "line" (a noise-free
+        joint-space line to one uniformly random posture).
     """
 
     def __init__(
@@ -94,6 +104,8 @@ class GoalBabbler:
         window: int = 12,
         uniform_share: float = 0.2,
         verify: float = 0.0,
+        motor: float = 0.0,
+        motor_path: str = "jump",
     ):
         lim = np.array(limits, dtype=float)
         if lim.ndim != 2 or lim.shape[1] != 2 or np.any(lim[:, 0] > lim[:, 1]):
@@ -121,11 +133,18 @@ class GoalBabbler:
             raise ConfigError("verify", verify, "a probability in [0, 1]")
         if self.verify > 0 and not callable(getattr(model, "untested_sample", None)):
             raise ConfigError("verify", verify, "0 unless the model checks its transfer (transfer.trust)")
+        self.motor = _number("motor", motor, 0.0)
+        if self.motor > 1:
+            raise ConfigError("motor", motor, "a probability in [0, 1]")
+        if motor_path not in MOTOR_PATHS:
+            raise ConfigError("motor_path", motor_path, " or ".join(MOTOR_PATHS))
+        self.motor_path = motor_path
         self.model = model
         self.limits, self.home, self.bounds = lim, home, box
         self.seed, self.n_subtargets = int(seed), int(n_subtargets)
         self.dof, self.task_dim = d, box.shape[0]
-        goal_ss, noise_ss, home_ss, interest_ss, verify_ss = np.random.SeedSequence(self.seed).spawn(5)
+        goal_ss, noise_ss, home_ss, interest_ss, verify_ss, motor_ss = np.random.SeedSequence(self.seed).spawn(6)
+        self._motor_rng = np.random.default_rng(motor_ss)
         self._goal_rng = np.random.default_rng(goal_ss)
         self._noise_rng = np.random.default_rng(noise_ss)
         self._home_rng = np.random.default_rng(home_ss)
@@ -203,6 +222,9 @@ class GoalBabbler:
                 if visit is not None:  # a noise-free line to an untested transferred posture
                     self._kind, self._start, self.goal = _VISIT, self.q_last.copy(), None
                     self._visit_q = visit[0]
+                elif self.motor > 0 and self._motor_rng.random() < self.motor:
+                    self._kind, self._start, self.goal = _MOTOR, self.q_last.copy(), None
+                    self._visit_q = self._motor_rng.uniform(self.limits[:, 0], self.limits[:, 1])
                 else:
                     self._kind, self._start = _GOAL, self.x_last.copy()
                     self.goal = (self._goal_rng.uniform(self.bounds[:, 0], self.bounds[:, 1]) if self.interest is None
@@ -213,6 +235,10 @@ class GoalBabbler:
         if self._kind == _VISIT:  # ends exactly on the visited posture, the probe's test point
             q = self._visit_q.copy() if self._step + 1 == self.n_subtargets else self._start + frac * (self._visit_q - self._start)
             return np.clip(q, self.limits[:, 0], self.limits[:, 1]), None
+        if self._kind == _MOTOR:
+            if self.motor_path == "jump":
+                return self._motor_rng.uniform(self.limits[:, 0], self.limits[:, 1]), None
+            return self._start + frac * (self._visit_q - self._start), None
         target = self._start + frac * (self.goal - self._start)
         q = self.model.inverse(target) + self.noise(target)
         return np.clip(q, self.limits[:, 0], self.limits[:, 1]), target
@@ -268,6 +294,7 @@ class GoalBabbler:
             "pending": arr(self._pending), "pending_target": arr(self._pending_target),
             "interest": None if self.interest is None else self.interest.state_dict(),
             "verify_rng": self._verify_rng.bit_generator.state, "visit_q": arr(self._visit_q),
+            "motor_rng": self._motor_rng.bit_generator.state,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -286,6 +313,8 @@ class GoalBabbler:
         if state.get("verify_rng") is not None:
             self._verify_rng.bit_generator.state = state["verify_rng"]
         self._visit_q = arr(state.get("visit_q"))
+        if state.get("motor_rng") is not None:
+            self._motor_rng.bit_generator.state = state["motor_rng"]
         if self.interest is not None and state.get("interest") is not None:
             self.interest.load_state_dict(state["interest"])
 

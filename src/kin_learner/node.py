@@ -34,7 +34,7 @@ from kin_common.diagnostics import Counters, DiagnosticsPublisher
 from kin_common.lockstep import MAX_ABS, LockstepClient
 from kin_common.params import declare
 from kin_common.runner import run_node
-from kin_learner.babbling import GOALS, GoalBabbler
+from kin_learner.babbling import GOALS, MOTOR_PATHS, GoalBabbler
 from kin_learner.models import MODEL_PARAMS, make_model
 from kin_learner.store import SampleStore
 from kin_learner.trust import TRUST_PARAMS, TrustedModel
@@ -69,6 +69,10 @@ class LearnerNode(Node):
         uniform_share = declare(self, "babbling.uniform_share", 0.2, "interest goals: share of uniform goals", lo=0.0, hi=1.0)
         verify = declare(self, "babbling.verify", 0.0, "share of movements that visit a transferred sample "
                          "no own one has tested yet (needs trust.enabled)", lo=0.0, hi=1.0)
+        motor = declare(self, "babbling.motor", 0.0, "share of movements that are motor babbling "
+                        "(uniformly random postures instead of a goal)", lo=0.0, hi=1.0)
+        motor_path = declare(self, "babbling.motor_path", "jump", "motor movements: T random postures, or a "
+                             "joint line to one", choices=MOTOR_PATHS)
         reply_timeout = declare(self, "reply_timeout_s", 2.0, "simulator reply timeout (s)", lo=0.01, hi=600.0)
         retries = declare(self, "retries", 2, "resends of a command before it counts as lost", lo=0, hi=1000)
         store_path = declare(self, "store", "", "SQLite sample store ('' for none); reopened on restart")
@@ -96,7 +100,7 @@ class LearnerNode(Node):
         self.babbler = GoalBabbler.for_arm(self.model, self.arm, seed=seed + restored, n_subtargets=n_sub,
                                            sigma=sigma, sigma_delta_ratio=ratio, p_home=p_home, goals=goals,
                                            regions=regions, window=window, uniform_share=uniform_share,
-                                           verify=verify)
+                                           verify=verify, motor=motor, motor_path=motor_path)
         if restored:  # the arm is where the last own sample left it, not at a transferred point
             last_own = int(np.flatnonzero(self.model.database.origin == origins.OWN)[-1])
             self.babbler.resume_from(self.model.database.q[last_own], self.model.database.x[last_own],
