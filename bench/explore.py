@@ -7,8 +7,8 @@ get paired differences against it (same seed, same arm; mean and a t 95% CI over
 grid is only queried between babbling steps (inverse_batch, pure), never fed to the babbler.
 
 A condition is `name=key:value,key:value`; keys are GoalBabbler arguments (goals, sigma,
-sigma_delta_ratio, n_subtargets, p_home, regions, window, uniform_share) or `llm.<param>` for
-the model. Every condition starts from the configs' babbling (sigma 0.2, walk 1.0, T 10).
+sigma_delta_ratio, n_subtargets, p_home, regions, window, uniform_share, motor, motor_path) or
+`llm.<param>` for the model. Every condition starts from the configs' babbling (sigma 0.2, walk 1.0, T 10).
 
     nice -n 10 .venv/bin/python bench/explore.py --arm two_link --seeds 100-104 \\
         --checkpoints 250,500,1000,2000 --cond uniform=goals:uniform --cond interest=goals:interest

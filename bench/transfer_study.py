@@ -13,7 +13,7 @@ samples; the grid never reaches the learner.
 A condition is `<model>_<transfer>[_<filter>]` with transfer in scratch|lpa, filter in
 oracle|support[=quantile]|trust|trust:<key>=<value>:... (kin_learner.trust parameters)|verify=<share>
 (babbling visits untested transferred postures, with trust)|interest (interest-driven goals)|motor=<share>
-(that share of the movements motor babbling, random postures), joined with
+(that share of the goal movements motor babbling: random postures, motor_path jump), joined with
 + (support=0.05+trust+verify=0.3); a scratch condition takes them too (llm_scratch_interest). Prints per-condition means
 and the mean paired difference to the first condition with a 95 % t interval.
 """

@@ -270,19 +270,32 @@ def test_motor_share_is_the_share_of_movements_and_leaves_the_goal_streams_alone
     moves = _movements(2, 11, 400, motor=0.3)
     share = np.mean([m[0][1] is None for m in moves])
     assert 0.22 < share < 0.38
-    # goal movements draw from the goal generator as before: with motor=0 the commands are
-    # those of a babbler that never had the option (the pinned digest above covers uniform goals)
-    plain = _movements(2, 11, 30)
-    off = _movements(2, 11, 30, motor=0.0, motor_path="line")
-    assert all(np.array_equal(a[0], b[0]) for ma, mb in zip(plain, off, strict=True) for a, b in zip(ma, mb, strict=True))
+    # the goal movements take the goals of a babbler without motor babbling, in order: the
+    # motor draws come from their own generator (motor=0 itself: the pinned digest above)
+    def goals(**kw):
+        b = GoalBabbler(Recorder([0.1, 0.5]), ARM.home, ARM.limits, BOX, seed=11, n_subtargets=2, **kw)
+        out = []
+        for _ in range(200):
+            q = b.next_command()
+            if b.sub_target is not None and (not out or not np.array_equal(out[-1], b.goal)):
+                out.append(b.goal.copy())
+            b.observe(q, ARM.fk(q))
+        return np.array(out)
+    mixed, plain = goals(motor=0.3), goals()
+    assert 40 < len(mixed) < len(plain) and np.array_equal(mixed, plain[:len(mixed)])
 
 
-def test_motor_babbling_resumes_identically_mid_movement():
-    model, b = babble(4, 23, motor=0.5, n_subtargets=5)
+@pytest.mark.parametrize("path", ["jump", "line"])
+def test_motor_babbling_resumes_identically_mid_movement(path):
+    model = make_model("wnn", ARM.dof, ARM.limits)
+    b = GoalBabbler(model, ARM.home, ARM.limits, BOX, seed=4, motor=0.5, motor_path=path, n_subtargets=5)
+    while not (b._kind == "motor" and 0 < b._step < 5 and b.n_observed > 20):  # mid-way in a motor movement
+        assert b.n_observed < 500
+        b.run(ARM.fk, 1)
     state = json.loads(json.dumps(b.state_dict()))
     twin_model = make_model("wnn", ARM.dof, ARM.limits)
     twin_model.update_batch(model.database.q, model.database.x)
-    twin = GoalBabbler(twin_model, ARM.home, ARM.limits, BOX, seed=0, motor=0.5, n_subtargets=5)
+    twin = GoalBabbler(twin_model, ARM.home, ARM.limits, BOX, seed=0, motor=0.5, motor_path=path, n_subtargets=5)
     twin.load_state_dict(state)
     b.run(ARM.fk, 40)
     twin.run(ARM.fk, 40)

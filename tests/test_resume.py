@@ -203,3 +203,27 @@ def test_the_fingerprint_ignores_runs_and_parallel_only(tmp_path):
     for change in ({"seed": 12}, {"samples": 300}, {"eval_every": 50}, {"conditions": {"wnn": {"model": "nn"}}}):
         assert fingerprint(resolved(**change)) != base, change
     assert expected_counts(250, 100) == [100, 200, 250] and expected_counts(200, 100) == [100, 200]
+    with_motor = dict(TINY, conditions={"wnn": {"model": "wnn", "babbling": {"motor": 0.5}}, "nswnn": {"model": "nswnn"}})
+    assert fingerprint(resolved(**with_motor)) != base  # a babbling change is another experiment
+
+
+def test_a_folder_written_before_later_babbling_keys_resumes(finished, tmp_path, capsys):
+    """config.yaml of an earlier version: a full babbling copy in every condition, no motor
+    keys, records fingerprinted the old way. The same experiment: kept, nothing rerun."""
+    from kin_bringup.resume import legacy_fingerprint
+
+    out = tmp_path / "out"
+    shutil.copytree(finished, out)
+    old = yaml.safe_load((out / "config.yaml").read_text())
+    for b in [old["babbling"], *(c.setdefault("babbling", {}) for c in old["conditions"].values())]:
+        b.update({k: v for k, v in old["babbling"].items() if k not in ("motor", "motor_path")})
+        b.pop("motor", None)
+        b.pop("motor_path", None)
+    (out / "config.yaml").write_text(yaml.safe_dump(old, sort_keys=False))
+    for p in (out / "runs").glob("*.json"):
+        rec = json.loads(p.read_text())
+        rec["config_sha256"] = legacy_fingerprint(old)
+        p.write_text(json.dumps(rec))
+    assert main(["run", str(_config(tmp_path)), "--out", str(out), "--resume"]) == 0
+    assert "keeping 4 finished run(s) of 4, running 0" in capsys.readouterr().out
+    assert _per_run(out) == _per_run(finished)

@@ -59,24 +59,42 @@ def test_stop_escalates_when_sigint_is_ignored(graph_env, tmp_path):
     assert code != 0 and not stubborn.alive()
 
 
-def test_cpu_seconds_counts_the_node_process_cpu(tmp_path):
+def test_cpu_seconds_counts_the_node_process_cpu_and_only_the_node(graph_env, tmp_path):
+    import os
     import subprocess
     import sys
     import time
 
-    from kin_bringup.process import NodeProcess
-    busy = NodeProcess("busy", "unused", [], {}, tmp_path / "b.log")
-    assert busy.cpu_seconds() is None  # not started
-    busy.proc = subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+    from kin_bringup.process import NodeProcess, cpu_of_stat
+    tick = 1 / os.sysconf("SC_CLK_TCK")
+    # the parsing: fields 14 and 15, after a command name holding spaces and parentheses
+    assert cpu_of_stat("42 (a b) (c)) S 1 2 3 4 5 6 7 8 9 10 250 50 0 0 20 0 1 0") == pytest.approx(300 * tick)
+    with open("/proc/self/stat") as f:  # and it counts CPU: this process spins a little
+        before = cpu_of_stat(f.read())
+    t0 = time.process_time()
+    while time.process_time() - t0 < 0.2:
+        pass
+    with open("/proc/self/stat") as f:
+        assert cpu_of_stat(f.read()) >= before + 0.1
+
+    node = NodeProcess("sleeper", "kin_bringup._ignore_sigint", [], dict(graph_env, KIN_READY_FILE=str(tmp_path / "ready")),
+                       tmp_path / "s.log")
+    assert node.cpu_seconds() is None  # not started
+    node.start()
     try:
-        deadline = time.monotonic() + 30
-        while (busy.cpu_seconds() or 0.0) < 0.3:  # a spinning child accumulates CPU
-            assert time.monotonic() < deadline, busy.cpu_seconds()
-            time.sleep(0.05)
-        first = busy.cpu_seconds()
-        while busy.cpu_seconds() <= first:  # and keeps doing so
-            assert time.monotonic() < deadline
-            time.sleep(0.05)
+        deadline = time.monotonic() + 20
+        while not (tmp_path / "ready").exists():
+            assert time.monotonic() < deadline and node.alive(), node.tail()
+            time.sleep(0.02)  # polling a file the child writes; no ROS executor to spin here
+        cpu = node.cpu_seconds()
+        assert cpu is not None and 0 <= cpu < 30  # the interpreter's start-up, then asleep
     finally:
-        busy.stop(grace=0.5)
-    assert busy.cpu_seconds() is None  # exited
+        node.stop(grace=0.5)
+    assert node.cpu_seconds() is None  # exited
+    # a pid that is not the node (a host prefix that forks instead of exec'ing): unknown, not 0
+    other = NodeProcess("wrapped", "kin_bringup._ignore_sigint", [], {}, tmp_path / "w.log")
+    other.proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"], start_new_session=True)
+    try:
+        assert other.alive() and other.cpu_seconds() is None
+    finally:
+        other.stop(grace=0.5)

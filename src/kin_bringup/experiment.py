@@ -85,7 +85,7 @@ BABBLING = {
     "regions": Field(int, 6, lo=1, hi=1000, help="goals: interest - regions per task-space axis"),
     "window": Field(int, 12, lo=2, hi=100_000, help="goals: interest - competences kept per region"),
     "uniform_share": Field(float, 0.2, lo=0.0, hi=1.0, help="goals: interest - share of uniform goals"),
-    "motor": Field(float, 0.0, lo=0.0, hi=1.0, help="share of movements that are motor babbling (random postures)"),
+    "motor": Field(float, 0.0, lo=0.0, hi=1.0, help="share of goal movements replaced by motor babbling (random postures)"),
     "motor_path": Field(str, "jump", choices=("jump", "line"), help="motor movements: T random postures, or a joint line to one"),
 }
 SOURCE = {

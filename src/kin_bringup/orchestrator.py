@@ -430,10 +430,11 @@ class Orchestrator:
 
                 # Faults and deaths are watched while the start call waits too: a lost reply
                 # can cost a retry of seconds, and the learner runs meanwhile.
-                graph.call_trigger(f"{TARGET_NS}/learner/start", procs, self.cancel, startup,
-                                   tick=tick, on_death=on_death)
+                # The learner's CPU from here (it idles until started) to the last evaluation.
                 learner = nodes.find("learner", TARGET_NS)
                 cpu_at_start = learner.cpu_seconds() if isinstance(learner, NodeProcess) else None
+                graph.call_trigger(f"{TARGET_NS}/learner/start", procs, self.cancel, startup,
+                                   tick=tick, on_death=on_death)
                 graph.watch_checkpoint(TARGET_NS)
                 learner_done_at: list[float] = []  # when the learner was first seen at the end
 
@@ -453,7 +454,7 @@ class Orchestrator:
                                  f"the evaluation at {exp.samples} samples", tick, on_death)
                 tick()
                 # Learner CPU of the run (issue targets): only when the same process ran it all.
-                if cpu_at_start is not None and nodes.find("learner", TARGET_NS) is learner:
+                if cpu_at_start is not None and f"{TARGET_NS}/learner" not in nodes.restarts:
                     cpu_at_end = learner.cpu_seconds()
                     curve.learner_cpu_s = None if cpu_at_end is None else cpu_at_end - cpu_at_start
             except (NodeDied, RunFailed, KinError) as e:

@@ -103,14 +103,18 @@ class NodeProcess:
         return self.proc is not None and self.proc.poll() is None
 
     def cpu_seconds(self) -> float | None:
-        """User + system CPU the node process has used so far (Linux /proc), None if unknown
-        (not started, exited, or no /proc). With a host prefix the pid is still the node's."""
+        """User + system CPU the node process has used so far (Linux /proc), None if unknown:
+        not started, exited, no /proc, or the pid is not the node itself (a host prefix such as
+        ssh or `sh -c` that does not exec the node; `ip netns exec` does)."""
         if not self.alive():
             return None
         try:
+            with open(f"/proc/{self.proc.pid}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+            if LIFELINE.encode() not in argv or self.module.encode() not in argv:
+                return None
             with open(f"/proc/{self.proc.pid}/stat") as f:
-                fields = f.read().rpartition(")")[2].split()  # the command name may hold spaces
-            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
+                return cpu_of_stat(f.read())
         except (OSError, ValueError, IndexError):
             return None
 
@@ -153,6 +157,13 @@ class NodeProcess:
         if self.proc is not None and self.proc.poll() is None:
             self._signal_group(signal.SIGKILL)
             self._reaped()
+
+
+def cpu_of_stat(stat: str) -> float:
+    """utime + stime in seconds from a /proc/<pid>/stat line (fields 14 and 15; the command
+    name in field 2 is in parentheses and may hold spaces and parentheses)."""
+    fields = stat.rpartition(")")[2].split()  # fields from 3 on
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def start_node(kind: str, *, env: dict[str, str], log_dir: Path, name: str | None = None,

@@ -10,6 +10,8 @@ the sha256 of every file the run left (its store, its transfer report). A run is
   - every file still has the recorded sha256 (store complete and untouched).
 The fingerprint is the resolved config (as config.yaml holds it) without `runs` and `parallel`:
 run k of a condition depends on neither, so a sweep can be resumed with more runs or cores.
+Babbling keys added later (LATER_BABBLING_DEFAULTS) count only when they are not at the value
+that means "off", so folders written before them resume.
 
 Everything here only reads: a refused resume leaves the folder as it was.
 """
@@ -42,7 +44,45 @@ def normalised(resolved: dict) -> dict:
     return yaml.safe_load(yaml.safe_dump(resolved, sort_keys=False))
 
 
+# Babbling keys added after results folders existed, with the value that means "off" (what a
+# folder without them ran with): left out of the fingerprint, so those folders stay resumable and
+# their records' fingerprints stay valid.
+LATER_BABBLING_DEFAULTS = {"motor": 0.0, "motor_path": "jump"}
+
+
+def _without_later_defaults(babbling):
+    if not isinstance(babbling, dict):
+        return babbling
+    return {k: v for k, v in babbling.items() if LATER_BABBLING_DEFAULTS.get(k, object()) != v}
+
+
+def comparable(resolved: dict) -> dict:
+    """What the fingerprint covers: the normalised config without NOT_FINGERPRINTED keys and
+    without later babbling keys at their off value; a condition's babbling keeps only the keys
+    that differ from the top-level babbling (config.yaml once held a full copy per condition,
+    now only the override: the same experiment either way)."""
+    body = {k: v for k, v in normalised(resolved).items() if k not in NOT_FINGERPRINTED}
+    top = _without_later_defaults(body.get("babbling"))
+    if "babbling" in body:
+        body["babbling"] = top
+    if isinstance(body.get("conditions"), dict):
+        def own(c):
+            if not (isinstance(c, dict) and isinstance(c.get("babbling"), dict)):
+                return c
+            b = {k: v for k, v in _without_later_defaults(c["babbling"]).items()
+                 if not (isinstance(top, dict) and top.get(k, object()) == v)}
+            return {k: v for k, v in c.items() if k != "babbling"} | ({"babbling": b} if b else {})
+        body["conditions"] = {name: own(c) for name, c in body["conditions"].items()}
+    return body
+
+
 def fingerprint(resolved: dict) -> str:
+    return hashlib.sha256(json.dumps(comparable(resolved), sort_keys=True).encode()).hexdigest()
+
+
+def legacy_fingerprint(resolved: dict) -> str:
+    """The fingerprint as records written before `comparable` hold it (the plain normalised
+    config): such a record belongs to its folder's config.yaml."""
     body = {k: v for k, v in normalised(resolved).items() if k not in NOT_FINGERPRINTED}
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
@@ -116,8 +156,9 @@ def _refuse(folder: Path, what: str) -> KinError:
     return KinError(f"--resume {folder}: {what}; nothing was changed (use --force to start it afresh)")
 
 
-def check_config(folder: Path, resolved: dict) -> None:
-    """Refuse unless config.yaml in `folder` is the same config (ignoring runs and parallel)."""
+def check_config(folder: Path, resolved: dict) -> dict:
+    """Refuse unless config.yaml in `folder` is the same config (ignoring runs and parallel);
+    returns config.yaml as read."""
     path = folder / "config.yaml"
     try:
         old = yaml.safe_load(path.read_text())
@@ -126,9 +167,10 @@ def check_config(folder: Path, resolved: dict) -> None:
     if not isinstance(old, dict):
         raise _refuse(folder, f"{path.name} is not a resolved experiment config")
     if fingerprint(old) != fingerprint(resolved):
-        new = normalised(resolved)
-        keys = sorted(k for k in set(old) | set(new) if k not in NOT_FINGERPRINTED and old.get(k) != new.get(k))
+        a, b = comparable(old), comparable(resolved)
+        keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
         raise _refuse(folder, f"it was made with another config ({path.name} differs in {', '.join(keys)})")
+    return old
 
 
 def check_summary(folder: Path) -> None:
@@ -144,7 +186,7 @@ def check_summary(folder: Path) -> None:
                 raise _refuse(folder, f"{name} is corrupted ({' '.join(str(e).split())[:160]})") from None
 
 
-def kept_run(folder: Path, tag: str, config_fingerprint: str, counts: list[int]) -> KeptRun | None:
+def kept_run(folder: Path, tag: str, config_fingerprint: str | frozenset[str], counts: list[int]) -> KeptRun | None:
     """The run's record if it may be kept; None if the run has to run (again); KinError if the
     folder is inconsistent (a corrupted record, another config, a store changed after the run)."""
     path = record_path(folder, tag)
@@ -162,7 +204,8 @@ def kept_run(folder: Path, tag: str, config_fingerprint: str, counts: list[int])
         cpu = None if cpu is None else float(cpu)
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise _refuse(folder, f"run {tag}: {rel} is corrupted ({' '.join(str(e).split())[:120]})") from None
-    if rec.get("config_sha256") != config_fingerprint:
+    accepted = {config_fingerprint} if isinstance(config_fingerprint, str) else config_fingerprint
+    if rec.get("config_sha256") not in accepted:
         raise _refuse(folder, f"run {tag}: {rel} was made with another config")
     if [e.samples for e in evaluations] != counts:
         return None  # the run ended without every evaluation: it runs again
@@ -178,9 +221,12 @@ def kept_run(folder: Path, tag: str, config_fingerprint: str, counts: list[int])
 def plan_resume(folder: Path, resolved: dict, tags: list[str], samples: int, eval_every: int) -> dict[str, KeptRun]:
     """The runs of `folder` that `--resume` keeps (by tag); raises KinError (one line, naming the
     file or run) where the folder cannot be resumed. Reads only."""
-    check_config(folder, resolved)
+    old = check_config(folder, resolved)
     check_summary(folder)
-    fp, counts = fingerprint(resolved), expected_counts(samples, eval_every)
+    # a record holds the fingerprint of the config it ran with: today's, or (written by an
+    # earlier version) the legacy one of the folder's config.yaml, which check_config found equal
+    fp = frozenset({fingerprint(resolved), legacy_fingerprint(old)})
+    counts = expected_counts(samples, eval_every)
     kept = {}
     for tag in tags:
         k = kept_run(folder, tag, fp, counts)

@@ -83,7 +83,8 @@ class GoalBabbler:
         kept per region, share of uniform goals (used with goals="interest").
       verify: probability that a movement visits a transferred sample the robot has not
         tested yet (model.untested_sample, a kin_learner.trust.TrustedModel); 0: off.
-      motor: probability that a movement is motor babbling instead of a goal movement; 0: off.
+      motor: probability that a movement which would go to a goal (no return home, no
+        verification visit) is motor babbling instead; 0: off.
       motor_path: "jump" (T independent uniformly random postures) or "line" (a noise-free
         joint-space line to one uniformly random posture).
     """
@@ -238,7 +239,9 @@ class GoalBabbler:
         if self._kind == _MOTOR:
             if self.motor_path == "jump":
                 return self._motor_rng.uniform(self.limits[:, 0], self.limits[:, 1]), None
-            return self._start + frac * (self._visit_q - self._start), None
+            # a line like a visit's: ends exactly on the drawn posture, never a rounding outside
+            q = self._visit_q.copy() if self._step + 1 == self.n_subtargets else self._start + frac * (self._visit_q - self._start)
+            return np.clip(q, self.limits[:, 0], self.limits[:, 1]), None
         target = self._start + frac * (self.goal - self._start)
         q = self.model.inverse(target) + self.noise(target)
         return np.clip(q, self.limits[:, 0], self.limits[:, 1]), target

@@ -69,8 +69,8 @@ class LearnerNode(Node):
         uniform_share = declare(self, "babbling.uniform_share", 0.2, "interest goals: share of uniform goals", lo=0.0, hi=1.0)
         verify = declare(self, "babbling.verify", 0.0, "share of movements that visit a transferred sample "
                          "no own one has tested yet (needs trust.enabled)", lo=0.0, hi=1.0)
-        motor = declare(self, "babbling.motor", 0.0, "share of movements that are motor babbling "
-                        "(uniformly random postures instead of a goal)", lo=0.0, hi=1.0)
+        motor = declare(self, "babbling.motor", 0.0, "share of goal movements replaced by motor "
+                        "babbling (uniformly random postures)", lo=0.0, hi=1.0)
         motor_path = declare(self, "babbling.motor_path", "jump", "motor movements: T random postures, or a "
                              "joint line to one", choices=MOTOR_PATHS)
         reply_timeout = declare(self, "reply_timeout_s", 2.0, "simulator reply timeout (s)", lo=0.01, hi=600.0)
