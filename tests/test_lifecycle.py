@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from kin_bringup.process import NodeProcess
-from kin_common.domains import claim_domain, claim_folder
+from kin_common.domains import LOCK_DIR, claim_domain, claim_folder
 
 pytestmark = [pytest.mark.ros, pytest.mark.multiprocess]
 
@@ -80,28 +80,37 @@ def _ppid(pid: int) -> int:
 
 
 def _node_domains(pids) -> set[int]:
+    """The domains whose claim (an flock on LOCK_DIR/<domain>.lock) the processes hold open."""
     doms = set()
     for pid in pids:
         try:
-            env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+            targets = [os.readlink(f"/proc/{pid}/fd/{fd}") for fd in os.listdir(f"/proc/{pid}/fd")]
         except OSError:
             continue
-        doms |= {int(e.split(b"=", 1)[1]) for e in env if e.startswith(b"ROS_DOMAIN_ID=")}
+        doms |= {int(Path(t).stem) for t in targets
+                 if Path(t).parent == LOCK_DIR and Path(t).suffix == ".lock" and Path(t).stem.isdigit()}
     return doms
 
 
 def _nodes_up(out: Path, n: int):
+    """The node processes of `out`: `python -m kin_common.lifeline <module>` ones, and forks of
+    its fork server (whose command line they share: a fork server process whose parent is one)."""
     def pred():
-        nodes = {p: c for p, c in _processes_with(str(out)).items()
-                 if ".node " in c and not c.startswith("sh ")}
+        procs = _processes_with(str(out))
+        servers = {p for p, c in procs.items() if "kin_bringup.forkserver" in c}
+        nodes = {p: c for p, c in procs.items()
+                 if (".node " in c and not c.startswith("sh ")) or (p in servers and _ppid(p) in servers)}
         return nodes if len(nodes) >= n else None
     return pred
 
 
-@pytest.mark.parametrize("prefix", [None, FORKING_PREFIX], ids=["direct", "forking_prefix"])
-def test_sigkill_of_kin_run_leaves_no_process_and_frees_its_domain(graph_env, tmp_path, prefix):
+@pytest.mark.parametrize(("prefix", "fork_server"), [(None, False), (None, True), (FORKING_PREFIX, True)],
+                         ids=["direct", "forked", "forking_prefix"])
+def test_sigkill_of_kin_run_leaves_no_process_and_frees_its_domain(graph_env, tmp_path, prefix, fork_server,
+                                                                    monkeypatch):
     out = tmp_path / "out"
     config = dict(TINY, hosts={"target": {"prefix": prefix}}) if prefix else TINY
+    monkeypatch.setenv("KIN_FORK_SERVER", "1" if fork_server else "0")
     proc = _start_kin_run(tmp_path, config, out, tmp_path / "kin.log")
     try:
         nodes = _wait_for(_nodes_up(out, 3), 60, "the three node processes of run 0", proc)
@@ -111,6 +120,8 @@ def test_sigkill_of_kin_run_leaves_no_process_and_frees_its_domain(graph_env, tm
         if prefix:  # the nodes are the shells' children, not kin run's
             shells = {p for p, c in _processes_with(str(out)).items() if c.startswith("sh -c")}
             assert len(shells) == 3 and parents == shells, _processes_with(str(out))
+        elif fork_server:  # forks of kin run's one fork server
+            assert len(parents) == 1 and {_ppid(p) for p in parents} == {proc.pid}, _processes_with(str(out))
         else:
             assert parents == {proc.pid}
         t0 = time.monotonic()

@@ -33,6 +33,7 @@ from std_srvs.srv import Trigger
 
 from kin_bringup import resume
 from kin_bringup.experiment import Condition, Experiment
+from kin_bringup.forkserver import ForkServer
 from kin_bringup.process import NodeDied, NodeProcess, start_node, stop_all
 from kin_common import dds, qos
 from kin_common.domains import private_domain
@@ -271,9 +272,11 @@ class _Launcher:
             host = self.orch.exp.hosts.get("source" if ns == SOURCE_NS else "target", {})
             h = start_node(kind, env=dict(self.env, **host.get("env", {})), log_dir=self.orch.logs, name=name,
                            namespace=ns, params_file=pfile, keep_fds=(self.claim.fd, *self.orch.keep_fds),
-                           prefix=host.get("prefix"))
+                           prefix=host.get("prefix"), server=self.orch.fork_server)
         self.handles.append(h)
         self.specs[id(h)] = (kind, ns, tag, params)
+        if getattr(h, "forked", False):
+            self.orch.forked_nodes += 1
         return h
 
     def stop(self) -> None:
@@ -292,6 +295,11 @@ class Orchestrator:
             raise ConfigError("faults/on_node_death/hosts", "in-process run",
                               "process runs only (in-process nodes cannot be killed, restarted or moved)")
         self.cancel = threading.Event()
+        # Node processes are forked from a pre-imported server while run() runs (kin_bringup.
+        # forkserver); KIN_FORK_SERVER=0 starts every node as a new interpreter instead.
+        self.use_fork_server = not in_process and os.environ.get("KIN_FORK_SERVER", "1") != "0"
+        self.fork_server: ForkServer | None = None
+        self.forked_nodes = 0  # node processes started as forks of it (the others: new interpreters)
         self.fingerprint = resume.fingerprint(exp.resolved())
         self.grid_file = self.out / "grid.csv"
         self.logs = self.out / "logs"
@@ -503,6 +511,19 @@ class Orchestrator:
             os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         dds.apply_to_this_process()
         self.prepare()
+        if self.use_fork_server and self.fork_server is None:  # from this thread, which outlives the nodes
+            try:
+                self.fork_server = ForkServer(node_env(0), self.logs / "forkserver.log", label=str(self.logs))
+            except OSError as e:
+                self.log(f"fork server unavailable ({e}); every node starts a new interpreter")
+        try:
+            return self._run(on_result, skip)
+        finally:
+            if self.fork_server is not None:
+                self.fork_server.close()
+                self.fork_server = None
+
+    def _run(self, on_result, skip) -> list[RunResult]:
         results: list[RunResult] = []
         specs = [s for s in self.specs() if s.tag not in skip]
         source_errors: dict[int, str] = {}

@@ -64,18 +64,29 @@ def _param_literal(v) -> str:
 
 class NodeProcess:
     def __init__(self, name: str, module: str, args: list[str], env: dict[str, str], log_path: Path,
-                 keep_fds: tuple[int, ...] = (), prefix: list[str] | None = None):
+                 keep_fds: tuple[int, ...] = (), prefix: list[str] | None = None, server=None):
         self.name, self.module, self.args, self.env, self.log_path = name, module, args, env, Path(log_path)
         self.keep_fds = tuple(fd for fd in keep_fds if fd >= 0)
         # e.g. ['ip', 'netns', 'exec', 'kin-a']: it execs the node, so pid and group stay the node's
         self.prefix = list(prefix or [])
-        self.proc: subprocess.Popen | None = None
+        # a kin_bringup.forkserver.ForkServer: fork the node from it (not behind a prefix)
+        self.server = None if self.prefix else server
+        self.proc = None  # subprocess.Popen, or forkserver.ForkedProcess
+        self.forked = False
 
     def command(self) -> list[str]:
         return [*self.prefix, sys.executable, "-m", LIFELINE, self.module, *self.args]
 
     def start(self) -> NodeProcess:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        if self.server is not None:
+            try:
+                self.proc = self.server.spawn(self.module, self.args, self.env, self.log_path, self.keep_fds)
+                self.forked = True
+                return self
+            except OSError as e:  # a server that died or cannot fork: a new interpreter, as without it
+                with open(self.log_path, "a") as f:
+                    f.write(f"[kin] fork server unavailable ({e}); starting a new interpreter\n")
         log = open(self.log_path, "ab")
         try:
             # stdin=PIPE is the lifeline: we never write to it; its end-of-file tells the node
@@ -109,10 +120,11 @@ class NodeProcess:
         if not self.alive():
             return None
         try:
-            with open(f"/proc/{self.proc.pid}/cmdline", "rb") as f:
-                argv = f.read().split(b"\0")
-            if LIFELINE.encode() not in argv or self.module.encode() not in argv:
-                return None
+            if not self.forked:  # a fork of the server is the node; otherwise check the pid is
+                with open(f"/proc/{self.proc.pid}/cmdline", "rb") as f:
+                    argv = f.read().split(b"\0")
+                if LIFELINE.encode() not in argv or self.module.encode() not in argv:
+                    return None
             with open(f"/proc/{self.proc.pid}/stat") as f:
                 return cpu_of_stat(f.read())
         except (OSError, ValueError, IndexError):
@@ -169,14 +181,15 @@ def cpu_of_stat(stat: str) -> float:
 def start_node(kind: str, *, env: dict[str, str], log_dir: Path, name: str | None = None,
                namespace: str | None = None, params_file: str | Path | None = None,
                params: dict | None = None, keep_fds: tuple[int, ...] = (),
-               prefix: list[str] | None = None) -> NodeProcess:
+               prefix: list[str] | None = None, server=None) -> NodeProcess:
     """Start one Kin node (`kind` in NODE_MODULES) as its own process. `keep_fds`: descriptors
     the child inherits (the run's domain claim, so the domain stays taken while it lives)."""
     if kind not in NODE_MODULES:
         raise ValueError(f"kind: got {kind!r}; allowed: {', '.join(NODE_MODULES)}")
     label = name or f"{(namespace or '').strip('/') or 'root'}_{kind}"
     args = ros_args(namespace=namespace, params_file=params_file, params=params)
-    return NodeProcess(label, NODE_MODULES[kind], args, env, Path(log_dir) / f"{label}.log", keep_fds, prefix).start()
+    return NodeProcess(label, NODE_MODULES[kind], args, env, Path(log_dir) / f"{label}.log", keep_fds, prefix,
+                       server).start()
 
 
 def stop_all(nodes: list[NodeProcess], grace: float = 5.0) -> None:

@@ -1,0 +1,317 @@
+"""Node processes forked from a pre-imported server instead of started as new interpreters.
+
+Every node still runs in a process of its own, created for its run and gone with it, exactly
+as `python -m kin_common.lifeline <module>` would run it; only the start differs. A fresh
+interpreter spends 0.3-1.7 s of CPU importing rclpy, PyBullet, numpy, scipy and scikit-learn
+before a node exists (most of a short run's cost: three to six nodes per run). The server
+imports them once; a node is then a fork of it (copy-on-write, milliseconds), which runs the
+node module as `__main__` with the node's own arguments, environment and log file. A run
+therefore starts from the same code in a new process, with no state of any earlier run: the
+results are the same as with new interpreters (tests/test_forkserver.py compares the two),
+and a node that dies takes nothing else with it.
+
+    python -m kin_bringup.forkserver SOCKET_FD [LABEL]
+
+(LABEL, e.g. the results folder's log directory, only names the server and its nodes in `ps`:
+a forked node's command line is the server's.)
+
+Protocol, over a Unix SOCK_SEQPACKET socket pair (one JSON message per packet; descriptors a
+node must hold, such as its run's domain claim, ride along with SCM_RIGHTS):
+  -> {"op": "spawn", "id": N, "module": M, "args": [...], "env": {...}, "log": PATH}
+  <- {"op": "started", "id": N, "pid": P} or {"op": "failed", "id": N, "error": TEXT}
+  <- {"op": "exit", "id": N, "code": C}     (C as subprocess.Popen gives it: -SIG for a signal)
+The server's stdin is the orchestrator's lifeline pipe (kin_common.lifeline) and every node
+inherits it: when the orchestrator is gone, however, the server sees end-of-file and exits and
+each node stops itself as it always did. The server also asks for SIGTERM on its parent's death,
+and each node for SIGTERM on the server's.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import traceback
+from pathlib import Path
+
+MAX_PACKET = 1 << 20
+MAX_FDS = 16
+PRELOAD = ("rclpy", "numpy", "scipy.spatial", "pybullet", "sklearn.mixture", "sklearn.cluster",
+           "kin_sim.node", "kin_learner.node", "kin_eval.node", "kin_transfer.node")
+
+
+# -- the server ---------------------------------------------------------------------------------
+def _child(req: dict, fds: list[int], server: socket.socket, private: tuple[int, ...]) -> int:
+    """In the forked child: become the node's process and run its module (never returns to the
+    server loop)."""
+    from kin_common import lifeline
+
+    os.setsid()  # its own session and group, as start_new_session gives a Popen'd node
+    signal.set_wakeup_fd(-1)
+    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+    server.close()
+    for fd in private:  # the server's own descriptors (wake-up pipe, selector)
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    log = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(log, 1)
+    os.dup2(log, 2)
+    os.close(log)
+    for fd in fds:  # the claims it holds for its lifetime (inheritable, as pass_fds makes them)
+        os.set_inheritable(fd, True)
+    os.environ.clear()
+    os.environ.update(req["env"])
+    os.environ[lifeline.PARENT_ENV] = str(os.getppid())
+    return lifeline.main([req["module"], *req["args"]])
+
+
+def _spawn(req: dict, fds: list[int], server: socket.socket, private: tuple[int, ...]) -> int:
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid:
+        for fd in fds:  # the child holds them now
+            os.close(fd)
+        return pid
+    code = 1
+    try:
+        code = _child(req, fds, server, private)
+    except SystemExit as e:  # the node module's `raise SystemExit(main())`
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    except BaseException:
+        traceback.print_exc()
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
+def _send(sock: socket.socket, msg: dict) -> None:
+    try:
+        sock.send(json.dumps(msg).encode())
+    except OSError:
+        pass  # the orchestrator is gone; its end-of-file ends the loop
+
+
+def serve(sock: socket.socket) -> int:
+    from kin_common.lifeline import set_parent_death_signal
+
+    set_parent_death_signal(signal.SIGTERM)
+    for name in PRELOAD:
+        __import__(name)
+    children: dict[int, int] = {}  # pid -> request id
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_w, False)
+    signal.set_wakeup_fd(wake_w)
+    signal.signal(signal.SIGCHLD, lambda *_: None)  # wakes the selector through the pipe
+    sel = selectors.DefaultSelector()
+    sel.register(sock, selectors.EVENT_READ, "sock")
+    sel.register(0, selectors.EVENT_READ, "lifeline")
+    sel.register(wake_r, selectors.EVENT_READ, "wake")
+    while True:
+        for key, _ in sel.select(timeout=1.0):
+            if key.data == "lifeline":
+                try:
+                    if not os.read(0, 4096):
+                        return 0  # the orchestrator is gone; the nodes follow by their lifeline
+                except OSError:
+                    return 0
+            elif key.data == "wake":
+                os.read(wake_r, 4096)
+            else:
+                try:
+                    data, fds, _, _ = socket.recv_fds(sock, MAX_PACKET, MAX_FDS)
+                except OSError:
+                    return 0
+                if not data:
+                    return 0  # the orchestrator closed the socket: no more nodes
+                req = json.loads(data)
+                try:
+                    pid = _spawn(req, fds, sock, (wake_r, wake_w, sel.fileno()))
+                except OSError as e:
+                    _send(sock, {"op": "failed", "id": req["id"], "error": str(e)})
+                    continue
+                children[pid] = req["id"]
+                _send(sock, {"op": "started", "id": req["id"], "pid": pid})
+        while children:  # reap every child that has ended, and say so
+            try:
+                pid, status = os.waitpid(-1, os.WNOHANG)
+            except ChildProcessError:
+                break
+            if pid == 0:
+                break
+            if pid in children:
+                _send(sock, {"op": "exit", "id": children.pop(pid), "code": os.waitstatus_to_exitcode(status)})
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) not in (1, 2) or not argv[0].isdigit():
+        print("usage: python -m kin_bringup.forkserver SOCKET_FD [LABEL] (started by the orchestrator)", file=sys.stderr)
+        return 2
+    return serve(socket.socket(fileno=int(argv[0])))
+
+
+# -- the orchestrator's side ----------------------------------------------------------------------
+class ForkedProcess:
+    """A node forked by the server, with the part of subprocess.Popen that NodeProcess uses."""
+
+    def __init__(self, pid: int, args: list[str], server: ForkServer):
+        self.pid, self.args, self.stdin, self.returncode = pid, args, None, None
+        self._done = threading.Event()
+        self._server = server
+
+    def _ended(self, code: int) -> None:
+        self.returncode = code
+        self._done.set()
+
+    def poll(self) -> int | None:
+        if self.returncode is None and not self._server.alive():
+            self._orphaned()
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        step = 0.5 if timeout is None else min(0.5, timeout)
+        deadline = None if timeout is None else _now() + timeout
+        while not self._done.wait(step):
+            if self.poll() is not None:
+                break
+            if deadline is not None and _now() >= deadline:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+        return self.returncode
+
+    def _orphaned(self) -> None:
+        # The server died first: nobody reports this node's exit; it is known by its pid only.
+        try:
+            os.kill(self.pid, 0)
+            with open(f"/proc/{self.pid}/stat") as f:
+                if f.read().rpartition(")")[2].split()[0] != "Z":
+                    return  # still running
+        except OSError:
+            pass
+        self._ended(-signal.SIGKILL)
+
+
+def _now() -> float:
+    import time
+
+    return time.monotonic()
+
+
+class ForkServer:
+    """The server process and its socket; spawn() is safe from any thread. Start it from a
+    thread that outlives every node it forks (its parent-death signal follows that thread)."""
+
+    def __init__(self, env: dict[str, str], log_path: Path, label: str = "", start_timeout: float = 60.0):
+        self._sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+        log = open(log_path, "ab")
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-m", "kin_bringup.forkserver", str(theirs.fileno()),
+                                          *([label] if label else [])],
+                                         env=env, stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT,
+                                         pass_fds=(theirs.fileno(),), start_new_session=True)
+        finally:
+            log.close()
+            theirs.close()
+        self.log_path, self.start_timeout = Path(log_path), start_timeout
+        self._lock = threading.Lock()
+        self._next = 0
+        self._waiting: dict[int, tuple[threading.Event, list, list[str]]] = {}
+        self._children: dict[int, ForkedProcess] = {}
+        self._closed = False
+        self._reader = threading.Thread(target=self._read, name="kin-forkserver", daemon=True)
+        self._reader.start()
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def _read(self) -> None:
+        while True:
+            try:
+                data = self._sock.recv(MAX_PACKET)
+            except OSError:
+                data = b""
+            if not data:
+                break
+            msg = json.loads(data)
+            if msg["op"] == "exit":  # always after its "started": the server sends in that order
+                child = self._children.pop(msg["id"], None)
+                if child is not None:
+                    child._ended(int(msg["code"]))
+                continue
+            with self._lock:
+                waiting = self._waiting.get(msg["id"])
+                if waiting is None:
+                    continue
+                ev, box, cmd = waiting
+                if msg["op"] == "started":  # registered here, before its exit can be read
+                    child = ForkedProcess(int(msg["pid"]), cmd, self)
+                    self._children[msg["id"]] = child
+                    box.append(child)
+                else:
+                    box.append(msg)
+            ev.set()
+        for ev, _, _ in list(self._waiting.values()):  # the server is gone: nobody will answer
+            ev.set()
+
+    def spawn(self, module: str, args: list[str], env: dict[str, str], log_path: Path,
+              fds: tuple[int, ...] = ()) -> ForkedProcess:
+        """Fork a node running `module` with `args`; raises OSError if the server cannot."""
+        with self._lock:
+            if self._closed or not self.alive():
+                raise OSError("the fork server is not running")
+            self._next += 1
+            rid = self._next
+            ev, box = threading.Event(), []
+            self._waiting[rid] = (ev, box, [sys.executable, "-m", LIFELINE_FORKED, module, *args])
+            req = {"op": "spawn", "id": rid, "module": module, "args": list(args), "env": dict(env),
+                   "log": str(log_path)}
+            try:
+                socket.send_fds(self._sock, [json.dumps(req).encode()], list(fds))
+            except OSError:
+                self._waiting.pop(rid, None)
+                raise
+        try:
+            if not ev.wait(self.start_timeout) or not box:
+                raise OSError(f"the fork server did not start {module} within {self.start_timeout:.0f} s")
+            if not isinstance(box[0], ForkedProcess):
+                raise OSError(f"the fork server could not start {module}: {box[0].get('error')}")
+            return box[0]
+        finally:
+            with self._lock:
+                self._waiting.pop(rid, None)
+
+    def close(self, timeout: float = 10.0) -> None:
+        """No more nodes: the server exits, and so does every node it forked that still runs
+        (their lifeline, the server's stdin, ends here)."""
+        with self._lock:
+            self._closed = True
+        try:
+            self._sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self._sock.close()
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+LIFELINE_FORKED = "kin_bringup.forkserver"  # what a forked node's command line shows (the server's)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
