@@ -276,7 +276,8 @@ class _Launcher:
         self.handles.append(h)
         self.specs[id(h)] = (kind, ns, tag, params)
         if getattr(h, "forked", False):
-            self.orch.forked_nodes += 1
+            with self.orch._count_lock:  # runs start nodes from several threads
+                self.orch.forked_nodes += 1
         return h
 
     def stop(self) -> None:
@@ -300,6 +301,7 @@ class Orchestrator:
         self.use_fork_server = not in_process and os.environ.get("KIN_FORK_SERVER", "1") != "0"
         self.fork_server: ForkServer | None = None
         self.forked_nodes = 0  # node processes started as forks of it (the others: new interpreters)
+        self._count_lock = threading.Lock()
         self.fingerprint = resume.fingerprint(exp.resolved())
         self.grid_file = self.out / "grid.csv"
         self.logs = self.out / "logs"
