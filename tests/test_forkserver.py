@@ -72,12 +72,14 @@ def test_forked_nodes_give_the_results_and_stores_of_new_interpreters(graph_env,
                 r.pop(key)
         assert reports[0] == reports[1], f
     assert forked.fork_server is None  # closed with the sweep
+    for log in (tmp_path / "forked" / "logs").glob("*_*.log"):  # each node module ran once, as __main__
+        assert "RuntimeWarning" not in log.read_text(), log
 
 
-def _ready_node(server, tmp_path: Path, env: dict, name: str) -> NodeProcess:
+def _ready_node(server, tmp_path: Path, env: dict, name: str, keep_fds: tuple[int, ...] = ()) -> NodeProcess:
     ready = tmp_path / f"{name}.ready"
     node = NodeProcess(name, "kin_bringup._ignore_sigint", [], dict(env, KIN_READY_FILE=str(ready)),
-                       tmp_path / f"{name}.log", server=server).start()
+                       tmp_path / f"{name}.log", keep_fds=keep_fds, server=server).start()
     deadline = time.monotonic() + 30
     while not ready.exists():
         assert time.monotonic() < deadline and node.alive(), node.tail()
@@ -85,19 +87,41 @@ def _ready_node(server, tmp_path: Path, env: dict, name: str) -> NodeProcess:
     return node
 
 
+def _open_fds(pid: int) -> dict[int, str]:
+    return {int(fd): os.readlink(f"/proc/{pid}/fd/{fd}") for fd in os.listdir(f"/proc/{pid}/fd")}
+
+
 def test_a_fork_ends_like_a_process_and_the_server_goes_on(graph_env, tmp_path):
-    server = ForkServer(node_env(int(graph_env["ROS_DOMAIN_ID"])), tmp_path / "server.log")
+    env = node_env(int(graph_env["ROS_DOMAIN_ID"]))
+    server = ForkServer(env, tmp_path / "server.log")
+    claim = os.open(tmp_path / "claim.lock", os.O_CREAT | os.O_RDWR)
     try:
-        a = _ready_node(server, tmp_path, graph_env, "a")
+        a = _ready_node(server, tmp_path, env, "a", keep_fds=(claim,))
         assert a.forked and a.proc.pid != server.proc.pid
         assert a.cpu_seconds() is not None
+        # it holds its stdio, the lifeline (stdin) and its claim; nothing of the server's
+        fds = _open_fds(a.proc.pid)
+        assert fds[1] == fds[2] == str(tmp_path / "a.log") and fds[0].startswith("pipe:"), fds
+        assert sorted(v for k, v in fds.items() if k > 2) == [str(tmp_path / "claim.lock")], fds
+        assert _open_fds(server.proc.pid).get(claim) != str(tmp_path / "claim.lock")  # not kept by the server
         a.kill()  # SIGKILL of its group, as fault injection does
         assert a.proc.returncode == -signal.SIGKILL and not a.alive()
-        b = _ready_node(server, tmp_path, graph_env, "b")  # the server forks on
+        b = _ready_node(server, tmp_path, env, "b")  # the server forks on
         assert b.stop(grace=0.5) == -signal.SIGTERM  # ignores SIGINT: SIGTERM follows the grace
+        # a node that needs another value of what a library reads at start: a new interpreter
+        other = _ready_node(server, tmp_path, dict(env, OMP_NUM_THREADS="3"), "other")
+        assert not other.forked
+        other.stop(grace=0.5)
+        c = _ready_node(server, tmp_path, env, "c")
     finally:
+        os.close(claim)
         server.close()
     assert server.proc.returncode == 0
+    deadline = time.monotonic() + 20  # c's lifeline ended with the server's: it stops
+    while c.alive():
+        assert time.monotonic() < deadline, "a forked node outlived close()"
+        time.sleep(0.05)  # polling another process's state with a deadline
+    c.stop(grace=0.5)
 
 
 def test_nodes_of_a_dead_server_stop_and_a_node_without_one_starts_as_a_new_interpreter(graph_env, tmp_path):
@@ -109,7 +133,7 @@ def test_nodes_of_a_dead_server_stop_and_a_node_without_one_starts_as_a_new_inte
         while node.alive():
             assert time.monotonic() < deadline, "the node outlived its server"
             time.sleep(0.05)  # polling another process's state with a deadline
-        assert node.proc.returncode is not None
+        assert node.proc.returncode == -signal.SIGKILL  # its code is unknown without the server
         late = _ready_node(server, tmp_path, graph_env, "late")  # the server is gone: a new interpreter
         assert not late.forked and "kin_common.lifeline" in " ".join(late.proc.args)
         assert "fork server unavailable" in (tmp_path / "late.log").read_text()

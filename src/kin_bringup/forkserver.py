@@ -28,6 +28,7 @@ and each node for SIGTERM on the server's.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import selectors
@@ -46,12 +47,24 @@ PRELOAD = ("rclpy", "numpy", "scipy.spatial", "pybullet", "sklearn.mixture", "sk
 
 
 # -- the server ---------------------------------------------------------------------------------
-def _child(req: dict, fds: list[int], server: socket.socket, private: tuple[int, ...]) -> int:
+def _flush_c_stdio() -> None:
+    # C-level stdio (PyBullet's and Bullet's printf) is buffered apart from Python's: flushed
+    # before a fork, so a child does not inherit (and repeat) the server's pending output, and
+    # before a child's os._exit, which would drop it.
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
+def _child(req: dict, fds: list[int], server: socket.socket, private: tuple[int, ...], server_pid: int,
+           session_ready: int) -> int:
     """In the forked child: become the node's process and run its module (never returns to the
     server loop)."""
     from kin_common import lifeline
 
     os.setsid()  # its own session and group, as start_new_session gives a Popen'd node
+    os.close(session_ready)  # the server says "started" only now: a stop can reach the group
     signal.set_wakeup_fd(-1)
     signal.signal(signal.SIGCHLD, signal.SIG_DFL)
     server.close()
@@ -68,29 +81,50 @@ def _child(req: dict, fds: list[int], server: socket.socket, private: tuple[int,
         os.set_inheritable(fd, True)
     os.environ.clear()
     os.environ.update(req["env"])
-    os.environ[lifeline.PARENT_ENV] = str(os.getppid())
+    os.environ[lifeline.PARENT_ENV] = str(server_pid)  # the lifeline checks we are still its child
+    # Run the module as a new interpreter would: as __main__ only, not a second time beside the
+    # server's preloaded copy (its dependencies stay loaded, which is the point).
+    sys.modules.pop(req["module"], None)
     return lifeline.main([req["module"], *req["args"]])
 
 
 def _spawn(req: dict, fds: list[int], server: socket.socket, private: tuple[int, ...]) -> int:
     sys.stdout.flush()
     sys.stderr.flush()
-    pid = os.fork()
+    _flush_c_stdio()
+    server_pid = os.getpid()
+    ready_r, ready_w = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        os.close(ready_r)
+        os.close(ready_w)
+        raise
     if pid:
-        for fd in fds:  # the child holds them now
-            os.close(fd)
+        os.close(ready_w)
+        try:
+            os.read(ready_r, 1)  # end-of-file once the child has its own session (or has died)
+        finally:
+            os.close(ready_r)
         return pid
     code = 1
     try:
-        code = _child(req, fds, server, private)
+        os.close(ready_r)
+        code = _child(req, fds, server, private, server_pid, ready_w)
     except SystemExit as e:  # the node module's `raise SystemExit(main())`
-        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        if isinstance(e.code, int) or e.code is None:
+            code = e.code or 0
+        else:  # as the interpreter does: the message to stderr, status 1
+            print(e.code, file=sys.stderr)
+    except KeyboardInterrupt:
+        code = 128 + signal.SIGINT
     except BaseException:
         traceback.print_exc()
     finally:
         try:
             sys.stdout.flush()
             sys.stderr.flush()
+            _flush_c_stdio()
         finally:
             os._exit(code)
 
@@ -134,14 +168,22 @@ def serve(sock: socket.socket) -> int:
                     return 0
                 if not data:
                     return 0  # the orchestrator closed the socket: no more nodes
-                req = json.loads(data)
+                req = None
                 try:
+                    req = json.loads(data)
+                    rid = req["id"]
+                    if not (isinstance(req["module"], str) and isinstance(req["args"], list)
+                            and isinstance(req["env"], dict) and isinstance(req["log"], str)):
+                        raise ValueError("module, args, env, log: of the wrong types")
                     pid = _spawn(req, fds, sock, (wake_r, wake_w, sel.fileno()))
-                except OSError as e:
-                    _send(sock, {"op": "failed", "id": req["id"], "error": str(e)})
+                except (OSError, ValueError, KeyError, TypeError) as e:
+                    for fd in fds:  # no child holds them: the claims must not stay with the server
+                        os.close(fd)
+                    _send(sock, {"op": "failed", "id": req.get("id") if isinstance(req, dict) else None,
+                                 "error": str(e)})
                     continue
-                children[pid] = req["id"]
-                _send(sock, {"op": "started", "id": req["id"], "pid": pid})
+                children[pid] = rid
+                _send(sock, {"op": "started", "id": rid, "pid": pid})
         while children:  # reap every child that has ended, and say so
             try:
                 pid, status = os.waitpid(-1, os.WNOHANG)
@@ -180,9 +222,8 @@ class ForkedProcess:
         return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:
-        step = 0.5 if timeout is None else min(0.5, timeout)
         deadline = None if timeout is None else _now() + timeout
-        while not self._done.wait(step):
+        while not self._done.wait(0.5 if deadline is None else max(0.0, min(0.5, deadline - _now()))):
             if self.poll() is not None:
                 break
             if deadline is not None and _now() >= deadline:
@@ -190,7 +231,8 @@ class ForkedProcess:
         return self.returncode
 
     def _orphaned(self) -> None:
-        # The server died first: nobody reports this node's exit; it is known by its pid only.
+        # The server died first: nobody reports this node's exit, whose code is then unknown;
+        # it is known to have ended by its pid only, and reported as killed (-SIGKILL).
         try:
             os.kill(self.pid, 0)
             with open(f"/proc/{self.pid}/stat") as f:
@@ -199,6 +241,26 @@ class ForkedProcess:
         except OSError:
             pass
         self._ended(-signal.SIGKILL)
+
+
+# Read when the interpreter or a library (OpenBLAS, OpenMP, glibc, scikit-learn, Kin's own
+# module constants) starts, i.e. in the server, not when the node starts: a node that needs
+# other values than the server's is started as a new interpreter.
+_AT_START_PREFIXES = ("PYTHON", "LD_", "MALLOC_", "GLIBC_", "OPENBLAS_", "OMP_", "GOMP_", "MKL_", "KMP_", "SKLEARN_")
+_AT_START_KEYS = ("KIN_DOMAIN_LOCK_DIR", "TZ")
+
+
+def _read_at_start(key: str) -> bool:
+    return key in _AT_START_KEYS or key.startswith(_AT_START_PREFIXES)
+
+
+def _kill_group(pid: int) -> None:
+    for kill in (os.killpg, os.kill):
+        try:
+            kill(pid, signal.SIGKILL)
+            return
+        except OSError:
+            continue
 
 
 def _now() -> float:
@@ -224,6 +286,9 @@ class ForkServer:
             log.close()
             theirs.close()
         self.log_path, self.start_timeout = Path(log_path), start_timeout
+        self.env = dict(env)
+        self._broken = False
+        self._sock.settimeout(10.0)  # a send to a stalled server fails instead of blocking
         self._lock = threading.Lock()
         self._next = 0
         self._waiting: dict[int, tuple[threading.Event, list, list[str]]] = {}
@@ -233,40 +298,53 @@ class ForkServer:
         self._reader.start()
 
     def alive(self) -> bool:
-        return self.proc.poll() is None
+        return not self._broken and self.proc.poll() is None
 
     def _read(self) -> None:
         while True:
             try:
                 data = self._sock.recv(MAX_PACKET)
+            except TimeoutError:
+                continue  # idle; the timeout is there for sends
             except OSError:
                 data = b""
             if not data:
                 break
-            msg = json.loads(data)
-            if msg["op"] == "exit":  # always after its "started": the server sends in that order
-                child = self._children.pop(msg["id"], None)
-                if child is not None:
-                    child._ended(int(msg["code"]))
-                continue
-            with self._lock:
-                waiting = self._waiting.get(msg["id"])
-                if waiting is None:
+            try:
+                msg = json.loads(data)
+                op, rid = msg["op"], msg["id"]
+                if op == "exit":  # always after its "started": the server sends in that order
+                    child = self._children.pop(rid, None)
+                    if child is not None:
+                        child._ended(int(msg["code"]))
                     continue
-                ev, box, cmd = waiting
-                if msg["op"] == "started":  # registered here, before its exit can be read
-                    child = ForkedProcess(int(msg["pid"]), cmd, self)
-                    self._children[msg["id"]] = child
-                    box.append(child)
-                else:
-                    box.append(msg)
-            ev.set()
-        for ev, _, _ in list(self._waiting.values()):  # the server is gone: nobody will answer
-            ev.set()
+                with self._lock:
+                    waiting = self._waiting.get(rid)
+                    if op == "started":  # registered here, before its exit can be read
+                        child = ForkedProcess(int(msg["pid"]), waiting[2] if waiting else [], self)
+                        self._children[rid] = child
+                        if waiting is None:  # its spawn() gave up (timeout) and started the node
+                            _kill_group(child.pid)  # another way: this fork must not run beside it
+                            continue
+                        waiting[1].append(child)
+                    elif waiting is not None:
+                        waiting[1].append(msg)
+                    else:
+                        continue
+                waiting[0].set()
+            except (ValueError, KeyError, TypeError, IndexError):
+                continue  # not a message of ours
+        with self._lock:
+            self._broken = True  # the server is gone: nobody will answer
+            for ev, _, _ in self._waiting.values():
+                ev.set()
 
     def spawn(self, module: str, args: list[str], env: dict[str, str], log_path: Path,
               fds: tuple[int, ...] = ()) -> ForkedProcess:
         """Fork a node running `module` with `args`; raises OSError if the server cannot."""
+        differs = sorted(k for k in set(env) | set(self.env) if _read_at_start(k) and env.get(k) != self.env.get(k))
+        if differs:  # read when the interpreter or a library starts: a fork would not see them
+            raise OSError(f"the node's environment differs from the server's in {', '.join(differs)}")
         with self._lock:
             if self._closed or not self.alive():
                 raise OSError("the fork server is not running")
@@ -283,6 +361,7 @@ class ForkServer:
                 raise
         try:
             if not ev.wait(self.start_timeout) or not box:
+                self._give_up()
                 raise OSError(f"the fork server did not start {module} within {self.start_timeout:.0f} s")
             if not isinstance(box[0], ForkedProcess):
                 raise OSError(f"the fork server could not start {module}: {box[0].get('error')}")
@@ -290,6 +369,14 @@ class ForkServer:
         finally:
             with self._lock:
                 self._waiting.pop(rid, None)
+
+    def _give_up(self) -> None:
+        """A server that stalls is not used again (its nodes keep running until they stop)."""
+        self._broken = True
+        try:
+            self.proc.kill()
+        except OSError:
+            pass
 
     def close(self, timeout: float = 10.0) -> None:
         """No more nodes: the server exits, and so does every node it forked that still runs
