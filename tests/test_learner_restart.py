@@ -37,11 +37,19 @@ def test_sigkill_and_restart_loses_nothing(graph_env, ros, tmp_path):
         # The learner publishes rows on `samples` only after committing them: every row seen there
         # before the kill is a sample the learner had committed, and must survive it.
         announced = []
-        ros.node("watcher").create_subscription(
+        watcher = ros.node("watcher")
+        sub = watcher.create_subscription(
             PointCloud2, "/arm/samples", lambda m: announced.extend(from_cloud(m, dof=3).index.tolist()), qos.SAMPLES)
         first = start_node("learner", env=graph_env, log_dir=tmp_path, name="learner1", namespace="/arm",
-                           params_file=write_params(tmp_path / "l1.yaml", dict(lp, autostart=True, samples_batch=10)))
+                           params_file=write_params(tmp_path / "l1.yaml", dict(lp, autostart=False, samples_batch=10)))
         procs.append(first)
+        # Babbling starts once the watcher is matched: 600 samples take under a second, which a
+        # learner started at once could finish before discovery let the watcher see any of them.
+        assert ros.spin_until(lambda: sub.get_publisher_count() > 0, timeout=30), first.tail()
+        go = watcher.create_client(Trigger, "/arm/learner/start")
+        assert ros.spin_until(go.service_is_ready, timeout=10), first.tail()
+        started = go.call_async(Trigger.Request())
+        assert ros.spin_until(started.done, timeout=10) and started.result().success
         assert ros.spin_until(lambda: len(announced) >= 250, timeout=60), first.tail()
         first.kill()  # SIGKILL in the middle of babbling
         before_kill = set(announced)  # (the watcher goes on collecting the second learner's rows)
