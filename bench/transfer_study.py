@@ -89,16 +89,15 @@ def run(args) -> dict:
                 k, v = kv.split("=")
                 kw[k] = v if not v.replace(".", "").replace("e-", "").isdigit() else (int(v) if v.isdigit() else float(v))
         model = trusted = TrustedModel(model, **kw)
-    verify = 0.0
-    for part in filt.split("+"):  # verify=<share>: babbling visits untested transferred points
-        if part.startswith("verify="):
-            verify = float(part.split("=")[1])
+    # verify=<share>: babbling visits untested transferred points; motor=<share>: that share of
+    # the goal movements are motor babbling
+    shares = {"verify": 0.0, "motor": 0.0}
+    for part in filt.split("+"):
+        key, sep, value = part.partition("=")
+        if sep and key in shares:
+            shares[key] = float(value)
     goals = "interest" if "interest" in filt.split("+") else "uniform"  # kin_learner.interest goals
-    motor = 0.0
-    for part in filt.split("+"):  # motor=<share>: that share of the movements are motor babbling
-        if part.startswith("motor="):
-            motor = float(part.split("=")[1])
-    bab = GoalBabbler.for_arm(model, arm, seed=seed, verify=verify, goals=goals, motor=motor, **BABBLING)
+    bab = GoalBabbler.for_arm(model, arm, seed=seed, goals=goals, **shares, **BABBLING)
     out = {"cond": cond, "seed": seed, "samples": [], "rate": [], "err": []}
     t0 = time.process_time()
 

@@ -37,11 +37,13 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 import traceback
 from pathlib import Path
 
 MAX_PACKET = 1 << 20
 MAX_FDS = 16
+SERVER_MODULE = "kin_bringup.forkserver"  # also what a forked node's command line shows
 PRELOAD = ("rclpy", "numpy", "scipy.spatial", "pybullet", "sklearn.mixture", "sklearn.cluster",
            "kin_sim.node", "kin_learner.node", "kin_eval.node", "kin_transfer.node")
 
@@ -222,11 +224,11 @@ class ForkedProcess:
         return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:
-        deadline = None if timeout is None else _now() + timeout
-        while not self._done.wait(0.5 if deadline is None else max(0.0, min(0.5, deadline - _now()))):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._done.wait(0.5 if deadline is None else max(0.0, min(0.5, deadline - time.monotonic()))):
             if self.poll() is not None:
                 break
-            if deadline is not None and _now() >= deadline:
+            if deadline is not None and time.monotonic() >= deadline:
                 raise subprocess.TimeoutExpired(self.args, timeout)
         return self.returncode
 
@@ -263,12 +265,6 @@ def _kill_group(pid: int) -> None:
             continue
 
 
-def _now() -> float:
-    import time
-
-    return time.monotonic()
-
-
 class ForkServer:
     """The server process and its socket; spawn() is safe from any thread. Start it from a
     thread that outlives every node it forks (its parent-death signal follows that thread)."""
@@ -278,7 +274,7 @@ class ForkServer:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
         log = open(log_path, "ab")
         try:
-            self.proc = subprocess.Popen([sys.executable, "-m", "kin_bringup.forkserver", str(theirs.fileno()),
+            self.proc = subprocess.Popen([sys.executable, "-m", SERVER_MODULE, str(theirs.fileno()),
                                           *([label] if label else [])],
                                          env=env, stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT,
                                          pass_fds=(theirs.fileno(),), start_new_session=True)
@@ -351,7 +347,7 @@ class ForkServer:
             self._next += 1
             rid = self._next
             ev, box = threading.Event(), []
-            self._waiting[rid] = (ev, box, [sys.executable, "-m", LIFELINE_FORKED, module, *args])
+            self._waiting[rid] = (ev, box, [sys.executable, "-m", SERVER_MODULE, module, *args])
             req = {"op": "spawn", "id": rid, "module": module, "args": list(args), "env": dict(env),
                    "log": str(log_path)}
             try:
@@ -396,8 +392,6 @@ class ForkServer:
             self.proc.kill()
             self.proc.wait()
 
-
-LIFELINE_FORKED = "kin_bringup.forkserver"  # what a forked node's command line shows (the server's)
 
 
 if __name__ == "__main__":

@@ -334,11 +334,8 @@ class Orchestrator:
         out = {"arm": str(arm_path), "model": model, "samples": samples, "seed": seed, "store": str(store),
                "run_id": run_id, "eval_every": eval_every, "transfer_at": transfer_at,
                "transfer_timeout_s": t["transfer_s"], "reply_timeout_s": t["reply_s"],
-               "babbling.T": b["T"], "babbling.sigma": b["sigma"],
-               "babbling.sigma_delta_ratio": b["sigma_delta_ratio"], "babbling.p_home": b["p_home"],
-               "babbling.goals": b["goals"], "babbling.regions": b["regions"], "babbling.window": b["window"],
-               "babbling.uniform_share": b["uniform_share"], "babbling.motor": b["motor"],
-               "babbling.motor_path": b["motor_path"]}
+               # every babbling key of the config is the learner parameter babbling.<key>
+               **{f"babbling.{k}": v for k, v in b.items()}}
         for k, v in params.items():
             out[f"{model}.{k}"] = 0 if v is None else v
         return out

@@ -61,7 +61,7 @@ def comparable(resolved: dict) -> dict:
     without later babbling keys at their off value; a condition's babbling keeps only the keys
     that differ from the top-level babbling (config.yaml once held a full copy per condition,
     now only the override: the same experiment either way)."""
-    body = {k: v for k, v in normalised(resolved).items() if k not in NOT_FINGERPRINTED}
+    body = _fingerprinted(resolved)
     top = _without_later_defaults(body.get("babbling"))
     if "babbling" in body:
         body["babbling"] = top
@@ -76,15 +76,22 @@ def comparable(resolved: dict) -> dict:
     return body
 
 
+def _fingerprinted(resolved: dict) -> dict:
+    return {k: v for k, v in normalised(resolved).items() if k not in NOT_FINGERPRINTED}
+
+
+def _digest(body: dict) -> str:
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
 def fingerprint(resolved: dict) -> str:
-    return hashlib.sha256(json.dumps(comparable(resolved), sort_keys=True).encode()).hexdigest()
+    return _digest(comparable(resolved))
 
 
 def legacy_fingerprint(resolved: dict) -> str:
     """The fingerprint as records written before `comparable` hold it (the plain normalised
     config): such a record belongs to its folder's config.yaml."""
-    body = {k: v for k, v in normalised(resolved).items() if k not in NOT_FINGERPRINTED}
-    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+    return _digest(_fingerprinted(resolved))
 
 
 def expected_counts(samples: int, eval_every: int) -> list[int]:

@@ -65,6 +65,13 @@ def _number(name: str, value, low: float, low_open: bool = False) -> float:
     return float(value)
 
 
+def _probability(name: str, value) -> float:
+    p = _number(name, value, 0.0)
+    if p > 1:
+        raise ConfigError(name, value, "a probability in [0, 1]")
+    return p
+
+
 class GoalBabbler:
     """Goal babbling driver around a model with update(q, x) and inverse(x) (kin_learner.models).
 
@@ -124,19 +131,13 @@ class GoalBabbler:
             raise ConfigError("n_subtargets", n_subtargets, "an int >= 1")
         self.sigma = _number("sigma", sigma, 0.0)
         self.sigma_delta_ratio = _number("sigma_delta_ratio", sigma_delta_ratio, 0.0)
-        self.p_home = _number("p_home", p_home, 0.0)
-        if self.p_home > 1:
-            raise ConfigError("p_home", p_home, "a probability in [0, 1]")
+        self.p_home = _probability("p_home", p_home)
         if goals not in GOALS:
             raise ConfigError("goals", goals, " or ".join(GOALS))
-        self.verify = _number("verify", verify, 0.0)
-        if self.verify > 1:
-            raise ConfigError("verify", verify, "a probability in [0, 1]")
+        self.verify = _probability("verify", verify)
         if self.verify > 0 and not callable(getattr(model, "untested_sample", None)):
             raise ConfigError("verify", verify, "0 unless the model checks its transfer (transfer.trust)")
-        self.motor = _number("motor", motor, 0.0)
-        if self.motor > 1:
-            raise ConfigError("motor", motor, "a probability in [0, 1]")
+        self.motor = _probability("motor", motor)
         if motor_path not in MOTOR_PATHS:
             raise ConfigError("motor_path", motor_path, " or ".join(MOTOR_PATHS))
         self.motor_path = motor_path
@@ -233,13 +234,10 @@ class GoalBabbler:
         frac = (self._step + 1) / self.n_subtargets
         if self._kind == _RETURN:
             return self._start + frac * (self.home - self._start), None
-        if self._kind == _VISIT:  # ends exactly on the visited posture, the probe's test point
-            q = self._visit_q.copy() if self._step + 1 == self.n_subtargets else self._start + frac * (self._visit_q - self._start)
-            return np.clip(q, self.limits[:, 0], self.limits[:, 1]), None
-        if self._kind == _MOTOR:
-            if self.motor_path == "jump":
-                return self._motor_rng.uniform(self.limits[:, 0], self.limits[:, 1]), None
-            # a line like a visit's: ends exactly on the drawn posture, never a rounding outside
+        if self._kind == _MOTOR and self.motor_path == "jump":
+            return self._motor_rng.uniform(self.limits[:, 0], self.limits[:, 1]), None
+        if self._kind in (_VISIT, _MOTOR):  # a noise-free joint line, ending exactly on its posture
+            # (a visit's is the probe's test point)
             q = self._visit_q.copy() if self._step + 1 == self.n_subtargets else self._start + frac * (self._visit_q - self._start)
             return np.clip(q, self.limits[:, 0], self.limits[:, 1]), None
         target = self._start + frac * (self.goal - self._start)
