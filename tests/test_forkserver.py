@@ -72,6 +72,9 @@ def test_forked_nodes_give_the_results_and_stores_of_new_interpreters(graph_env,
                 r.pop(key)
         assert reports[0] == reports[1], f
     assert forked.fork_server is None  # closed with the sweep
+    # the evaluators' coverage cells came from the server's cache (the same cells: the
+    # evaluations above carry their coverage)
+    assert f"warmed {forked.exp.target_arm_path} in" in (tmp_path / "forked" / "logs" / "forkserver.log").read_text()
     for log in (tmp_path / "forked" / "logs").glob("*_*.log"):  # each node module ran once, as __main__
         assert "RuntimeWarning" not in log.read_text(), log
 
@@ -103,7 +106,8 @@ def test_a_fork_ends_like_a_process_and_the_server_goes_on(graph_env, tmp_path):
         fds = _open_fds(a.proc.pid)
         assert fds[1] == fds[2] == str(tmp_path / "a.log") and fds[0].startswith("pipe:"), fds
         assert sorted(v for k, v in fds.items() if k > 2) == [str(tmp_path / "claim.lock")], fds
-        assert _open_fds(server.proc.pid).get(claim) != str(tmp_path / "claim.lock")  # not kept by the server
+        # not kept by the server (under any descriptor number: a received one gets a new one)
+        assert str(tmp_path / "claim.lock") not in _open_fds(server.proc.pid).values()
         a.kill()  # SIGKILL of its group, as fault injection does
         assert a.proc.returncode == -signal.SIGKILL and not a.alive()
         b = _ready_node(server, tmp_path, env, "b")  # the server forks on

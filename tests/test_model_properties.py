@@ -14,6 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from kin_common import origins
+from kin_learner import models
 from kin_learner.models import EmptyModelError, make_model
 from kin_learner.trust import TRUST_MODELS, TrustedModel
 
@@ -28,6 +29,7 @@ VARIANTS = [
     ("nswnn", {"age": "horizon", "horizon": 3, "apply_to": "transferred"}),
     ("llm", {}),
     ("llm", {"k": 2, "damping": 0.0}),
+    ("llm", {"starts": 4, "start_tolerance": 0.0}),
 ]
 
 
@@ -58,13 +60,15 @@ def databases(draw):
         X = X[:1] + np.outer(rng.standard_normal(n), np.ones(task_dim)) * scale * (kind == "collinear")
     origin = rng.choice([origins.OWN, origins.TRANSFERRED, origins.CORRESPONDENCE], n)
     goal_scale = 10.0 ** draw(st.integers(-9, 6))
-    goals = centre + goal_scale * rng.standard_normal((3, task_dim))
+    # 9 goals: enough that inverse_batch takes llm's stacked path (models._BATCH_MIN)
+    goals = centre + goal_scale * rng.standard_normal((9, task_dim))
     goals[0] = X[rng.integers(n)]  # an exact hit
     qs = np.vstack([Q[rng.integers(n)], scale * rng.standard_normal((2, dof))])
     return dof, task_dim, limits, Q, X, origin, goals, qs
 
 
 def _check(model, limits, goals, qs, task_dim):
+    assert goals.shape[0] >= models._BATCH_MIN  # the stacked path is the one inverse_batch takes
     for inv in (model.inverse_batch(goals), np.array([model.inverse(g) for g in goals])):
         assert np.isfinite(inv).all()
         assert np.all(inv >= limits[:, 0]) and np.all(inv <= limits[:, 1])

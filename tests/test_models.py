@@ -221,6 +221,101 @@ def test_llm_accurate_on_the_thesis_two_link_arm():
     assert err.mean() < 0.005 and np.mean(err < 0.01) > 0.9
 
 
+
+def test_llm_more_starts_answer_like_one_until_the_first_is_trusted():
+    arm = load_arm(ROOT / "configs/arms/two_link.yaml")
+    rng = np.random.default_rng(3)
+    q = arm.sample_q(rng, 300)
+    goals = arm.fk(arm.sample_q(rng, 200))
+    answers = {}
+    for key, params in {"one": {}, "trusting": {"starts": 5, "start_tolerance": 1e9}, "three": {"starts": 3}}.items():
+        m = LocalLinearModel.for_arm(arm, **params)
+        m.update_batch(q, arm.fk(q))
+        answers[key] = m.inverse_batch(goals)
+        # the stacked path (an evaluation) answers like one goal at a time, to rounding
+        np.testing.assert_allclose(answers[key], np.stack([m.inverse(g) for g in goals]), rtol=0, atol=1e-9)
+    # a first start whose predicted miss is below the tolerance ends the search: as starts = 1
+    assert np.array_equal(answers["trusting"], answers["one"])
+    err = {k: np.linalg.norm(arm.fk(a) - goals, axis=1) for k, a in answers.items()}
+    changed = np.any(answers["three"] != answers["one"], axis=1)
+    assert 0 < changed.sum() < len(goals)  # only goals the first start did not reach are retried
+    assert (err["three"] < 0.01).sum() > (err["one"] < 0.01).sum()
+    assert err["three"][changed].mean() < err["one"][changed].mean()
+
+
+def _awkward_databases():
+    """(name, dof, limits, Q, X): databases that make local fits degenerate."""
+    rng = np.random.default_rng(11)
+    lim = [[-1.0, 1.0]] * 3
+    q = rng.uniform(-1, 1, (200, 3))
+    fk = lambda q: np.c_[np.cos(q.sum(1)) + q[:, 0], np.sin(q[:, 1]) - 0.3 * q[:, 2]]  # noqa: E731
+    clipped = q.copy()
+    clipped[:120, 2] = 1.0  # transferred points clipped to a limit share that joint's value
+    yield "smooth", 3, lim, q, fk(q)
+    yield "clipped", 3, lim, clipped, fk(clipped)
+    yield "duplicates", 3, lim, np.repeat(q[:20], 6, axis=0), np.repeat(fk(q[:20]), 6, axis=0)
+    yield "collinear", 3, lim, np.outer(np.linspace(-1, 1, 50), [1.0, 0.5, -0.2]), np.outer(np.linspace(-1, 1, 50), [1.0, 2.0])
+    yield "too few", 3, lim, q[:3], fk(q[:3])
+    yield "tiny spread", 3, lim, 0.2 + 1e-7 * q, fk(0.2 + 1e-7 * q)
+    # commands clipped to the limits, as babbling makes them: rounds start and end on a limit,
+    # where rounding decides whether a joint is frozen (the stacked path defers to inverse())
+    at_limits = np.clip(rng.uniform(-1.6, 1.6, (400, 3)), -1.0, 1.0)
+    yield "at the limits", 3, lim, at_limits, fk(at_limits)
+
+
+@pytest.mark.parametrize("starts", [1, 3])
+def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(starts):
+    rng = np.random.default_rng(12)
+    for name, dof, lim, Q, X in _awkward_databases():
+        m = make_model("llm", dof, lim, starts=starts)
+        m.update_batch(Q, X)
+        if name == "smooth":  # retired rows (contradicted transferred points) are not neighbours
+            m.database.retire(np.arange(0, 200, 3))
+        goals = np.r_[X[:5], rng.uniform(-2, 2, (30, 2))]  # hits, reachable and unreachable goals
+        stacked = m.inverse_batch(goals)
+        single = np.stack([m.inverse(g) for g in goals])
+        assert np.isfinite(stacked).all(), name
+        # to rounding, which rank-deficient fits amplify: a collinear neighbourhood's minimum-norm
+        # solution to 1e-10, a 1e-7 spread (J ~1e7) to 1e-8 rad
+        atol = {"collinear": 1e-9, "tiny spread": 1e-6}.get(name, 1e-12)
+        np.testing.assert_allclose(stacked, single, rtol=0, atol=atol, err_msg=name)
+
+
+def test_dense_search_helpers_equal_the_plain_formulas_to_the_bit():
+    from kin_learner.models import _distances, _k_smallest
+
+    rng = np.random.default_rng(13)
+    for dim in (1, 2, 3, 7, 8, 10):
+        P, pts = rng.normal(size=(20, dim)) * 50, rng.normal(size=(300, dim))
+        assert np.array_equal(_distances(P, pts), np.linalg.norm(pts[None] - P[:, None], axis=2)), dim
+    idx = np.arange(100, 400)
+    for d in (rng.integers(0, 5, (30, 300)).astype(float), rng.random((30, 300))):  # many ties, none
+        for k in (1, 3, 5, 64, 65, 300):
+            order = np.argsort(d, axis=1, kind="stable")[:, :k]  # stable: ties to the older sample
+            dist, got = _k_smallest(d, k, idx)
+            assert np.array_equal(got, idx[order]) and np.array_equal(dist, np.take_along_axis(d, order, 1)), k
+
+
+def test_llm_stacked_path_defers_where_rounding_picks_the_branch():
+    """Goal babbling on the three-link arm (seed 0, 1000 samples): for one grid goal the
+    stacked rounds, run on without deferring, end 0.27 rad away from inverse()'s answer (a
+    joint on its limit is frozen in one and not in the other, by a 1e-16 step); inverse_batch
+    defers those goals and gives inverse()'s numbers."""
+    from kin_eval.grid import test_grid
+    from kin_learner.babbling import GoalBabbler
+
+    arm = load_arm(ROOT / "configs/arms/three_link_target.yaml")
+    goals = test_grid(arm, 100)
+    m = make_model("llm", arm.dof, arm.limits)
+    GoalBabbler.for_arm(m, arm, seed=0, sigma=0.2, sigma_delta_ratio=1.0, n_subtargets=10).run(arm.fk, 1000)
+    single = np.stack([m.inverse(g) for g in goals])
+    _, near = m._knn("x", goals, 1)
+    raw, fragile = m._solve_from_batch(goals, near)
+    assert np.abs(raw - single).max() > 0.1  # what deferring prevents
+    assert 0 < fragile.sum() < len(goals) // 2
+    np.testing.assert_allclose(raw[~fragile], single[~fragile], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(m.inverse_batch(goals), single, rtol=0, atol=1e-12)
+
 # -- API, validation, degenerate inputs -----------------------------------------------------
 def test_unknown_model_and_param_errors_list_the_allowed_values():
     with pytest.raises(ConfigError, match="model: got 'knn'; allowed: one of 'nn', 'wnn', 'nswnn', 'llm'"):

@@ -227,3 +227,42 @@ def test_a_folder_written_before_later_babbling_keys_resumes(finished, tmp_path,
     assert main(["run", str(_config(tmp_path)), "--out", str(out), "--resume"]) == 0
     assert "keeping 4 finished run(s) of 4, running 0" in capsys.readouterr().out
     assert _per_run(out) == _per_run(finished)
+
+
+def test_a_config_that_adds_a_condition_keeps_the_finished_runs_and_the_earlier_config(finished, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(finished, out)
+    first = (out / "config.yaml").read_text()
+    stores = {p.name: p.read_bytes() for p in (out / "samples").glob("*.db")}
+    more = dict(TINY["conditions"], nn={"model": "nn", "baseline": "wnn"})
+    assert main(["run", str(_config(tmp_path, conditions=more)), "--out", str(out), "--resume"]) == 0
+    said = capsys.readouterr().out
+    assert "keeping 4 finished run(s) of 6, running 2" in said and "config_history/" in said
+    # the finished runs untouched, the earlier config kept under its fingerprint
+    assert {p.name: p.read_bytes() for p in (out / "samples").glob("*.db") if p.name in stores} == stores
+    history = list((out / "config_history").glob("*.yaml"))
+    assert [p.read_text() for p in history] == [first]
+    assert history[0].stem == fingerprint(yaml.safe_load(first))
+    s = _per_run(out)
+    assert list(s["conditions"]) == ["wnn", "nswnn", "nn"]
+    for name in ("wnn", "nswnn"):
+        assert s["conditions"][name] == _per_run(finished)["conditions"][name]
+    assert s["conditions"]["nn"]["paired"]["baseline"] == "wnn"
+    # again: the records of both configs are recognised, nothing reruns
+    assert main(["run", str(_config(tmp_path, conditions=more)), "--out", str(out), "--resume"]) == 0
+    assert "keeping 6 finished run(s) of 6, running 0" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("conditions, says", [
+    ({"wnn": {"model": "wnn", "params": {"k": 5}}, "nswnn": {"model": "nswnn"}}, "differs in conditions (changed: wnn)"),
+    ({"wnn": {"model": "wnn"}}, "differs in conditions (removed: nswnn)"),
+])
+def test_a_changed_or_removed_condition_is_refused(finished, tmp_path, capsys, conditions, says):
+    out = tmp_path / "out"
+    shutil.copytree(finished, out)
+    before = _snapshot(out)
+    capsys.readouterr()
+    assert main(["run", str(_config(tmp_path, conditions=conditions)), "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and says in err and "a resume may only add conditions" in err, err
+    assert _snapshot(out) == before

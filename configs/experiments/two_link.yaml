@@ -27,3 +27,6 @@ conditions:
   # the movements so; on this arm random postures cover faster than goals (docs/results.md)
   llm_motor: {model: llm, baseline: llm, label: "llm, motor babbling", babbling: {motor: 1.0}}
   llm_motor_half: {model: llm, baseline: llm, label: "llm, half motor babbling", babbling: {motor: 0.5}}
+  # llm's inverse from up to 3 start postures (the nearest task-space samples' q, tried until the
+  # last local fit predicts a miss below 2 mm); compared per seed with llm_motor
+  llm_motor_starts: {model: llm, params: {starts: 3}, baseline: llm_motor, label: "llm (3 starts), motor babbling", babbling: {motor: 1.0}}

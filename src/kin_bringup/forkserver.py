@@ -10,10 +10,11 @@ therefore starts from the same code in a new process, with no state of any earli
 results are the same as with new interpreters (tests/test_forkserver.py compares the two),
 and a node that dies takes nothing else with it.
 
-    python -m kin_bringup.forkserver SOCKET_FD [LABEL]
+    python -m kin_bringup.forkserver SOCKET_FD [LABEL] [--warm ARM_YAML...]
 
 (LABEL, e.g. the results folder's log directory, only names the server and its nodes in `ps`:
-a forked node's command line is the server's.)
+a forked node's command line is the server's. --warm: arms whose evaluator start-up work, the
+reachable region and coverage cells, the server does once for all its forks.)
 
 Protocol, over a Unix SOCK_SEQPACKET socket pair (one JSON message per packet; descriptors a
 node must hold, such as its run's domain claim, ride along with SCM_RIGHTS):
@@ -138,12 +139,31 @@ def _send(sock: socket.socket, msg: dict) -> None:
         pass  # the orchestrator is gone; its end-of-file ends the loop
 
 
-def serve(sock: socket.socket) -> int:
+def _warm(arm_paths: list[str]) -> None:
+    """Build what an evaluator computes at start from its arm alone, the reachable region and
+    coverage cells (cached per arm in kin_eval.grid and kin_eval.coverage, which stay loaded):
+    every forked evaluator inherits them instead of spending 0.7 s (two links) to 5 s (three)
+    per run. They depend on the kinematics only, so the children compute nothing differently."""
+    from kin_eval.coverage import coverage_cells
+    from kin_sim.arm import load_arm
+
+    for path in arm_paths:
+        t0 = time.monotonic()
+        try:
+            coverage_cells(load_arm(path))
+        except Exception as e:  # noqa: BLE001 - the evaluator reports a bad arm file itself
+            print(f"forkserver: not warmed for {path}: {e}", flush=True)
+        else:
+            print(f"forkserver: warmed {path} in {time.monotonic() - t0:.2f} s", flush=True)
+
+
+def serve(sock: socket.socket, warm: list[str] | None = None) -> int:
     from kin_common.lifeline import set_parent_death_signal
 
     set_parent_death_signal(signal.SIGTERM)
     for name in PRELOAD:
         __import__(name)
+    _warm(warm or [])
     children: dict[int, int] = {}  # pid -> request id
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_w, False)
@@ -179,11 +199,14 @@ def serve(sock: socket.socket) -> int:
                         raise ValueError("module, args, env, log: of the wrong types")
                     pid = _spawn(req, fds, sock, (wake_r, wake_w, sel.fileno()))
                 except (OSError, ValueError, KeyError, TypeError) as e:
-                    for fd in fds:  # no child holds them: the claims must not stay with the server
-                        os.close(fd)
                     _send(sock, {"op": "failed", "id": req.get("id") if isinstance(req, dict) else None,
                                  "error": str(e)})
                     continue
+                finally:
+                    # The child holds its own copies (or none was made): the server's must go, or it
+                    # would hold every run's domain claim until the sweep ends (domains run out).
+                    for fd in fds:
+                        os.close(fd)
                 children[pid] = rid
                 _send(sock, {"op": "started", "id": rid, "pid": pid})
         while children:  # reap every child that has ended, and say so
@@ -199,10 +222,12 @@ def serve(sock: socket.socket) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) not in (1, 2) or not argv[0].isdigit():
-        print("usage: python -m kin_bringup.forkserver SOCKET_FD [LABEL] (started by the orchestrator)", file=sys.stderr)
+    args, warm = (argv[: argv.index("--warm")], argv[argv.index("--warm") + 1 :]) if "--warm" in argv else (argv, [])
+    if len(args) not in (1, 2) or not args[0].isdigit():
+        print("usage: python -m kin_bringup.forkserver SOCKET_FD [LABEL] [--warm ARM_YAML...] (started by the "
+              "orchestrator)", file=sys.stderr)
         return 2
-    return serve(socket.socket(fileno=int(argv[0])))
+    return serve(socket.socket(fileno=int(args[0])), warm)
 
 
 # -- the orchestrator's side ----------------------------------------------------------------------
@@ -269,13 +294,15 @@ class ForkServer:
     """The server process and its socket; spawn() is safe from any thread. Start it from a
     thread that outlives every node it forks (its parent-death signal follows that thread)."""
 
-    def __init__(self, env: dict[str, str], log_path: Path, label: str = "", start_timeout: float = 60.0):
+    def __init__(self, env: dict[str, str], log_path: Path, label: str = "", start_timeout: float = 60.0,
+                 warm: list[str] | tuple[str, ...] = ()):
+        """`warm`: arm files whose evaluator start-up work the server does once (see _warm)."""
         self._sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
         log = open(log_path, "ab")
         try:
             self.proc = subprocess.Popen([sys.executable, "-m", SERVER_MODULE, str(theirs.fileno()),
-                                          *([label] if label else [])],
+                                          *([label] if label else []), *(["--warm", *map(str, warm)] if warm else [])],
                                          env=env, stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT,
                                          pass_fds=(theirs.fileno(),), start_new_session=True)
         finally:

@@ -512,7 +512,8 @@ class Orchestrator:
         self.prepare()
         if self.use_fork_server and self.fork_server is None:  # from this thread, which outlives the nodes
             try:
-                self.fork_server = ForkServer(node_env(0), self.logs / "forkserver.log", label=str(self.logs))
+                self.fork_server = ForkServer(node_env(0), self.logs / "forkserver.log", label=str(self.logs),
+                                              warm=[str(self.exp.target_arm_path)])
             except OSError as e:
                 self.log(f"fork server unavailable ({e}); every node starts a new interpreter")
         try:

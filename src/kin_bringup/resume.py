@@ -10,6 +10,11 @@ the sha256 of every file the run left (its store, its transfer report). A run is
   - every file still has the recorded sha256 (store complete and untouched).
 The fingerprint is the resolved config (as config.yaml holds it) without `runs` and `parallel`:
 run k of a condition depends on neither, so a sweep can be resumed with more runs or cores.
+A config that only adds conditions (every other key and every condition already there the
+same) resumes too: the finished runs are kept, the new conditions run, and the folder's earlier
+config.yaml moves to config_history/<its fingerprint>.yaml, so every record still names the
+config it ran with. A changed or removed condition is refused (its runs would be orphaned or
+replaced).
 Babbling keys added later (LATER_BABBLING_DEFAULTS) count only when they are not at the value
 that means "off", so folders written before them resume.
 
@@ -28,10 +33,11 @@ import yaml
 
 from kin_common import origins
 from kin_common.errors import KinError
-from kin_common.files import write_json_atomic
+from kin_common.files import write_atomic, write_json_atomic
 from kin_eval.metrics import Evaluation
 
 RUNS_DIR = "runs"
+CONFIG_HISTORY = "config_history"  # earlier config.yaml of a folder a resume added conditions to
 RECORD_FORMAT = 1
 # Keys of the resolved config that no run's result depends on.
 NOT_FINGERPRINTED = ("runs", "parallel")
@@ -163,21 +169,89 @@ def _refuse(folder: Path, what: str) -> KinError:
     return KinError(f"--resume {folder}: {what}; nothing was changed (use --force to start it afresh)")
 
 
-def check_config(folder: Path, resolved: dict) -> dict:
-    """Refuse unless config.yaml in `folder` is the same config (ignoring runs and parallel);
-    returns config.yaml as read."""
-    path = folder / "config.yaml"
+def _read_config(folder: Path, path: Path) -> dict:
     try:
-        old = yaml.safe_load(path.read_text())
+        config = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as e:
-        raise _refuse(folder, f"{path.name} is unreadable ({' '.join(str(e).split())[:120]})") from None
-    if not isinstance(old, dict):
-        raise _refuse(folder, f"{path.name} is not a resolved experiment config")
+        raise _refuse(folder, f"{path.relative_to(folder)} is unreadable ({' '.join(str(e).split())[:120]})") from None
+    if not isinstance(config, dict):
+        raise _refuse(folder, f"{path.relative_to(folder)} is not a resolved experiment config")
+    return config
+
+
+def _conditions(body: dict) -> dict:
+    c = body.get("conditions")
+    return c if isinstance(c, dict) else {}
+
+
+def condition_changes(old: dict, new: dict) -> tuple[list[str], list[str], list[str]] | None:
+    """(added, changed, removed) condition names of `new` against `old`, or None when they
+    differ outside the conditions too."""
+    a, b = comparable(old), comparable(new)
+    if {k: v for k, v in a.items() if k != "conditions"} != {k: v for k, v in b.items() if k != "conditions"}:
+        return None
+    ca, cb = _conditions(a), _conditions(b)
+    return ([n for n in cb if n not in ca], [n for n in ca if n in cb and ca[n] != cb[n]],
+            [n for n in ca if n not in cb])
+
+
+def check_config(folder: Path, resolved: dict) -> dict:
+    """Refuse unless config.yaml in `folder` is the same config (ignoring runs and parallel) or
+    the same with conditions added; returns config.yaml as read."""
+    path = folder / "config.yaml"
+    old = _read_config(folder, path)
     if fingerprint(old) != fingerprint(resolved):
+        changes = condition_changes(old, resolved)
+        if changes is not None and not changes[1] and not changes[2]:
+            return old  # conditions added only
+        if changes is not None:
+            what = "; ".join(f"{kind}: {', '.join(names)}" for kind, names in zip(("changed", "removed"), changes[1:],
+                                                                                strict=True) if names)
+            raise _refuse(folder, f"it was made with another config ({path.name} differs in conditions ({what}); "
+                          "a resume may only add conditions)")
         a, b = comparable(old), comparable(resolved)
         keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
         raise _refuse(folder, f"it was made with another config ({path.name} differs in {', '.join(keys)})")
     return old
+
+
+def earlier_configs(folder: Path) -> list[dict]:
+    """The configs archived in config_history/ by resumes that added conditions (oldest first)."""
+    hist = folder / CONFIG_HISTORY
+    if not hist.is_dir():
+        return []
+    return [_read_config(folder, p) for p in sorted(hist.glob("*.yaml"), key=lambda p: p.stat().st_mtime_ns)]
+
+
+def accepted_fingerprints(resolved: dict, configs: list[dict]) -> dict[str, frozenset[str]]:
+    """Per condition of `resolved`: the record fingerprints its finished runs may carry. A run
+    made with an earlier config (config.yaml or one in config_history/) counts when that config
+    differs from `resolved` at most by added conditions and holds this condition unchanged; with
+    the folder's own config.yaml also the legacy form of the fingerprint (records of an earlier
+    version, see legacy_fingerprint)."""
+    new = _conditions(comparable(resolved))
+    out = {name: {fingerprint(resolved)} for name in new}
+    for i, config in enumerate(configs):
+        changes = condition_changes(config, resolved)
+        if changes is None:
+            continue
+        same = [n for n in _conditions(comparable(config)) if n in new and n not in changes[1]]
+        for name in same:
+            out[name].add(fingerprint(config))
+            if i == 0:
+                out[name].add(legacy_fingerprint(config))
+    return {name: frozenset(fps) for name, fps in out.items()}
+
+
+def archive_config(folder: Path, old: dict, resolved: dict) -> Path | None:
+    """Before a resume that adds conditions overwrites config.yaml: keep the folder's config as
+    config_history/<fingerprint>.yaml (None when the config is the same)."""
+    if fingerprint(old) == fingerprint(resolved):
+        return None
+    path = folder / CONFIG_HISTORY / f"{fingerprint(old)}.yaml"
+    path.parent.mkdir(exist_ok=True)
+    write_atomic(path, yaml.safe_dump(old, sort_keys=False))
+    return path
 
 
 def check_summary(folder: Path) -> None:
@@ -225,18 +299,20 @@ def kept_run(folder: Path, tag: str, config_fingerprint: str | frozenset[str], c
     return KeptRun(tag, evaluations, wall, list(rec.get("restarts", [])), cpu)
 
 
-def plan_resume(folder: Path, resolved: dict, tags: list[str], samples: int, eval_every: int) -> dict[str, KeptRun]:
-    """The runs of `folder` that `--resume` keeps (by tag); raises KinError (one line, naming the
-    file or run) where the folder cannot be resumed. Reads only."""
+def plan_resume(folder: Path, resolved: dict, tags: dict[str, str], samples: int, eval_every: int
+                ) -> tuple[dict[str, KeptRun], dict]:
+    """The runs of `folder` that `--resume` keeps (by tag; `tags` maps each run's tag to its
+    condition) and the folder's config.yaml as read; raises KinError (one line, naming the file
+    or run) where the folder cannot be resumed. Reads only."""
     old = check_config(folder, resolved)
     check_summary(folder)
-    # a record holds the fingerprint of the config it ran with: today's, or (written by an
-    # earlier version) the legacy one of the folder's config.yaml, which check_config found equal
-    fp = frozenset({fingerprint(resolved), legacy_fingerprint(old)})
+    # a record holds the fingerprint of the config it ran with: today's, an earlier one that
+    # only lacked conditions, or (written by an earlier version) the legacy one of config.yaml
+    accepted = accepted_fingerprints(resolved, [old, *earlier_configs(folder)])
     counts = expected_counts(samples, eval_every)
     kept = {}
-    for tag in tags:
-        k = kept_run(folder, tag, fp, counts)
+    for tag, condition in tags.items():
+        k = kept_run(folder, tag, accepted[condition], counts)
         if k is not None:
             kept[tag] = k
-    return kept
+    return kept, old

@@ -43,7 +43,7 @@ from rich.table import Table
 
 from kin_bringup.experiment import Experiment, load_experiment
 from kin_bringup.orchestrator import Orchestrator, RunResult, RunSpec
-from kin_bringup.resume import KeptRun, holds_results, plan_resume
+from kin_bringup.resume import KeptRun, archive_config, holds_results, plan_resume
 from kin_common.domains import claim_folder
 from kin_common.errors import KinError
 from kin_common.files import write_atomic, write_json_atomic
@@ -98,24 +98,27 @@ def _transfer_summary(out: Path, results: list[RunResult]) -> dict | None:
     return summary
 
 
-def prepare_folder(folder: Path, exp: Experiment, specs: list[RunSpec], *, resume: bool, force: bool) -> dict[str, KeptRun]:
+def prepare_folder(folder: Path, exp: Experiment, specs: list[RunSpec], *, resume: bool, force: bool
+                   ) -> tuple[dict[str, KeptRun], dict | None]:
     """Check what `folder` holds before anything is written: refuse to write over results
     (KinError naming --resume and --force), delete them with force, or find the runs a resume
-    keeps. A refusal leaves the folder as it was."""
+    keeps (and the folder's config.yaml as read). A refusal leaves the folder as it was."""
     if resume and force:
         raise KinError("--resume and --force: got both; allowed: one of them (keep the finished runs, or start afresh)")
     held = holds_results(folder)
     if not held:
-        return {}
+        return {}, None
     if force:
         if Path.cwd().resolve().is_relative_to(folder.resolve()):
             raise KinError(f"--force: {folder} contains the working directory; allowed: a results folder elsewhere")
         shutil.rmtree(folder)
-        return {}
+        return {}, None
     if not resume:
         raise KinError(f"{folder} already holds results ({', '.join(held)}); use --resume to keep its finished "
                        f"runs and run the rest, or --force to replace it")
-    return plan_resume(folder, exp.resolved(), [s.tag for s in specs], exp.samples, exp.eval_every)
+    kept, old = plan_resume(folder, exp.resolved(), {s.tag: s.condition.name for s in specs}, exp.samples,
+                            exp.eval_every)
+    return kept, old
 
 
 def _kept_result(orch: Orchestrator, spec: RunSpec, k: KeptRun) -> RunResult:
@@ -221,7 +224,9 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
 def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resume: bool, force: bool) -> int:
     terminals = _terminals()
     specs = Orchestrator(exp, folder).specs()
-    kept = prepare_folder(folder, exp, specs, resume=resume, force=force)
+    kept, old = prepare_folder(folder, exp, specs, resume=resume, force=force)
+    # a resume that adds conditions: the config the finished runs were made with stays in the folder
+    archived = archive_config(folder, old, exp.resolved()) if old is not None else None
     folder.mkdir(parents=True, exist_ok=True)
     write_atomic(folder / "config.yaml", yaml.safe_dump(exp.resolved(), sort_keys=False))
     record = collect()  # provenance.json before any run: a killed sweep still says what made it
@@ -233,6 +238,9 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
                   f"{exp.parallel} side by side -> {folder}")
     if resume:
         console.print(f"resume: keeping {len(kept)} finished run(s) of {total}, running {total - len(kept)}")
+        if archived is not None:
+            console.print(f"resume: the config adds condition(s); the one the finished runs were made with is kept "
+                          f"as {archived.relative_to(folder)}")
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
         overall = bar.add_task("all runs", total=total, rate="")

@@ -40,6 +40,8 @@ __all__ = [
 # many entries; beyond that they fall back to one database query per row (the database's own
 # index is then the faster path).
 _DENSE_MAX = 2_000_000
+_BATCH_MIN = 8  # llm answers fewer goals one by one (the very numbers of inverse(), as babbling)
+_EDGE = 1e-9  # rad: a joint this close to its limit makes llm's stacked rounds defer to inverse()
 # Relative singular-value cut of the local-linear fits (llm): far above rounding (1e-16), far
 # below any real spread of a neighbourhood.
 _RCOND = 1e-9
@@ -143,6 +145,11 @@ MODEL_PARAMS: dict[str, dict[str, Param]] = {
         "damping": Param(float, 0.03, low=0.0, doc="damped-least-squares lambda (m)"),
         "iterations": Param(int, 3, low=1, high=20, doc="local fit + step rounds, re-centred each time"),
         "max_step": Param(float, 0.3, low=0.0, low_open=True, doc="largest joint step per round (rad, 2-norm)"),
+        "starts": Param(int, 1, low=1, high=50,
+                        doc="start postures tried: the q of the nearest task-space samples, in order, until "
+                        "one's predicted miss is below start_tolerance; the smallest predicted miss wins"),
+        "start_tolerance": Param(float, 0.002, low=0.0,
+                                 doc="predicted miss (m, the last local fit's) that ends the search over starts"),
     },
 }
 
@@ -204,6 +211,37 @@ class _Candidates:
 
 
 _ALL = _Candidates()
+
+
+def _distances(P: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Euclidean distances (n, N) between the rows of P and pts, bit for bit what
+    np.linalg.norm(pts[None] - P[:, None], axis=2) gives (squares summed in column order),
+    without its (n, N, dim) temporaries. From 8 columns on numpy's reduction sums in another
+    order, so those take norm itself."""
+    if P.shape[1] >= 8:
+        return np.linalg.norm(pts[None, :, :] - P[:, None, :], axis=2)
+    d2 = np.zeros((P.shape[0], pts.shape[0]))
+    for j in range(P.shape[1]):
+        diff = pts[:, j][None, :] - P[:, j][:, None]
+        d2 += diff * diff
+    return np.sqrt(d2, out=d2)
+
+
+def _k_smallest(d: np.ndarray, k: int, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The k smallest of each row of d (n, N) in ascending order, ties to the lower column (the
+    older sample): (distances, idx[columns]), exactly what a stable full argsort gives. A
+    partition finds them in O(N); rows with a tie across the k-th place take the full sort."""
+    n, N = d.shape
+    if k >= N or k > 64:
+        order = np.argsort(d, axis=1, kind="stable")[:, :k]
+    else:
+        part = np.sort(np.argpartition(d, k - 1, axis=1)[:, :k], axis=1)  # columns, ascending
+        within = np.take_along_axis(d, part, axis=1)
+        order = np.take_along_axis(part, np.argsort(within, axis=1, kind="stable"), axis=1)
+        tied = (d <= within.max(axis=1, keepdims=True)).sum(axis=1) > k
+        if tied.any():
+            order[tied] = np.argsort(d[tied], axis=1, kind="stable")[:, :k]
+    return np.take_along_axis(d, order, axis=1), idx[order]
 
 
 def _weighted_mean(values: np.ndarray, dist: np.ndarray, log_age: np.ndarray | None) -> np.ndarray:
@@ -340,25 +378,26 @@ class MemoryModel:
         if self.database.live_count == 0:  # (retired rows are not samples to answer from)
             raise EmptyModelError(f"{self.name}: the model holds no samples; add one (e.g. the home posture) first")
 
-    def _knn(self, space: str, P: np.ndarray, k: int, cand: _Candidates = _ALL):
+    def _knn(self, space: str, P: np.ndarray, k: int, cand: _Candidates = _ALL, wide_dense: bool = True,
+             dense_max: int = _DENSE_MAX):
         """k nearest candidates of every row of P in 'x' or 'q' space: (dist, idx), each (n, k').
 
         k' = min(k, number of candidates) is the same for every row. Order: ascending distance,
         ties broken towards the older sample, exactly like SampleDatabase.nearest_*.
+        The dense distance matrix serves batches of at most `dense_max` entries; wide_dense=False:
+        not for points of 8+ dimensions (for a few neighbours, the index row by row is cheaper).
         """
         db = self.database
         n_db = len(db)
         pts = db.x if space == "x" else db.q
-        if P.shape[0] > 1 and P.shape[0] * (n_db - cand.min_index) <= _DENSE_MAX:
+        if P.shape[0] > 1 and P.shape[0] * (n_db - cand.min_index) <= dense_max and (wide_dense or pts.shape[1] < 8):
             idx = cand.indices(n_db)
             if db.retired_count:
                 idx = idx[~db.retired[idx]]
             k = min(k, idx.size)
             if k == 0:
                 return np.empty((P.shape[0], 0)), np.empty((P.shape[0], 0), dtype=np.int64)
-            d = np.linalg.norm(pts[idx][None, :, :] - P[:, None, :], axis=2)
-            order = np.argsort(d, axis=1, kind="stable")[:, :k]  # stable: older first on ties
-            return np.take_along_axis(d, order, axis=1), idx[order]
+            return _k_smallest(_distances(P, pts[idx]), k, idx)
         query = db.nearest_x if space == "x" else db.nearest_q
         accept = cand.accept()
         if P.shape[0] == 1:  # the babbling path: one goal
@@ -571,16 +610,34 @@ class LocalLinearModel(MemoryModel):
         return b, J
 
     def _inverse(self, X):
-        _, near = self._knn("x", X, 1)
-        out = np.empty((X.shape[0], self.dof))
-        for row, (goal, i0) in enumerate(zip(X, near[:, 0], strict=True)):
-            out[row] = self._solve(goal, i0)
+        _, near = self._knn("x", X, self._params["starts"])
+        if X.shape[0] < _BATCH_MIN:
+            rows = range(X.shape[0])
+            out = np.empty((X.shape[0], self.dof))
+        else:
+            out, fragile = self._solve_from_batch(X, near)
+            rows = np.flatnonzero(fragile)
+        for row in rows:  # goal by goal: the very numbers of inverse(), as babbling
+            out[row] = self._solve_from(X[row], near[row])
         return out
 
     def _inverse_one(self, x):
         # the single-row search (the one prefetch_inverse answers ahead); same index, same q
-        _, near = self.database.nearest_x(x, 1)
-        return self._solve(x, near[0])
+        _, near = self.database.nearest_x(x, self._params["starts"])
+        return self._solve_from(x, near)
+
+    def _solve_from(self, goal: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        """The answer of the start (q of a nearest task-space sample, nearest first) whose
+        predicted miss is smallest; later starts are tried only while none is below
+        start_tolerance, so an answer the local fit already trusts costs one solve."""
+        best_q, best_miss = None, np.inf
+        for i0 in starts:
+            q, miss = self._solve(goal, i0)
+            if best_q is None or miss < best_miss:
+                best_q, best_miss = q, miss
+            if best_miss < self._params["start_tolerance"]:
+                break
+        return best_q
 
     def prefetch_inverse(self, x, q_expected=None) -> None:
         # the first round's searches: the task-space hit and its motor neighbourhood, and the
@@ -589,12 +646,14 @@ class LocalLinearModel(MemoryModel):
         if len(self):
             self._prefetch_hit_and_neighbourhoods(x, q_expected, self._k)
 
-    def _solve(self, goal: np.ndarray, i0) -> np.ndarray:
-        """The damped-least-squares rounds from the q of sample i0 towards goal."""
+    def _solve(self, goal: np.ndarray, i0) -> tuple[np.ndarray, float]:
+        """The damped-least-squares rounds from the q of sample i0 towards goal: (q, predicted
+        miss), the miss by the last local fit's linear prediction at q (inf without a fit)."""
         db, lo, hi = self.database, self.limits[:, 0], self.limits[:, 1]
         lam2 = self._params["damping"] ** 2
         max_step = self._params["max_step"]
         q_c = db.q[i0].copy()
+        miss = np.inf
         for _ in range(self._params["iterations"]):
             fit = self._fit(q_c)
             if fit is None:
@@ -604,10 +663,123 @@ class LocalLinearModel(MemoryModel):
             norm = np.linalg.norm(dq)
             if norm > max_step:
                 dq *= max_step / norm
-            q_c = np.clip(q_c + dq, lo, hi)
+            q_new = np.clip(q_c + dq, lo, hi)
+            miss = float(np.linalg.norm(goal - b - J @ (q_new - q_c)))
+            q_c = q_new
             if norm < 1e-6:  # converged: the remaining rounds would not move q
                 break
-        return q_c
+        return q_c, miss
+
+    # -- the same rounds for many goals at once (an evaluation's grid) ----------------------
+    # Goal by goal, an answer costs ~30 small numpy calls per round; stacked, one call serves
+    # every goal. The arithmetic is the same (SVD least squares with lstsq's rcond, the same
+    # damped step, limits, early stops per goal), so answers agree with inverse() to rounding,
+    # except where rounding decides a branch: a step ending within _EDGE of a limit is clipped
+    # onto it or not (and a joint exactly on its limit is frozen there next round), a joint on
+    # its limit is frozen or not by the sign of a step component of ~0, a step at the
+    # convergence threshold stops the rounds or not. Such goals ("fragile") are answered goal
+    # by goal instead, so an evaluation gives the numbers inverse() gives, to rounding.
+    def _solve_from_batch(self, X: np.ndarray, near: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = X.shape[0]
+        out, best = np.empty((n, self.dof)), np.full(n, np.inf)
+        fragile = np.zeros(n, dtype=bool)
+        todo = np.arange(n)
+        for s in range(near.shape[1]):
+            q, miss, frail = self._solve_batch(X[todo], near[todo, s])
+            fragile[todo[frail]] = True
+            take = (miss < best[todo]) | (s == 0)
+            out[todo[take]], best[todo[take]] = q[take], miss[take]
+            todo = todo[~(best[todo] < self._params["start_tolerance"]) & ~fragile[todo]]
+            if todo.size == 0:
+                break
+        return out, fragile
+
+    def _solve_batch(self, G: np.ndarray, i0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        lo, hi = self.limits[:, 0], self.limits[:, 1]
+        lam2 = self._params["damping"] ** 2
+        max_step = self._params["max_step"]
+        Q = self.database.q[i0].copy()
+        miss = np.full(G.shape[0], np.inf)
+        fragile = np.zeros(G.shape[0], dtype=bool)
+        active = np.arange(G.shape[0])
+        for _ in range(self._params["iterations"]):
+            qa = Q[active]
+            b, J, ok = self._fit_batch(qa)
+            active, qa, b, J = active[ok], qa[ok], b[ok], J[ok]  # no fit: that goal's rounds end
+            if active.size == 0:
+                break
+            dq, frail = self._dls_step_batch(J, G[active] - b, qa, lam2)
+            norm = np.linalg.norm(dq, axis=1)
+            long = norm > max_step
+            dq[long] *= (max_step / norm[long])[:, None]
+            q_pre = qa + dq
+            # a step that ends within _EDGE of a limit is clipped onto it or not by rounding
+            frail |= ((np.abs(q_pre - lo) <= _EDGE) | (np.abs(q_pre - hi) <= _EDGE)).any(axis=1)
+            fragile[active[frail]] = True
+            q_new = np.clip(q_pre, lo, hi)
+            miss[active] = np.linalg.norm(G[active] - b - np.einsum("nmd,nd->nm", J, q_new - qa), axis=1)
+            Q[active] = q_new
+            fragile[active[np.abs(norm - 1e-6) <= 1e-9]] = True  # stops or not by rounding
+            active = active[norm >= 1e-6]  # converged ones stop
+            if active.size == 0:
+                break
+        return Q, miss, fragile
+
+    def _fit_batch(self, Qc: np.ndarray):
+        """_fit for every row of Qc: (b (n, m), J (n, m, d), ok (n,) bool)."""
+        n, m, d = Qc.shape[0], self.task_dim, self.dof
+        # the index from ~2500 samples on (bench: a 100 x 5000 matrix cost 18 ms, the index 6 ms)
+        dist, idx = self._knn("q", Qc, self._k, wide_dense=False, dense_max=250_000)
+        if idx.shape[1] < d + 1:
+            return np.zeros((n, m)), np.zeros((n, m, d)), np.zeros(n, dtype=bool)
+        h = np.where(dist[:, -1] > 0, dist[:, -1], 1.0)
+        sw = np.exp(-0.25 * (dist / h[:, None]) ** 2)
+        q_nb = self.database.q[idx]  # (n, k, d)
+        w2 = sw**2
+        q_mean = np.einsum("nk,nkd->nd", w2, q_nb) / w2.sum(axis=1)[:, None]
+        design = np.concatenate([np.ones(idx.shape + (1,)), q_nb - q_mean[:, None, :]], axis=2) * sw[:, :, None]
+        rhs = self.database.x[idx] * sw[:, :, None]
+        with np.errstate(all="ignore"):
+            coef = _lstsq_batch(design, rhs)  # (n, d + 1, m)
+            J = np.swapaxes(coef[:, 1:, :], 1, 2)
+            b = coef[:, 0, :] + np.einsum("nmd,nd->nm", J, Qc - q_mean)
+        ok = np.isfinite(b).all(axis=1) & np.isfinite(J).all(axis=(1, 2))
+        return b, J, ok
+
+    def _dls_step_batch(self, J, R, Qc, lam2):
+        lo, hi = self.limits[:, 0], self.limits[:, 1]
+        n = J.shape[0]
+        eye = np.eye(self.task_dim)
+        free = np.ones((n, self.dof), dtype=bool)
+        dq = np.zeros((n, self.dof))
+        frail = np.zeros(n, dtype=bool)  # a freeze decided by the sign of a step of ~0
+        rows = np.arange(n)
+        at_limit = (Qc <= lo) | (Qc >= hi)
+        for _ in range(self.dof):
+            Jf = J[rows] * free[rows][:, None, :]
+            A = Jf @ np.swapaxes(Jf, 1, 2) + lam2 * eye
+            try:
+                step = np.einsum("nmd,nm->nd", Jf, np.linalg.solve(A, R[rows][:, :, None])[:, :, 0])
+                bad = ~np.isfinite(step).all(axis=1)
+            except np.linalg.LinAlgError:  # a singular one among them: each on its own
+                step, bad = np.empty((rows.size, self.dof)), np.ones(rows.size, dtype=bool)
+            for j in np.flatnonzero(bad):
+                try:
+                    step[j] = Jf[j].T @ np.linalg.solve(A[j], R[rows[j]])
+                except np.linalg.LinAlgError:
+                    step[j] = np.nan
+                if not np.isfinite(step[j]).all():
+                    step[j] = _dls_svd(Jf[j], R[rows[j]], lam2)
+            dq[rows] = step
+            q = Qc[rows]
+            frail[rows[(free[rows] & at_limit[rows] & (np.abs(step) <= _EDGE)).any(axis=1)]] = True
+            blocked = free[rows] & (((q <= lo) & (step < 0)) | ((q >= hi) & (step > 0)))
+            again = blocked.any(axis=1)
+            free[rows[again]] &= ~blocked[again]
+            rows = rows[again]
+            if rows.size == 0:
+                break
+        return dq, frail
 
     def _dls_step(self, J, residual, q_c, lam2):
         """Damped-least-squares step; joints at a limit that it would push outward are frozen
@@ -638,6 +810,15 @@ class LocalLinearModel(MemoryModel):
             else:
                 out[row] = fit[0]
         return out
+
+
+def _lstsq_batch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """np.linalg.lstsq(A[i], B[i], rcond=_RCOND)[0] for a stack: the SVD solution with singular
+    values <= rcond * the largest cut (lstsq's rule)."""
+    u, sv, vt = np.linalg.svd(A, full_matrices=False)
+    keep = sv > _RCOND * sv[:, :1]
+    inv = np.where(keep, 1.0 / np.where(keep, sv, 1.0), 0.0)
+    return np.swapaxes(vt, 1, 2) @ (inv[:, :, None] * (np.swapaxes(u, 1, 2) @ B))
 
 
 def _dls_svd(J: np.ndarray, residual: np.ndarray, lam2: float) -> np.ndarray:
