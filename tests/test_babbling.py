@@ -181,6 +181,7 @@ def test_resume_from_starts_a_new_movement_at_the_last_sample():
 @pytest.mark.parametrize("model_name, params", [
     ("wnn", {}), ("nswnn", {}), ("nswnn", {"age": "horizon", "horizon": 300}),
     ("nswnn", {"apply_to": "transferred"}), ("wnn", {"inverse_mode": "explauto"}), ("llm", {}), ("nn", {}),
+    ("llm", {"starts": 3}),
 ])
 def test_prefetching_changes_no_command(model_name, params):
     """The learner node prefetches while the simulator executes; every command and sample must

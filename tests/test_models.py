@@ -282,12 +282,14 @@ def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(start
 
 
 def test_dense_search_helpers_equal_the_plain_formulas_to_the_bit():
+    from kin_learner.index import distances
     from kin_learner.models import _distances, _k_smallest
 
     rng = np.random.default_rng(13)
-    for dim in (1, 2, 3, 7, 8, 10):
-        P, pts = rng.normal(size=(20, dim)) * 50, rng.normal(size=(300, dim))
-        assert np.array_equal(_distances(P, pts), np.linalg.norm(pts[None] - P[:, None], axis=2)), dim
+    for dim in (1, 2, 3, 7, 8, 10):  # the database's per-query formula, every width
+        for n_pts in (5, 300):
+            P, pts = rng.normal(size=(20, dim)) * 50, rng.normal(size=(n_pts, dim))
+            assert np.array_equal(_distances(P, pts), np.stack([distances(pts, p) for p in P])), dim
     idx = np.arange(100, 400)
     for d in (rng.integers(0, 5, (30, 300)).astype(float), rng.random((30, 300))):  # many ties, none
         for k in (1, 3, 5, 64, 65, 300):
@@ -315,6 +317,24 @@ def test_llm_stacked_path_defers_where_rounding_picks_the_branch():
     assert 0 < fragile.sum() < len(goals) // 2
     np.testing.assert_allclose(raw[~fragile], single[~fragile], rtol=0, atol=1e-12)
     np.testing.assert_allclose(m.inverse_batch(goals), single, rtol=0, atol=1e-12)
+
+
+def test_llm_stacked_starts_defer_when_a_miss_ties_the_tolerance():
+    """start_tolerance exactly at a goal's first predicted miss: whether a second start is
+    tried is then decided by rounding, and the stacked path defers that goal to inverse()."""
+    arm = load_arm(ROOT / "configs/arms/two_link.yaml")
+    rng = np.random.default_rng(3)
+    q = arm.sample_q(rng, 300)
+    goals = arm.fk(arm.sample_q(rng, 200))[:20]
+    probe = LocalLinearModel.for_arm(arm)
+    probe.update_batch(q, arm.fk(q))
+    _, near = probe.database.nearest_x(goals[1], 1)
+    # goal 1's first-start miss as inverse() computes it; the stacked rounds get it 3e-16 lower
+    # (below the tolerance: they would stop, inverse() tries the next start)
+    tol = probe._solve(goals[1], near[0])[1]
+    m = LocalLinearModel.for_arm(arm, starts=3, start_tolerance=float(tol))
+    m.update_batch(q, arm.fk(q))
+    np.testing.assert_allclose(m.inverse_batch(goals), np.stack([m.inverse(g) for g in goals]), rtol=0, atol=1e-12)
 
 # -- API, validation, degenerate inputs -----------------------------------------------------
 def test_unknown_model_and_param_errors_list_the_allowed_values():

@@ -224,8 +224,10 @@ def test_a_folder_written_before_later_babbling_keys_resumes(finished, tmp_path,
         rec = json.loads(p.read_text())
         rec["config_sha256"] = legacy_fingerprint(old)
         p.write_text(json.dumps(rec))
-    assert main(["run", str(_config(tmp_path)), "--out", str(out), "--resume"]) == 0
-    assert "keeping 4 finished run(s) of 4, running 0" in capsys.readouterr().out
+    for _ in range(2):  # the first rewrites config.yaml (kept in config_history/); the second still keeps all
+        assert main(["run", str(_config(tmp_path)), "--out", str(out), "--resume"]) == 0
+        assert "keeping 4 finished run(s) of 4, running 0" in capsys.readouterr().out
+    assert len(list((out / "config_history").glob("*.yaml"))) == 1
     assert _per_run(out) == _per_run(finished)
 
 
@@ -242,7 +244,7 @@ def test_a_config_that_adds_a_condition_keeps_the_finished_runs_and_the_earlier_
     assert {p.name: p.read_bytes() for p in (out / "samples").glob("*.db") if p.name in stores} == stores
     history = list((out / "config_history").glob("*.yaml"))
     assert [p.read_text() for p in history] == [first]
-    assert history[0].stem == fingerprint(yaml.safe_load(first))
+    assert history[0].stem == hashlib.sha256(first.encode()).hexdigest()
     s = _per_run(out)
     assert list(s["conditions"]) == ["wnn", "nswnn", "nn"]
     for name in ("wnn", "nswnn"):

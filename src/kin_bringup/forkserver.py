@@ -21,6 +21,7 @@ node must hold, such as its run's domain claim, ride along with SCM_RIGHTS):
   -> {"op": "spawn", "id": N, "module": M, "args": [...], "env": {...}, "log": PATH}
   <- {"op": "started", "id": N, "pid": P} or {"op": "failed", "id": N, "error": TEXT}
   <- {"op": "exit", "id": N, "code": C}     (C as subprocess.Popen gives it: -SIG for a signal)
+  <- {"op": "ready", "id": 0}               (once, after the imports and warm-up)
 The server's stdin is the orchestrator's lifeline pipe (kin_common.lifeline) and every node
 inherits it: when the orchestrator is gone, however, the server sees end-of-file and exits and
 each node stops itself as it always did. The server also asks for SIGTERM on its parent's death,
@@ -43,6 +44,7 @@ import traceback
 from pathlib import Path
 
 MAX_PACKET = 1 << 20
+READY_TIMEOUT_S = 600.0  # the server's imports and warm-up, before any fork is timed
 MAX_FDS = 16
 SERVER_MODULE = "kin_bringup.forkserver"  # also what a forked node's command line shows
 PRELOAD = ("rclpy", "numpy", "scipy.spatial", "pybullet", "sklearn.mixture", "sklearn.cluster",
@@ -164,6 +166,7 @@ def serve(sock: socket.socket, warm: list[str] | None = None) -> int:
     for name in PRELOAD:
         __import__(name)
     _warm(warm or [])
+    _send(sock, {"op": "ready", "id": 0})  # spawn() timeouts count from here, not from the start
     children: dict[int, int] = {}  # pid -> request id
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_w, False)
@@ -206,7 +209,10 @@ def serve(sock: socket.socket, warm: list[str] | None = None) -> int:
                     # The child holds its own copies (or none was made): the server's must go, or it
                     # would hold every run's domain claim until the sweep ends (domains run out).
                     for fd in fds:
-                        os.close(fd)
+                        try:
+                            os.close(fd)
+                        except OSError:
+                            pass
                 children[pid] = rid
                 _send(sock, {"op": "started", "id": rid, "pid": pid})
         while children:  # reap every child that has ended, and say so
@@ -317,6 +323,7 @@ class ForkServer:
         self._waiting: dict[int, tuple[threading.Event, list, list[str]]] = {}
         self._children: dict[int, ForkedProcess] = {}
         self._closed = False
+        self._ready = threading.Event()  # imports and warm-up done
         self._reader = threading.Thread(target=self._read, name="kin-forkserver", daemon=True)
         self._reader.start()
 
@@ -336,6 +343,9 @@ class ForkServer:
             try:
                 msg = json.loads(data)
                 op, rid = msg["op"], msg["id"]
+                if op == "ready":
+                    self._ready.set()
+                    continue
                 if op == "exit":  # always after its "started": the server sends in that order
                     child = self._children.pop(rid, None)
                     if child is not None:
@@ -359,6 +369,7 @@ class ForkServer:
                 continue  # not a message of ours
         with self._lock:
             self._broken = True  # the server is gone: nobody will answer
+            self._ready.set()
             for ev, _, _ in self._waiting.values():
                 ev.set()
 
@@ -383,7 +394,10 @@ class ForkServer:
                 self._waiting.pop(rid, None)
                 raise
         try:
-            if not ev.wait(self.start_timeout) or not box:
+            # Imports and warm-up first (a ten-link arm's coverage cells take 12-23 s), then the
+            # fork itself within start_timeout; a server that never gets ready is given up.
+            ready = self._ready.wait(READY_TIMEOUT_S)
+            if not ready or not ev.wait(self.start_timeout) or not box:
                 self._give_up()
                 raise OSError(f"the fork server did not start {module} within {self.start_timeout:.0f} s")
             if not isinstance(box[0], ForkedProcess):

@@ -11,14 +11,16 @@ the sha256 of every file the run left (its store, its transfer report). A run is
 The fingerprint is the resolved config (as config.yaml holds it) without `runs` and `parallel`:
 run k of a condition depends on neither, so a sweep can be resumed with more runs or cores.
 A config that only adds conditions (every other key and every condition already there the
-same) resumes too: the finished runs are kept, the new conditions run, and the folder's earlier
-config.yaml moves to config_history/<its fingerprint>.yaml, so every record still names the
-config it ran with. A changed or removed condition is refused (its runs would be orphaned or
-replaced).
+same) resumes too: the finished runs are kept and the new conditions run. Whenever a resume
+rewrites config.yaml into other text (conditions added, or an earlier version's format), the
+previous file is kept as config_history/<sha256 of the file>.yaml, so every record's
+fingerprint still belongs to a config in the folder. A changed or removed condition is
+refused (its runs would be orphaned or replaced).
 Babbling keys added later (LATER_BABBLING_DEFAULTS) count only when they are not at the value
 that means "off", so folders written before them resume.
 
-Everything here only reads: a refused resume leaves the folder as it was.
+Everything here only reads, but archive_config, which a resume calls once every check has
+passed: a refused resume leaves the folder as it was.
 """
 
 from __future__ import annotations
@@ -225,33 +227,35 @@ def earlier_configs(folder: Path) -> list[dict]:
 
 def accepted_fingerprints(resolved: dict, configs: list[dict]) -> dict[str, frozenset[str]]:
     """Per condition of `resolved`: the record fingerprints its finished runs may carry. A run
-    made with an earlier config (config.yaml or one in config_history/) counts when that config
-    differs from `resolved` at most by added conditions and holds this condition unchanged; with
-    the folder's own config.yaml also the legacy form of the fingerprint (records of an earlier
-    version, see legacy_fingerprint)."""
+    made with a config of the folder (config.yaml or one in config_history/) counts when that
+    config has no other difference to `resolved` than its conditions and holds this condition
+    unchanged, under the fingerprint or its legacy form (records of an earlier version, see
+    legacy_fingerprint)."""
     new = _conditions(comparable(resolved))
     out = {name: {fingerprint(resolved)} for name in new}
-    for i, config in enumerate(configs):
+    for config in configs:
         changes = condition_changes(config, resolved)
         if changes is None:
             continue
-        same = [n for n in _conditions(comparable(config)) if n in new and n not in changes[1]]
-        for name in same:
-            out[name].add(fingerprint(config))
-            if i == 0:
-                out[name].add(legacy_fingerprint(config))
+        for name in (n for n in _conditions(comparable(config)) if n in new and n not in changes[1]):
+            out[name] |= {fingerprint(config), legacy_fingerprint(config)}
     return {name: frozenset(fps) for name, fps in out.items()}
 
 
-def archive_config(folder: Path, old: dict, resolved: dict) -> Path | None:
-    """Before a resume that adds conditions overwrites config.yaml: keep the folder's config as
-    config_history/<fingerprint>.yaml (None when the config is the same)."""
-    if fingerprint(old) == fingerprint(resolved):
+def archive_config(folder: Path, new_text: str) -> Path | None:
+    """Before a resume rewrites config.yaml as `new_text`: keep the present file, when its text
+    differs, as config_history/<sha256 of it>.yaml (None when there is nothing to keep)."""
+    path = folder / "config.yaml"
+    try:
+        old = path.read_bytes()
+    except FileNotFoundError:
         return None
-    path = folder / CONFIG_HISTORY / f"{fingerprint(old)}.yaml"
-    path.parent.mkdir(exist_ok=True)
-    write_atomic(path, yaml.safe_dump(old, sort_keys=False))
-    return path
+    if old == new_text.encode():
+        return None
+    kept = folder / CONFIG_HISTORY / f"{hashlib.sha256(old).hexdigest()}.yaml"
+    kept.parent.mkdir(exist_ok=True)
+    write_atomic(kept, old)
+    return kept
 
 
 def check_summary(folder: Path) -> None:

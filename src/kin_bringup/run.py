@@ -225,10 +225,12 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
     terminals = _terminals()
     specs = Orchestrator(exp, folder).specs()
     kept, old = prepare_folder(folder, exp, specs, resume=resume, force=force)
-    # a resume that adds conditions: the config the finished runs were made with stays in the folder
-    archived = archive_config(folder, old, exp.resolved()) if old is not None else None
+    config_text = yaml.safe_dump(exp.resolved(), sort_keys=False)
+    # a resume that rewrites config.yaml (conditions added, an earlier format): the config the
+    # finished runs were made with stays in the folder
+    archived = archive_config(folder, config_text) if old is not None else None
     folder.mkdir(parents=True, exist_ok=True)
-    write_atomic(folder / "config.yaml", yaml.safe_dump(exp.resolved(), sort_keys=False))
+    write_atomic(folder / "config.yaml", config_text)
     record = collect()  # provenance.json before any run: a killed sweep still says what made it
     write_provenance(folder, record, keep_earlier=resume)
     t0 = time.monotonic()
@@ -239,8 +241,8 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
     if resume:
         console.print(f"resume: keeping {len(kept)} finished run(s) of {total}, running {total - len(kept)}")
         if archived is not None:
-            console.print(f"resume: the config adds condition(s); the one the finished runs were made with is kept "
-                          f"as {archived.relative_to(folder)}")
+            console.print(f"resume: config.yaml changes (conditions added, or an earlier version's format); the "
+                          f"previous one is kept as {archived.relative_to(folder)}")
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False) as bar:
         overall = bar.add_task("all runs", total=total, rate="")

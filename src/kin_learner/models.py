@@ -20,6 +20,7 @@ from kin_common import origins
 from kin_common.errors import ConfigError
 from kin_common.validate import finite_rows
 from kin_learner.database import SampleDatabase
+from kin_learner.index import distances
 
 __all__ = [
     "MODEL_PARAMS",
@@ -214,17 +215,9 @@ _ALL = _Candidates()
 
 
 def _distances(P: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Euclidean distances (n, N) between the rows of P and pts, bit for bit what
-    np.linalg.norm(pts[None] - P[:, None], axis=2) gives (squares summed in column order),
-    without its (n, N, dim) temporaries. From 8 columns on numpy's reduction sums in another
-    order, so those take norm itself."""
-    if P.shape[1] >= 8:
-        return np.linalg.norm(pts[None, :, :] - P[:, None, :], axis=2)
-    d2 = np.zeros((P.shape[0], pts.shape[0]))
-    for j in range(P.shape[1]):
-        diff = pts[:, j][None, :] - P[:, j][:, None]
-        d2 += diff * diff
-    return np.sqrt(d2, out=d2)
+    """Distances (n, N) between the rows of P and pts by the index's own formula
+    (kin_learner.index.distances), so a dense search orders and ties like the database's."""
+    return distances(pts[None, :, :], P[:, None, :])
 
 
 def _k_smallest(d: np.ndarray, k: int, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -364,11 +357,12 @@ class MemoryModel:
         raise NotImplementedError
 
     # -- helpers ----------------------------------------------------------------------------
-    def _prefetch_hit_and_neighbourhoods(self, x, q_expected, k: int, min_index: int = 0) -> None:
-        """Prefetch the nearest task-space sample to x and the k-neighbourhood of its q, and the
-        k-neighbourhood of q_expected (if given): in case the coming sample becomes the hit."""
+    def _prefetch_hit_and_neighbourhoods(self, x, q_expected, k: int, min_index: int = 0, k_x: int = 1) -> None:
+        """Prefetch the k_x nearest task-space samples to x and the k-neighbourhood of the
+        nearest one's q, and the k-neighbourhood of q_expected (if given): in case the coming
+        sample becomes the hit."""
         db = self.database
-        _, near = db.prefetch_x(x, 1, min_index)  # the database checks the points
+        _, near = db.prefetch_x(x, k_x, min_index)  # the database checks the points
         if near.size:
             db.prefetch_q(db.q[near[0]], k, min_index)
         if q_expected is not None:
@@ -644,7 +638,7 @@ class LocalLinearModel(MemoryModel):
         # commanded q's neighbourhood in case the coming sample becomes the hit. Later rounds
         # start where the first one's step lands, which is not known ahead.
         if len(self):
-            self._prefetch_hit_and_neighbourhoods(x, q_expected, self._k)
+            self._prefetch_hit_and_neighbourhoods(x, q_expected, self._k, k_x=self._params["starts"])
 
     def _solve(self, goal: np.ndarray, i0) -> tuple[np.ndarray, float]:
         """The damped-least-squares rounds from the q of sample i0 towards goal: (q, predicted
@@ -677,19 +671,26 @@ class LocalLinearModel(MemoryModel):
     # except where rounding decides a branch: a step ending within _EDGE of a limit is clipped
     # onto it or not (and a joint exactly on its limit is frozen there next round), a joint on
     # its limit is frozen or not by the sign of a step component of ~0, a step at the
-    # convergence threshold stops the rounds or not. Such goals ("fragile") are answered goal
-    # by goal instead, so an evaluation gives the numbers inverse() gives, to rounding.
+    # convergence threshold stops the rounds or not, and two starts' predicted misses (or one
+    # and start_tolerance) within rounding pick the winner. Such goals ("fragile") are answered
+    # goal by goal instead, so an evaluation gives the numbers inverse() gives, to rounding
+    # (amplified by rank-deficient fits; near-ties of neighbours after a rounded step, or of a
+    # singular value and the cut, are not looked for).
     def _solve_from_batch(self, X: np.ndarray, near: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n = X.shape[0]
         out, best = np.empty((n, self.dof)), np.full(n, np.inf)
         fragile = np.zeros(n, dtype=bool)
         todo = np.arange(n)
+        tol = self._params["start_tolerance"]
         for s in range(near.shape[1]):
             q, miss, frail = self._solve_batch(X[todo], near[todo, s])
-            fragile[todo[frail]] = True
-            take = (miss < best[todo]) | (s == 0)
+            prev = best[todo]
+            take = (miss < prev) | (s == 0)
             out[todo[take]], best[todo[take]] = q[take], miss[take]
-            todo = todo[~(best[todo] < self._params["start_tolerance"]) & ~fragile[todo]]
+            # which start wins, and whether the search goes on, compare rounded misses
+            frail |= _within_rounding(best[todo], tol) | ((s > 0) & _within_rounding(miss, prev))
+            fragile[todo[frail]] = True
+            todo = todo[~(best[todo] < tol) & ~fragile[todo]]
             if todo.size == 0:
                 break
         return out, fragile
@@ -728,7 +729,8 @@ class LocalLinearModel(MemoryModel):
     def _fit_batch(self, Qc: np.ndarray):
         """_fit for every row of Qc: (b (n, m), J (n, m, d), ok (n,) bool)."""
         n, m, d = Qc.shape[0], self.task_dim, self.dof
-        # the index from ~2500 samples on (bench: a 100 x 5000 matrix cost 18 ms, the index 6 ms)
+        # dense up to 250 000 entries (2500 samples for a 100-goal grid), then the index (bench,
+        # 100 goals: the dense 100 x 5000 distances took 18 ms per round, the index 6 ms)
         dist, idx = self._knn("q", Qc, self._k, wide_dense=False, dense_max=250_000)
         if idx.shape[1] < d + 1:
             return np.zeros((n, m)), np.zeros((n, m, d)), np.zeros(n, dtype=bool)
@@ -810,6 +812,12 @@ class LocalLinearModel(MemoryModel):
             else:
                 out[row] = fit[0]
         return out
+
+
+def _within_rounding(a, b) -> np.ndarray:
+    """|a - b| within 1e-12 relative (an infinite miss, no fit, is exact in both paths)."""
+    with np.errstate(invalid="ignore"):
+        return np.abs(np.asarray(a) - b) <= 1e-12 * np.maximum(1.0, np.abs(b))
 
 
 def _lstsq_batch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
