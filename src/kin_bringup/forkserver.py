@@ -144,8 +144,8 @@ def _send(sock: socket.socket, msg: dict) -> None:
 def _warm(arm_paths: list[str]) -> None:
     """Build what an evaluator computes at start from its arm alone, the reachable region and
     coverage cells (cached per arm in kin_eval.grid and kin_eval.coverage, which stay loaded):
-    every forked evaluator inherits them instead of spending 0.7 s (two links) to 5 s (three)
-    per run. They depend on the kinematics only, so the children compute nothing differently."""
+    every forked evaluator inherits them instead of spending 0.3 s (two links), 1.9 s (three)
+    or 12-23 s (ten) per run. They depend on the kinematics only, so the children compute nothing differently."""
     from kin_eval.coverage import coverage_cells
     from kin_sim.arm import load_arm
 

@@ -39,7 +39,7 @@ from kin_common.files import write_atomic, write_json_atomic
 from kin_eval.metrics import Evaluation
 
 RUNS_DIR = "runs"
-CONFIG_HISTORY = "config_history"  # earlier config.yaml of a folder a resume added conditions to
+CONFIG_HISTORY = "config_history"  # every config.yaml a resume rewrote into other text
 RECORD_FORMAT = 1
 # Keys of the resolved config that no run's result depends on.
 NOT_FINGERPRINTED = ("runs", "parallel")
@@ -218,11 +218,9 @@ def check_config(folder: Path, resolved: dict) -> dict:
 
 
 def earlier_configs(folder: Path) -> list[dict]:
-    """The configs archived in config_history/ by resumes that added conditions (oldest first)."""
+    """The configs archived in config_history/ by earlier resumes (see archive_config)."""
     hist = folder / CONFIG_HISTORY
-    if not hist.is_dir():
-        return []
-    return [_read_config(folder, p) for p in sorted(hist.glob("*.yaml"), key=lambda p: p.stat().st_mtime_ns)]
+    return [_read_config(folder, p) for p in sorted(hist.glob("*.yaml"))] if hist.is_dir() else []
 
 
 def accepted_fingerprints(resolved: dict, configs: list[dict]) -> dict[str, frozenset[str]]:
@@ -303,11 +301,10 @@ def kept_run(folder: Path, tag: str, config_fingerprint: str | frozenset[str], c
     return KeptRun(tag, evaluations, wall, list(rec.get("restarts", [])), cpu)
 
 
-def plan_resume(folder: Path, resolved: dict, tags: dict[str, str], samples: int, eval_every: int
-                ) -> tuple[dict[str, KeptRun], dict]:
+def plan_resume(folder: Path, resolved: dict, tags: dict[str, str], samples: int, eval_every: int) -> dict[str, KeptRun]:
     """The runs of `folder` that `--resume` keeps (by tag; `tags` maps each run's tag to its
-    condition) and the folder's config.yaml as read; raises KinError (one line, naming the file
-    or run) where the folder cannot be resumed. Reads only."""
+    condition); raises KinError (one line, naming the file or run) where the folder cannot be
+    resumed. Reads only."""
     old = check_config(folder, resolved)
     check_summary(folder)
     # a record holds the fingerprint of the config it ran with: today's, an earlier one that
@@ -319,4 +316,4 @@ def plan_resume(folder: Path, resolved: dict, tags: dict[str, str], samples: int
         k = kept_run(folder, tag, accepted[condition], counts)
         if k is not None:
             kept[tag] = k
-    return kept, old
+    return kept

@@ -98,27 +98,25 @@ def _transfer_summary(out: Path, results: list[RunResult]) -> dict | None:
     return summary
 
 
-def prepare_folder(folder: Path, exp: Experiment, specs: list[RunSpec], *, resume: bool, force: bool
-                   ) -> tuple[dict[str, KeptRun], dict | None]:
+def prepare_folder(folder: Path, exp: Experiment, specs: list[RunSpec], *, resume: bool, force: bool) -> dict[str, KeptRun]:
     """Check what `folder` holds before anything is written: refuse to write over results
     (KinError naming --resume and --force), delete them with force, or find the runs a resume
-    keeps (and the folder's config.yaml as read). A refusal leaves the folder as it was."""
+    keeps. A refusal leaves the folder as it was."""
     if resume and force:
         raise KinError("--resume and --force: got both; allowed: one of them (keep the finished runs, or start afresh)")
     held = holds_results(folder)
     if not held:
-        return {}, None
+        return {}
     if force:
         if Path.cwd().resolve().is_relative_to(folder.resolve()):
             raise KinError(f"--force: {folder} contains the working directory; allowed: a results folder elsewhere")
         shutil.rmtree(folder)
-        return {}, None
+        return {}
     if not resume:
         raise KinError(f"{folder} already holds results ({', '.join(held)}); use --resume to keep its finished "
                        f"runs and run the rest, or --force to replace it")
-    kept, old = plan_resume(folder, exp.resolved(), {s.tag: s.condition.name for s in specs}, exp.samples,
-                            exp.eval_every)
-    return kept, old
+    return plan_resume(folder, exp.resolved(), {s.tag: s.condition.name for s in specs}, exp.samples,
+                       exp.eval_every)
 
 
 def _kept_result(orch: Orchestrator, spec: RunSpec, k: KeptRun) -> RunResult:
@@ -224,11 +222,11 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
 def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resume: bool, force: bool) -> int:
     terminals = _terminals()
     specs = Orchestrator(exp, folder).specs()
-    kept, old = prepare_folder(folder, exp, specs, resume=resume, force=force)
+    kept = prepare_folder(folder, exp, specs, resume=resume, force=force)
     config_text = yaml.safe_dump(exp.resolved(), sort_keys=False)
     # a resume that rewrites config.yaml (conditions added, an earlier format): the config the
     # finished runs were made with stays in the folder
-    archived = archive_config(folder, config_text) if old is not None else None
+    archived = archive_config(folder, config_text) if resume else None
     folder.mkdir(parents=True, exist_ok=True)
     write_atomic(folder / "config.yaml", config_text)
     record = collect()  # provenance.json before any run: a killed sweep still says what made it

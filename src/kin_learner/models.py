@@ -222,8 +222,9 @@ def _distances(P: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 def _k_smallest(d: np.ndarray, k: int, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The k smallest of each row of d (n, N) in ascending order, ties to the lower column (the
-    older sample): (distances, idx[columns]), exactly what a stable full argsort gives. A
-    partition finds them in O(N); rows with a tie across the k-th place take the full sort."""
+    older sample): (distances, idx[columns]), exactly what a stable full argsort gives; the
+    stacked form of kin_learner.index.topk. A partition finds them in O(N); rows with a tie
+    across the k-th place take the full sort."""
     n, N = d.shape
     if k >= N or k > 64:
         order = np.argsort(d, axis=1, kind="stable")[:, :k]
