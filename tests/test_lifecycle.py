@@ -231,3 +231,47 @@ def test_console_writes_to_a_hung_up_terminal_are_dropped_not_raised():
     other.fail = errno.ENOSPC  # anything but a lost terminal still raises
     with pytest.raises(OSError):
         _TerminalOut(other).write("x")
+
+
+# kin run with the teardown of run 1's own node made to hang the way Fast DDS 2.14 can
+# (eProsima/Fast-DDS#6502: a writer deletion that never returns). Everything else is real.
+_HANG_TEARDOWN = """
+import sys, threading
+from kin_bringup import orchestrator, cli
+real_init = orchestrator._Graph.__init__
+def init(self, domain_id, name):
+    real_init(self, domain_id, name)
+    if name.endswith("run01"):
+        self.node.destroy_node = lambda: threading.Event().wait()  # never returns
+orchestrator._Graph.__init__ = init
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_a_hung_dds_teardown_stops_the_sweep_keeps_what_finished_and_resumes(graph_env, tmp_path):
+    out = tmp_path / "out"
+    cfg = tmp_path / "lifecycle.yaml"
+    cfg.write_text(yaml.safe_dump(TINY))
+    env = dict(os.environ, KIN_CLOSE_TIMEOUT_S="2")
+    t0 = time.monotonic()
+    try:
+        done = subprocess.run([sys.executable, "-c", _HANG_TEARDOWN, "run", str(cfg), "--out", str(out)],
+                              env=env, capture_output=True, text=True, timeout=240)
+    finally:
+        for pid in _processes_with(str(out)):  # a failing test must not leak its orphans
+            os.kill(pid, signal.SIGKILL)
+    took = time.monotonic() - t0
+    assert done.returncode == 75, (done.stdout, done.stderr)
+    err = done.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("kin: error: the DDS teardown of run wnn_run01's node hung"), done.stderr
+    assert "--resume" in err[0] and "Traceback" not in done.stdout + done.stderr
+    # run 1 itself had finished when its teardown hung: kept; run 2 never started
+    assert sorted(p.name for p in (out / "runs").glob("*.json")) == ["wnn_run00.json", "wnn_run01.json"]
+    assert json.loads((out / "summary.json").read_text())["conditions"]["wnn"]["runs_per_point"][-1] == 2
+    _wait_for(lambda: not _processes_with(str(out)), 15, f"no process of {out} left (left: {_processes_with(str(out))})")
+    print(f"hung teardown: kin run ended with 75 after {took:.1f} s")
+    # the folder is free, and a resume runs only what is missing
+    resumed = subprocess.run([sys.executable, "-m", "kin_bringup.cli", "run", str(cfg), "--out", str(out), "--resume"],
+                             env=env, capture_output=True, text=True, timeout=240)
+    assert resumed.returncode == 0, (resumed.stdout, resumed.stderr)
+    assert "keeping 2 finished run(s) of 3, running 1" in resumed.stdout

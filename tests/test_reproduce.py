@@ -180,6 +180,20 @@ def test_copy_plots_uses_the_docs_img_names(tmp_path):
     assert copy_plots(tmp_path / "res", "x", tmp_path / "img") == [tmp_path / "img" / "x_workspace.png"]
 
 
+def test_copy_plots_covers_every_plot_the_results_page_shows():
+    # docs/results.md shows docs/img/<experiment>_<plot>.png; kin reproduce must refresh each kind
+    import re
+
+    from kin_bringup.reproduce import PLOTS
+
+    names = {e.name for e in parse_results("docs/results.md")}
+    shown = set(re.findall(r"img/([a-z0-9_]+)\.png", Path("docs/results.md").read_text()))
+    for img in shown:
+        name = max((n for n in names if img.startswith(n + "_")), key=len, default=None)
+        assert name is not None, img
+        assert img[len(name) + 1:] in PLOTS, img
+
+
 def test_the_shipped_results_page_marks_existing_configs():
     entries = parse_results("docs/results.md")
     assert {e.name for e in entries} >= {"two_link", "three_link", "three_link_transfer", "two_link_transfer", "corrupt_transfer"}

@@ -268,3 +268,30 @@ def test_a_changed_or_removed_condition_is_refused(finished, tmp_path, capsys, c
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and says in err and "a resume may only add conditions" in err, err
     assert _snapshot(out) == before
+
+
+def test_trust_keys_added_later_count_only_away_from_their_off_value():
+    """A folder whose config.yaml predates trust.tolerance_growth (and its quantile) holds the
+    same experiment as the config now resolved with them at "off": same fingerprint, so it
+    resumes; the same condition with them on is a changed condition."""
+    from kin_bringup.resume import LATER_TRUST_DEFAULTS, condition_changes, fingerprint
+    from kin_learner.trust import TRUST_PARAMS
+
+    assert all(TRUST_PARAMS[k].default == v for k, v in LATER_TRUST_DEFAULTS.items())
+
+    def config(trust):
+        return {"name": "t", "samples": 100, "runs": 2, "conditions": {
+            "checked": {"model": "llm", "transfer": {"method": "lpa", "at": 50, "trust": trust}},
+            "plain": {"model": "llm", "transfer": {"method": "lpa", "at": 50, "trust": None}}}}
+
+    before = config({"radius": 0.1, "probe": "on"})
+    now = config({"radius": 0.1, "probe": "on", **LATER_TRUST_DEFAULTS})
+    assert fingerprint(before) == fingerprint(now)
+    assert condition_changes(before, now) == ([], [], [])
+    # with the growth off the quantile changes nothing, so any value of it is the same experiment
+    assert fingerprint(config({"radius": 0.1, "probe": "on", "growth_quantile": 0.5})) == fingerprint(before)
+    on = config({"radius": 0.1, "probe": "on", **LATER_TRUST_DEFAULTS, "tolerance_growth": "own"})
+    assert fingerprint(on) != fingerprint(before)
+    assert condition_changes(before, on) == ([], ["checked"], [])
+    on_75 = config({"radius": 0.1, "probe": "on", "tolerance_growth": "own", "growth_quantile": 0.75})
+    assert fingerprint(on_75) != fingerprint(on)

@@ -49,9 +49,16 @@ def test_learner_memory_grows_no_faster_than_its_database(graph_env, tmp_path):
     learner = start_node("learner", env=graph_env, log_dir=tmp_path, namespace="/arm", params_file=write_params(
         tmp_path / "l.yaml", {"arm": ARM, "model": "wnn", "samples": SAMPLES, "store": str(db), "run_id": "soak",
                               "autostart": True, "babbling.sigma": 0.2, "babbling.sigma_delta_ratio": 1.0}))
+    # The reference: the same database and store filled in a bare interpreter (no ROS), its RSS
+    # sampled the same way; "the database itself" is whatever that grows by. It runs beside the
+    # graph (which keeps about one of the two cores busy), not after it: RSS does not depend on
+    # the speed, and it takes the soak from ~350 s to ~250 s.
+    probe = None
     points = []  # (samples, rss bytes, seconds)
     t0 = time.monotonic()
     try:
+        probe = subprocess.Popen([sys.executable, "-m", "kin_learner._memprobe", ARM, str(SAMPLES),
+                                  str(max(1, SAMPLES // 50))], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = t0 + max(600.0, SAMPLES / 100)
         n = 0
         while n < SAMPLES:
@@ -64,15 +71,18 @@ def test_learner_memory_grows_no_faster_than_its_database(graph_env, tmp_path):
             time.sleep(0.5)  # sampling period of the memory probe, not a synchronisation
         rss = rss_bytes(learner.pid)
         points.append((count(db), rss, time.monotonic() - t0))
+        learner.stop()  # measured: free the core for the reference
+        sim.stop()
+        out, err = probe.communicate(timeout=1200)
+        assert probe.returncode == 0, err
     finally:
         learner.stop()
         sim.stop()
+        if probe is not None and probe.poll() is None:
+            probe.kill()
+            probe.communicate()
     s, r, t = (np.array(v, dtype=float) for v in zip(*points, strict=True))
-    # The reference: the same database and store filled in a bare interpreter (no ROS), its RSS
-    # sampled the same way; "the database itself" is whatever that grows by.
-    probe = subprocess.run([sys.executable, "-m", "kin_learner._memprobe", ARM, str(SAMPLES), str(max(1, SAMPLES // 50))],
-                           capture_output=True, text=True, timeout=1200, check=True)
-    ref = np.array([[float(v) for v in line.split()] for line in probe.stdout.split("\n") if line.strip()])
+    ref = np.array([[float(v) for v in line.split()] for line in out.split("\n") if line.strip()])
 
     def growth(samples, rss):  # bytes per sample over the second half (past start-up and early doublings)
         half = samples >= samples[-1] / 2

@@ -118,6 +118,49 @@ def test_contradicted_transferred_points_are_retired_confirmed_ones_kept():
     assert m.retired_contradicted == r.sum()
 
 
+def test_a_tolerance_calibrated_on_own_samples_spares_clean_points_far_from_own_data():
+    # Sparse own data and a wide radius: a local linear fit of neighbours a few tenths of a rad
+    # away misses clean points by more than 5 mm (the arm's curvature), so a fixed tolerance
+    # retires half of them; grown by c h^2, c from the own samples' own misses, it keeps them
+    # and still retires the points 4 cm off.
+    retired = {}
+    for growth in ("off", "own"):
+        m, Q, X, rng = _trusted(consistency="off", probe="off", radius=0.4, tolerance_growth=growth,
+                                growth_quantile=0.9)
+        m.update_batch(Q[:300], X[:300])
+        Qt = ARM.sample_q(rng, 400)
+        Xt = ARM.fk(Qt)
+        wrong = np.arange(400) < 100
+        Xt[wrong] += [0.03, 0.03]
+        m.insert_transferred(Qt, Xt)
+        r = m.retired_transferred_mask()
+        retired[growth] = (r[wrong].mean(), r[~wrong].mean())
+    assert retired["off"][0] == 1.0 and retired["off"][1] > 0.4
+    assert retired["own"][0] >= 0.9 and retired["own"][1] < 0.25
+    # YAML's unquoted off is False: the same as "off"
+    assert validate_params({"tolerance_growth": False})["tolerance_growth"] == "off"
+
+
+def test_the_curvature_is_zero_on_a_linear_map_and_without_enough_own_samples():
+    m = TrustedModel(make_model("llm", 2, ARM.limits), tolerance_growth="own")
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-1, 1, (200, 2))
+    from scipy.spatial import cKDTree
+
+    assert m._curvature(q, q @ np.array([[1.0, 2.0], [0.5, -1.0]]), cKDTree(q)) == 0.0  # exact fits
+    assert m._curvature(q[:4], q[:4], cKDTree(q[:4])) == 0.0  # fewer than k + 1 own samples
+    assert m._curvature(q, ARM.fk(q), cKDTree(q)) > 0.0
+    # c is the growth_quantile of the own samples' excess miss per h^2, as np.quantile takes it
+    h, x_hat = own_evidence(q, ARM.fk(q), q, m._k, leave_out=np.arange(q.shape[0]))
+    ratio = np.maximum(np.linalg.norm(x_hat - ARM.fk(q), axis=1) - 0.005, 0.0) / h**2
+    cs = []
+    for quantile in (0.5, 0.75, 0.9):
+        mq = TrustedModel(make_model("llm", 2, ARM.limits), tolerance_growth="own", growth_quantile=quantile)
+        cs.append(mq._curvature(q, ARM.fk(q), cKDTree(q)))
+        assert cs[-1] == pytest.approx(np.quantile(ratio, quantile), rel=1e-12)
+    assert cs[0] < cs[1] < cs[2]
+
+
 def test_batch_consistency_retires_scattered_corruption():
     m, Q, X, rng = _trusted(supersede="off", radius=1e-9, consistency_radius=0.4, consistency_m=0.01)
     m.update_batch(Q[:5], X[:5])  # almost no own data: only the batch check can decide

@@ -30,6 +30,22 @@ conditions:
                    transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
   llm_trust_region: {model: llm, label: "llm, LPA checked, 30 % in one region shifted 3 cm",
                      transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # the same checks with own evidence counted from 0.2 rad (trust.radius; default 0.1): tuning
+  # seeds 100-107 took the region error from -0.040 to 0.000 at 3000 samples (docs/results.md section 6)
+  llm_trust_10_r02: {model: llm, label: "llm, LPA checked (radius 0.2), 10 %", transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {radius: 0.2}, corruption: {fraction: 0.1, kind: gaussian_x, size: 0.05}}}
+  llm_trust_30_r02: {model: llm, label: "llm, LPA checked (radius 0.2), 30 %", transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {radius: 0.2}, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_trust_50_r02: {model: llm, label: "llm, LPA checked (radius 0.2), 50 %", transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {radius: 0.2}, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_trust_region_r02: {model: llm, label: "llm, LPA checked (radius 0.2), 30 % in one region shifted 3 cm",
+                         transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {radius: 0.2}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # own evidence counted from 0.3 rad with a tolerance that grows with its distance, calibrated
+  # on the robot's own samples (trust.tolerance_growth: own; docs/results.md section 6)
+  llm_trust_30_cal: {model: llm, label: "llm, LPA checked (calibrated tolerance), 30 %", transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                     trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75}, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_trust_50_cal: {model: llm, label: "llm, LPA checked (calibrated tolerance), 50 %", transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                     trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75}, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_trust_region_cal: {model: llm, label: "llm, LPA checked (calibrated tolerance), 30 % in one region shifted 3 cm",
+                         transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                                    trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
   # the thesis's mechanism against the same 30 % (its kernel as printed), and WNN with and without the checks
   nswnn_lpa_30: {model: nswnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
   wnn_lpa_30: {model: wnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}

@@ -30,6 +30,12 @@ conditions:
                   transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
   llm_lpa_trust: {model: llm, baseline: llm_scratch, label: "llm, LPA checked (trust)",
                   transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
+  # the checks with own evidence counted from 0.2 rad (trust.radius; default 0.1; docs/results.md section 6)
+  llm_lpa_trust_r02: {model: llm, baseline: llm_scratch, label: "llm, LPA checked (radius 0.2)",
+                      transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {radius: 0.2}}}
+  # own evidence from 0.3 rad with a tolerance calibrated on own samples (trust.tolerance_growth: own)
+  llm_lpa_trust_cal: {model: llm, baseline: llm_scratch, label: "llm, LPA checked (calibrated tolerance)",
+                      transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75}}}
   # ablation: the support filter alone, the learner's checks off
   llm_lpa_support: {model: llm, baseline: llm_scratch, label: "llm, LPA support filter only",
                     transfer: {method: lpa, params: {clustering: joint}, at: 900,

@@ -20,7 +20,7 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-from kin_common.errors import KinError
+from kin_common.errors import DdsWedged, KinError
 
 # Modules providing verbs, in --help order. Each exposes add_parsers(subparsers).
 COMMAND_MODULES: list[str] = [
@@ -133,6 +133,14 @@ def main(argv: list[str] | None = None) -> int:
         return _error(f"{e.filename}: {e.strerror}" if e.filename else str(e), EXIT_USAGE)
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+    except DdsWedged as e:
+        # A thread is stuck inside Fast DDS: a normal exit would wait on it in the library's
+        # exit handlers. The results are written; leave at once (the node processes follow
+        # their lifeline, the folder and domain locks go with the process).
+        _error(str(e), e.exit_code)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(e.exit_code)
     except BrokenPipeError:
         # `kin echo ... | head`: the reader left; silence the flush at interpreter exit too.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

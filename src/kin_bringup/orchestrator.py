@@ -46,6 +46,9 @@ from kin_eval.node import evaluation_from_status
 from kin_eval.results import RunCurve
 
 SOURCE_NS, TARGET_NS = "/source", "/target"
+# A run's own node tears down in milliseconds; longer means a DDS deadlock (_Graph.close).
+# KIN_CLOSE_TIMEOUT_S overrides it (tests).
+CLOSE_TIMEOUT_S = float(os.environ.get("KIN_CLOSE_TIMEOUT_S", "30"))
 
 
 class RunFailed(RuntimeError):
@@ -172,11 +175,26 @@ class _Graph:
             raise RunFailed(f"{service}: {res.message}")
         return res.message
 
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        if self.context.ok():
-            self.context.try_shutdown()
+    def close(self, timeout: float | None = None) -> bool:
+        """Destroy the node and shut the context down; False if that did not end within
+        `timeout` s. Fast DDS 2.14 can deadlock while it deletes a writer, when a remote
+        participant's liveliness check fires at the same moment (eProsima/Fast-DDS#6502,
+        #6193; seen once in a sweep of ~1000 runs, after the run had finished). The teardown
+        then never returns, and the process's other participants may stop receiving. With a
+        timeout it runs in a daemon thread that is abandoned if it hangs; the caller must then
+        end the process (Orchestrator.dds_hung)."""
+        def teardown():
+            self.executor.shutdown()
+            self.node.destroy_node()
+            if self.context.ok():
+                self.context.try_shutdown()
+        if timeout is None:
+            teardown()
+            return True
+        t = threading.Thread(target=teardown, name="dds-teardown", daemon=True)
+        t.start()
+        t.join(timeout)
+        return not t.is_alive()
 
 
 class _InProcessNode:
@@ -296,6 +314,9 @@ class Orchestrator:
             raise ConfigError("faults/on_node_death/hosts", "in-process run",
                               "process runs only (in-process nodes cannot be killed, restarted or moved)")
         self.cancel = threading.Event()
+        # Set when a run's DDS teardown hung (_Graph.close): the sweep stops at once, as if
+        # cancelled, and the process must end without waiting for that thread (kin_bringup.run).
+        self.dds_hung: list[str] = []
         # Node processes are forked from a pre-imported server while run() runs (kin_bringup.
         # forkserver); KIN_FORK_SERVER=0 starts every node as a new interpreter instead.
         self.use_fork_server = not in_process and os.environ.get("KIN_FORK_SERVER", "1") != "0"
@@ -366,7 +387,7 @@ class Orchestrator:
                                  nodes.handles, self.cancel, f"the source to collect {want} samples")
             finally:
                 nodes.stop()
-                graph.close()
+                self._close(graph, tag)
         return store
 
     def run_one(self, spec: RunSpec) -> RunResult:
@@ -469,11 +490,22 @@ class Orchestrator:
                 return RunResult(spec, curve, time.monotonic() - t0, store, report, error=str(e))
             finally:
                 nodes.stop()
-                graph.close()
+                self._close(graph, spec.tag)
         curve.evaluations = _by_count(graph.evaluations)
         result = RunResult(spec, curve, time.monotonic() - t0, store, report, restarts=list(nodes.restarts))
         self._record(result)
         return result
+
+    def _close(self, graph: _Graph, tag: str) -> None:
+        """Tear down a run's own node, within CLOSE_TIMEOUT_S. If it hangs (a DDS deadlock,
+        _Graph.close), no further run starts here and the running ones are cancelled: this
+        process's DDS may be wedged. The run itself has ended (its nodes are stopped), so its
+        result still counts."""
+        if not graph.close(CLOSE_TIMEOUT_S):
+            self.dds_hung.append(tag)
+            self.log(f"  {tag}: the DDS teardown of this process's node hung for {CLOSE_TIMEOUT_S:.0f} s "
+                     "(a Fast DDS deadlock); stopping the sweep")
+            self.cancel.set()
 
     def _record(self, res: RunResult) -> None:
         """runs/<tag>.json, the run's proof of being finished (kin_bringup.resume), written last:

@@ -44,7 +44,7 @@ from rich.table import Table
 from kin_common.errors import ConfigError
 
 FIGURES = ("rate", "error_mm", "within_1cm_pct")
-PLOTS = ("reaching_rate", "mean_error", "workspace")
+PLOTS = ("reaching_rate", "mean_error", "paired_difference", "coverage", "workspace")  # what kin plot draws
 _MARKER = re.compile(r"^<!--\s*reproduce\s+(?P<name>\S+?)\s*:\s*(?P<config>\S+)[ \t]*\n(?P<body>.*?)-->", re.S | re.M)
 _LINE = re.compile(r"^(?P<cond>\S+)\s+(?P<fig>[a-z_0-9]+)(?:@(?P<at>\d+))?\s+(?P<mean>[-+]?\d+(?:\.\d*)?)"
                    r"(?:\s*±\s*(?P<std>\d+(?:\.\d*)?))?\s*$")

@@ -16,8 +16,8 @@ rewrites config.yaml into other text (conditions added, or an earlier version's 
 previous file is kept as config_history/<sha256 of the file>.yaml, so every record's
 fingerprint still belongs to a config in the folder. A changed or removed condition is
 refused (its runs would be orphaned or replaced).
-Babbling keys added later (LATER_BABBLING_DEFAULTS) count only when they are not at the value
-that means "off", so folders written before them resume.
+Babbling and trust keys added later (LATER_BABBLING_DEFAULTS, LATER_TRUST_DEFAULTS) count only
+when they are not at the value that means "off", so folders written before them resume.
 
 Everything here only reads, but archive_config, which a resume calls once every check has
 passed: a refused resume leaves the folder as it was.
@@ -56,6 +56,9 @@ def normalised(resolved: dict) -> dict:
 # folder without them ran with): left out of the fingerprint, so those folders stay resumable and
 # their records' fingerprints stay valid.
 LATER_BABBLING_DEFAULTS = {"motor": 0.0, "motor_path": "jump"}
+# The same for parameters of a transfer's trust block (kin_learner.trust) added later: with
+# tolerance_growth off, neither it nor its quantile changes a run.
+LATER_TRUST_DEFAULTS = {"tolerance_growth": "off", "growth_quantile": 0.9}
 
 
 def _without_later_defaults(babbling):
@@ -64,17 +67,30 @@ def _without_later_defaults(babbling):
     return {k: v for k, v in babbling.items() if LATER_BABBLING_DEFAULTS.get(k, object()) != v}
 
 
+def _without_later_trust(c: dict) -> dict:
+    t = c.get("transfer")
+    if not (isinstance(t, dict) and isinstance(t.get("trust"), dict)):
+        return c
+    trust = dict(t["trust"])
+    if trust.get("tolerance_growth", "off") == "off":  # the quantile only counts with the growth on
+        trust.pop("tolerance_growth", None)
+        trust.pop("growth_quantile", None)
+    return c | {"transfer": t | {"trust": trust}}
+
+
 def comparable(resolved: dict) -> dict:
     """What the fingerprint covers: the normalised config without NOT_FINGERPRINTED keys and
-    without later babbling keys at their off value; a condition's babbling keeps only the keys
-    that differ from the top-level babbling (config.yaml once held a full copy per condition,
-    now only the override: the same experiment either way)."""
+    without later babbling and trust keys at their off value; a condition's babbling keeps only
+    the keys that differ from the top-level babbling (config.yaml once held a full copy per
+    condition, now only the override: the same experiment either way)."""
     body = _fingerprinted(resolved)
     top = _without_later_defaults(body.get("babbling"))
     if "babbling" in body:
         body["babbling"] = top
     if isinstance(body.get("conditions"), dict):
         def own(c):
+            if isinstance(c, dict):
+                c = _without_later_trust(c)
             if not (isinstance(c, dict) and isinstance(c.get("babbling"), dict)):
                 return c
             b = {k: v for k, v in _without_later_defaults(c["babbling"]).items()

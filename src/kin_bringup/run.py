@@ -45,7 +45,7 @@ from kin_bringup.experiment import Experiment, load_experiment
 from kin_bringup.orchestrator import Orchestrator, RunResult, RunSpec
 from kin_bringup.resume import KeptRun, archive_config, holds_results, plan_resume
 from kin_common.domains import claim_folder
-from kin_common.errors import KinError
+from kin_common.errors import DdsWedged, KinError
 from kin_common.files import write_atomic, write_json_atomic
 from kin_common.provenance import collect, short_provenance, write_provenance
 from kin_eval.plots import plot_results, save_workspace_data
@@ -213,13 +213,20 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
     if claim is None:
         raise KinError(f"{folder}: in use by another kin run or its node processes (still after {FOLDER_WAIT_S:.0f} s); "
                        "allowed: one kin run per results folder at a time")
+    wedged: list[str] = []
     try:
-        return _run_claimed(exp, folder, claim, console, resume=resume, force=force)
+        code = _run_claimed(exp, folder, claim, console, resume=resume, force=force, wedged=wedged)
     finally:
         claim.release()
+    if wedged:
+        raise DdsWedged(f"the DDS teardown of run {wedged[0]}'s node hung (a Fast DDS deadlock, "
+                        "eProsima/Fast-DDS#6502): the sweep stopped there and the runs that finished are kept; "
+                        f"go on with: kin run {config} --resume" + (f" --out {out}" if out else ""))
+    return code
 
 
-def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resume: bool, force: bool) -> int:
+def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resume: bool, force: bool,
+                 wedged: list[str]) -> int:
     terminals = _terminals()
     specs = Orchestrator(exp, folder).specs()
     kept = prepare_folder(folder, exp, specs, resume=resume, force=force)
@@ -283,6 +290,9 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+        if orch.dds_hung:  # stopped like an interrupt: what finished is summarised and kept
+            wedged.extend(orch.dds_hung)
+            interrupted = True
     hup = previous.get(getattr(signal, "SIGHUP", None))
     if hup is not None:  # a lost terminal from here on: finish the summary and plots quietly
         signal.signal(signal.SIGHUP, lambda signum, frame: _quiet_after_hangup(signum, terminals))

@@ -17,3 +17,11 @@ class ConfigError(KinError, ValueError):
         self.key, self.value, self.allowed, self.source = key, value, allowed, source
         where = f"{source}: " if source else ""
         super().__init__(f"{where}{key}: got {value!r}; allowed: {allowed}")
+
+
+class DdsWedged(Exception):
+    """A DDS teardown hung in this process (kin_bringup.orchestrator._Graph.close): what could
+    be written is written, and the process must end without waiting for the hung thread, whose
+    participant Fast DDS's exit handlers would try to delete again (kin_bringup.cli)."""
+
+    exit_code = 75  # EX_TEMPFAIL: try again (kin run --resume)

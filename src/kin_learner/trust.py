@@ -14,13 +14,15 @@ transferred sample is retired when one of these checks rejects it:
   so only the robot's own measurements can expose it), found where the robot goes;
 * contradicted (`contradiction`, on arrival and every `recheck_every` own samples): enough own
   samples lie close to it (the k-th within `radius`) and their local fit predicts a position
-  more than `tolerance_m` away from the transferred one;
+  more than `tolerance_m` away from the transferred one (with `tolerance_growth: own`, plus
+  c h^2 for a k-th neighbour at h, c calibrated on how far own fits miss own samples);
 * superseded (`supersede`, off by default: it measured no gain): own data covers its
   neighbourhood densely (`cover` own samples within `cover_radius`).
 Otherwise it stays: confirmed, or not yet checkable (the robot has not been there).
 The tolerances assume noise-free measurements (the simulator's default): with measurement
 noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
-tolerance_m accordingly.
+tolerance_m accordingly (tolerance_growth does not replace that: noise above tolerance_m,
+divided by the small h^2 of dense own data, inflates c until the check passes everything).
 The transfer node's support filter (kin_transfer.support) comes before all of these.
 
 Retired samples stay in the database (indices and stores are unchanged) but no search returns
@@ -45,6 +47,12 @@ _CONSISTENCY_ROUNDS = 3
 TRUST_PARAMS: dict[str, Param] = {
     "tolerance_m": Param(float, 0.005, low=0.0, low_open=True,
                          doc="retire a transferred point whose own-evidence prediction differs by more (m)"),
+    "tolerance_growth": Param(str, "off", choices=("off", "own"),
+                              doc="own: the contradiction tolerance grows as tolerance_m + c h^2 with "
+                              "h the k-th own neighbour's distance (a local linear fit's curvature "
+                              "error), c calibrated at each recheck on the robot's own samples: the "
+                              "growth_quantile of (leave-one-out error - tolerance_m) / h^2"),
+    "growth_quantile": Param(float, 0.9, low=0.0, high=1.0, doc="see tolerance_growth"),
     "k": Param(int, None, low=2, nullable=True, doc="own neighbours per local check; None: dof + 2"),
     "contradiction": Param(str, "on", choices=("on", "off"),
                            doc="on: retire transferred points that the robot's own samples around them contradict"),
@@ -74,9 +82,10 @@ TRUST_PARAMS: dict[str, Param] = {
 
 def validate_params(params: dict) -> dict:
     """Defaults merged with params, every value checked; raises ConfigError naming trust.<key>.
-    YAML reads an unquoted on/off as a bool: taken as 'on'/'off' for the on/off switches."""
-    params = {k: ({True: "on", False: "off"}[v] if isinstance(v, bool) and TRUST_PARAMS.get(k) is not None
-                  and TRUST_PARAMS[k].choices == ("on", "off") else v) for k, v in params.items()}
+    YAML reads an unquoted on/off as a bool: taken as 'on'/'off' where that is a choice."""
+    switch = {True: "on", False: "off"}
+    params = {k: (switch[v] if isinstance(v, bool) and TRUST_PARAMS.get(k) is not None
+                  and switch[v] in (TRUST_PARAMS[k].choices or ()) else v) for k, v in params.items()}
     for key in params:
         if key not in TRUST_PARAMS:
             raise ConfigError(f"trust.{key}", params[key], "a parameter of trust: " + ", ".join(TRUST_PARAMS))
@@ -349,8 +358,11 @@ class TrustedModel:
             h, x_hat = own_evidence(q_own, x_own, q_t, self._k, tree)
             checkable = h <= self._p["radius"]
             err = np.linalg.norm(x_hat[checkable] - db.x[live_t[checkable]], axis=1)
+            tol = self._p["tolerance_m"]
+            if self._p["tolerance_growth"] == "own" and checkable.any():
+                tol = tol + self._curvature(q_own, x_own, tree) * h[checkable] ** 2
             contradicted = np.zeros(live_t.size, dtype=bool)
-            contradicted[np.flatnonzero(checkable)[err > self._p["tolerance_m"]]] = True
+            contradicted[np.flatnonzero(checkable)[err > tol]] = True
             retire |= contradicted
             self.retired_contradicted += int(contradicted.sum())
         if self._p["supersede"] == "on" and own.size >= self._p["cover"]:
@@ -360,6 +372,19 @@ class TrustedModel:
             retire |= covered
             self.retired_superseded += int(covered.sum())
         return db.retire(live_t[retire])
+
+    def _curvature(self, q_own: np.ndarray, x_own: np.ndarray, tree: cKDTree) -> float:
+        """c of the contradiction tolerance tolerance_m + c h^2: how far the robot's own local
+        fits miss its own samples (each left out of its own fit) beyond tolerance_m, per h^2,
+        at growth_quantile. Own data only; 0 with too few own samples."""
+        if q_own.shape[0] < self._k + 1:
+            return 0.0
+        h, x_hat = own_evidence(q_own, x_own, q_own, self._k, tree, leave_out=np.arange(q_own.shape[0]))
+        ok = np.isfinite(h) & (h > 0)
+        if not ok.any():
+            return 0.0
+        excess = np.maximum(np.linalg.norm(x_hat[ok] - x_own[ok], axis=1) - self._p["tolerance_m"], 0.0)
+        return float(np.quantile(excess / h[ok] ** 2, self._p["growth_quantile"]))
 
     def retired_count(self) -> int:
         return self.database.retired_count
