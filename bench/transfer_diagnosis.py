@@ -34,11 +34,7 @@ from kin_eval.grid import test_grid  # noqa: E402
 from kin_learner.babbling import GoalBabbler  # noqa: E402
 from kin_learner.models import make_model  # noqa: E402
 from kin_learner.trust import TrustedModel, validate_params  # noqa: E402
-from kin_transfer.correspondence import build_pairs, source_commands  # noqa: E402
-from kin_transfer.corruption import corrupt, true_errors  # noqa: E402
-from kin_transfer.mapping import make_mapper  # noqa: E402
-from kin_transfer.procrustes import join_joint  # noqa: E402
-from kin_transfer.support import support_mask  # noqa: E402
+from kin_transfer.corruption import true_errors  # noqa: E402
 
 AT = 900  # T_guided, as in the experiment configs
 BAD_M = 0.005  # Makondo & Rosman's oracle threshold
@@ -56,21 +52,12 @@ def one(args) -> dict:
     model = TrustedModel(make_model("llm", arm.dof, arm.limits), **trust)
     babbler = GoalBabbler.for_arm(model, arm, seed=seed, **ts.BABBLING)
     babbler.run(arm.fk, AT)
-    qs, xs = ts.source_data(src, seed)
     db = model.database
-    q_t, x_t = db.q[:AT], db.x[:AT]
-    q_s = source_commands(q_t, src.dof, lower=src.lower, upper=src.upper)
-    zs, zt = build_pairs(q_t, x_t, src.fk(q_s), q_source=q_s)
-    mapper = make_mapper("lpa", clustering="joint")
-    mapper.fit(zs, zt)
-    qm, xm = mapper.transform_qx(qs, xs)
-    corrupted = np.zeros(len(qm), dtype=bool)
-    if corruption:
-        c = corrupt(qm, xm, corruption[0], seed + 17, kind=corruption[1], size=corruption[2])
-        qm, xm, corrupted = c.q, c.x, c.mask
-    keep, _ = support_mask(mapper, zs, join_joint(qs, xs), 0.05)
+    t = ts.lpa_transfer(db, src, seed, AT, corruption)
+    keep = t.support(0.05)
+    qm, xm = t.qm, t.xm
     rows = model.insert_transferred(qm[keep], xm[keep])
-    err, corrupted = true_errors(qm[keep], xm[keep], arm), corrupted[keep]
+    err, corrupted = true_errors(qm[keep], xm[keep], arm), t.corrupted[keep]
     babbler.run(arm.fk, samples - AT)
 
     out = {"checked": rate(model, arm, grid)}

@@ -26,6 +26,7 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,8 @@ from kin_sim import load_arm
 from kin_transfer.correspondence import build_pairs, source_commands
 from kin_transfer.corruption import corrupt, true_errors
 from kin_transfer.mapping import make_mapper
+from kin_transfer.procrustes import join_joint
+from kin_transfer.support import support_mask
 
 ROOT = Path(__file__).resolve().parents[1]
 CACHE = Path(os.environ.get("KIN_STUDY_CACHE", "/tmp/kin_transfer_study"))
@@ -64,6 +67,44 @@ def source_data(src_arm, seed: int, n: int = 5000):
     CACHE.mkdir(parents=True, exist_ok=True)
     np.savez(path, q=m.database.q, x=m.database.x)
     return m.database.q.copy(), m.database.x.copy()
+
+
+@dataclass
+class Transfer:
+    """One LPA transfer as the orchestrator makes it (lpa_transfer)."""
+
+    mapper: object
+    zs: np.ndarray  # the pairs' source side, as the mapper was fitted on them
+    qs_src: np.ndarray  # the source's database
+    xs_src: np.ndarray
+    qm: np.ndarray  # the mapped points (corrupted where `corrupted`)
+    xm: np.ndarray
+    corrupted: np.ndarray
+
+    def support(self, quantile: float = 0.05) -> np.ndarray:
+        """The transfer node's support filter (kin_transfer.support): which mapped points go."""
+        return support_mask(self.mapper, self.zs, join_joint(self.qs_src, self.xs_src), quantile)[0]
+
+
+def lpa_transfer(db, src_arm, seed: int, at: int, corruption=None) -> Transfer:
+    """The transfer at T_guided = `at`: the source replays the target's first `at` own commands,
+    LPA with joint clustering fitted on the pairs maps the source's database (source_data), and
+    with corruption = (fraction, kind, size) that share of the mapped points is perturbed
+    (seed + 17, kin_transfer.corruption)."""
+    qs_src, xs_src = source_data(src_arm, seed)
+    own = db.origin == origins.OWN
+    q_t, x_t = db.q[own][:at], db.x[own][:at]
+    q_s = source_commands(q_t, src_arm.dof, lower=src_arm.lower, upper=src_arm.upper)
+    zs, zt = build_pairs(q_t, x_t, src_arm.fk(q_s), q_source=q_s)
+    mapper = make_mapper("lpa", clustering="joint")
+    mapper.fit(zs, zt)
+    qm, xm = mapper.transform_qx(qs_src, xs_src)
+    corrupted = np.zeros(len(qm), dtype=bool)
+    if corruption:
+        frac, kind, size = corruption
+        c = corrupt(qm, xm, frac, seed + 17, kind=kind, size=size)
+        qm, xm, corrupted = c.q, c.x, c.mask
+    return Transfer(mapper, zs, qs_src, xs_src, qm, xm, corrupted)
 
 
 def parse(cond: str):
@@ -113,20 +154,8 @@ def run(args) -> dict:
         bab.run(arm.fk, at)
         done = at
         evaluate(done)  # the "before" point, T_guided, without the transfer
-        qs_src, xs_src = source_data(src_arm, seed)
-        db = model.database
-        own = db.origin == origins.OWN
-        q_t, x_t = db.q[own][:at], db.x[own][:at]
-        q_s = source_commands(q_t, src_arm.dof, lower=src_arm.lower, upper=src_arm.upper)
-        zs, zt = build_pairs(q_t, x_t, src_arm.fk(q_s), q_source=q_s)
-        mapper = make_mapper("lpa", clustering="joint")
-        mapper.fit(zs, zt)
-        qm, xm = mapper.transform_qx(qs_src, xs_src)
-        bad_truth = None
-        if corruption:
-            frac, kind, size = corruption
-            c = corrupt(qm, xm, frac, seed + 17, kind=kind, size=size)
-            qm, xm = c.q, c.x
+        t = lpa_transfer(model.database, src_arm, seed, at, corruption)
+        qm, xm = t.qm, t.xm
         err_true = true_errors(qm, xm, arm)
         keep = np.ones(len(qm), bool)
         if filt == "oracle":
@@ -134,14 +163,11 @@ def run(args) -> dict:
         elif filt == "onlyown":
             keep[:] = False
         if "support" in filt:  # support[=quantile]
-            from kin_transfer.procrustes import join_joint
-            from kin_transfer.support import support_mask
-
             qv = 0.05
             for part in filt.replace(":", "+").split("+"):
                 if part.startswith("support="):
                     qv = float(part.split("=")[1])
-            keep, _ = support_mask(mapper, zs, join_joint(qs_src, xs_src), qv)
+            keep = t.support(qv)
             out["support_kept"] = float(keep.mean())
             out["support_bad_kept"] = float((err_true[keep] >= 0.005).mean())
         if trusted is not None:

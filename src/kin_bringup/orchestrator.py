@@ -175,22 +175,19 @@ class _Graph:
             raise RunFailed(f"{service}: {res.message}")
         return res.message
 
-    def close(self, timeout: float | None = None) -> bool:
+    def close(self, timeout: float) -> bool:
         """Destroy the node and shut the context down; False if that did not end within
         `timeout` s. Fast DDS 2.14 can deadlock while it deletes a writer, when a remote
         participant's liveliness check fires at the same moment (eProsima/Fast-DDS#6502,
         #6193; seen once in a sweep of ~1000 runs, after the run had finished). The teardown
-        then never returns, and the process's other participants may stop receiving. With a
-        timeout it runs in a daemon thread that is abandoned if it hangs; the caller must then
-        end the process (Orchestrator.dds_hung)."""
+        then never returns, and the process's other participants may stop receiving. So it
+        runs in a daemon thread that is abandoned if it hangs; the caller must then end the
+        process (Orchestrator.dds_hung)."""
         def teardown():
             self.executor.shutdown()
             self.node.destroy_node()
             if self.context.ok():
                 self.context.try_shutdown()
-        if timeout is None:
-            teardown()
-            return True
         t = threading.Thread(target=teardown, name="dds-teardown", daemon=True)
         t.start()
         t.join(timeout)

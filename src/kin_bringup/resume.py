@@ -72,9 +72,10 @@ def _without_later_trust(c: dict) -> dict:
     if not (isinstance(t, dict) and isinstance(t.get("trust"), dict)):
         return c
     trust = dict(t["trust"])
-    if trust.get("tolerance_growth", "off") == "off":  # the quantile only counts with the growth on
-        trust.pop("tolerance_growth", None)
-        trust.pop("growth_quantile", None)
+    off = LATER_TRUST_DEFAULTS["tolerance_growth"]
+    if trust.get("tolerance_growth", off) == off:  # the quantile only counts with the growth on
+        for key in LATER_TRUST_DEFAULTS:
+            trust.pop(key, None)
     return c | {"transfer": t | {"trust": trust}}
 
 

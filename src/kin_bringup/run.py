@@ -213,20 +213,13 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
     if claim is None:
         raise KinError(f"{folder}: in use by another kin run or its node processes (still after {FOLDER_WAIT_S:.0f} s); "
                        "allowed: one kin run per results folder at a time")
-    wedged: list[str] = []
     try:
-        code = _run_claimed(exp, folder, claim, console, resume=resume, force=force, wedged=wedged)
+        return _run_claimed(exp, folder, claim, console, resume=resume, force=force)
     finally:
         claim.release()
-    if wedged:
-        raise DdsWedged(f"the DDS teardown of run {wedged[0]}'s node hung (a Fast DDS deadlock, "
-                        "eProsima/Fast-DDS#6502): the sweep stopped there and the runs that finished are kept; "
-                        f"go on with: kin run {config} --resume" + (f" --out {out}" if out else ""))
-    return code
 
 
-def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resume: bool, force: bool,
-                 wedged: list[str]) -> int:
+def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resume: bool, force: bool) -> int:
     terminals = _terminals()
     specs = Orchestrator(exp, folder).specs()
     kept = prepare_folder(folder, exp, specs, resume=resume, force=force)
@@ -290,17 +283,20 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-        if orch.dds_hung:  # stopped like an interrupt: what finished is summarised and kept
-            wedged.extend(orch.dds_hung)
-            interrupted = True
+        interrupted |= bool(orch.dds_hung)  # stopped like an interrupt: what finished is summarised and kept
     hup = previous.get(getattr(signal, "SIGHUP", None))
     if hup is not None:  # a lost terminal from here on: finish the summary and plots quietly
         signal.signal(signal.SIGHUP, lambda signum, frame: _quiet_after_hangup(signum, terminals))
     try:
-        return _summarise(console, exp, folder, results, t0, interrupted, record)
+        code = _summarise(console, exp, folder, results, t0, interrupted, record)
     finally:
         if hup is not None:
             signal.signal(signal.SIGHUP, hup)
+    if orch.dds_hung:
+        raise DdsWedged(f"the DDS teardown of run {orch.dds_hung[0]}'s node hung (a Fast DDS deadlock, "
+                        "eProsima/Fast-DDS#6502): the sweep stopped there and the runs that finished are kept; "
+                        f"go on with: kin run {exp.path} --resume --out {folder}")
+    return code
 
 
 def _summarise(console: Console, exp: Experiment, folder: Path, results: list[RunResult], t0: float,
