@@ -3,6 +3,10 @@
 #                (replacing results/quick: --force)
 #   make test  - same set-up, then the whole test suite
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
+# Test processes side by side (pytest-xdist). Two suit this project's 2-core machine: the
+# graph tests wait on round trips and discovery, so two share the cores well; more would
+# make the timing-bound fault tests compete for them. `make test TEST_WORKERS=4` on a bigger one.
+TEST_WORKERS ?= 2
 VENV   := .venv
 STAMP  := $(VENV)/.installed
 
@@ -21,7 +25,7 @@ run: $(STAMP)
 	$(VENV)/bin/kin run configs/experiments/quick.yaml --out results/quick --force
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS)
 
 bench: $(STAMP)
 	$(VENV)/bin/kin bench

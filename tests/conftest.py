@@ -57,3 +57,9 @@ def graph_env(monkeypatch):
         yield env
     finally:
         claim.release()
+
+
+def pytest_collection_modifyitems(config, items):
+    """The soak first: it takes about a quarter of the suite's time, mostly waiting on lockstep
+    round trips, so with `-n 2` (make test) it runs beside everything else instead of last."""
+    items.sort(key=lambda item: 0 if item.nodeid.startswith("tests/test_soak.py") else 1)

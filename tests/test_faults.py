@@ -84,11 +84,39 @@ def test_sigkill_learner_mid_run_is_restarted_and_loses_nothing(graph_env, tmp_p
     assert res.error is None, res.error
     assert res.restarts == ["/target/learner"], logs
     assert [e.samples for e in res.curve.evaluations] == list(range(100, n + 1, 100))
+    # The restarted learner announces the rows it restored, so coverage counts all of them.
+    assert all(np.isfinite(e.coverage) for e in res.curve.evaluations), [e.coverage for e in res.curve.evaluations]
     rows = stored_rows(res)
     assert rows["idx"].tolist() == list(range(n))  # every sample once: none lost, none twice
     killed_at = next(line.split(" at ")[-1] for line in logs if "fault injection" in line)
     print(f"\nlearner SIGKILLed at {killed_at} (fault injection): restarted once; samples lost 0, "
           f"duplicated 0; curve complete ({n // 100}/{n // 100} points); run {time.monotonic() - t0:.1f} s")
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_a_restarted_node_that_never_comes_up_is_killed_and_restarted_again(graph_env, tmp_path, monkeypatch):
+    # The first restart of the learner gives a process that lives but never becomes a node (as a
+    # fork wedged before its node exists would): `sh -c 'sleep 600'` in front of the command.
+    from kin_bringup import orchestrator
+    real, learners = orchestrator.start_node, []
+
+    def start_node(kind, **kw):
+        if kind == "learner" and kw.get("namespace") == "/target":
+            learners.append(kind)
+            if len(learners) == 2:
+                kw = dict(kw, prefix=["sh", "-c", "sleep 600", "--"])
+        return real(kind, **kw)
+    monkeypatch.setattr(orchestrator, "start_node", start_node)
+    n, startup = 800, 8.0
+    res, logs = run_tiny(tmp_path, samples=n, on_node_death="restart",
+                         timeouts=dict(TINY["timeouts"], startup_s=startup),
+                         faults=[{"kill": "learner", "robot": "target", "at_samples": 250}])
+    assert res.error is None, res.error
+    assert res.restarts == ["/target/learner", "/target/learner"], logs
+    assert any(f"not in the graph within {startup:.0f} s" in line for line in logs), logs
+    assert stored_rows(res)["idx"].tolist() == list(range(n))
+    assert [e.samples for e in res.curve.evaluations][-1] == n
 
 
 @pytest.mark.multiprocess

@@ -127,6 +127,13 @@ class _Graph:
         self.node.create_subscription(UInt64, f"{ns}/checkpoint",
                                       lambda m: self.checkpoints.__setitem__(ns, int(m.data)), qos.LATCHED)
 
+    def node_endpoints(self, name: str, ns: str) -> set[bytes]:
+        """The endpoint ids of node `ns`/`name`'s /rosout publisher (every node has one): a
+        restarted node's differ from its dead predecessor's, which the graph still lists until
+        its lease expires."""
+        return {bytes(i.endpoint_gid) for i in self.node.get_publishers_info_by_topic("/rosout")
+                if (i.node_name, i.node_namespace) == (name, ns)}
+
     def spin_until(self, pred: Callable[[], bool], timeout: float, procs: list[NodeProcess],
                    cancel: threading.Event, what: str, tick: Callable[[], None] | None = None,
                    on_death: Callable[[object, NodeDied], bool] | None = None) -> None:
@@ -301,6 +308,22 @@ class _Launcher:
             self.group.shutdown()
 
 
+
+def _where_it_stood(graph: _Graph, nodes: _Launcher) -> str:
+    """What a timed-out run had done, for its error: the last evaluation and learner pause seen,
+    the restarts, and the last log lines of the run's target learner and evaluator."""
+    last = graph.evaluations[-1].samples if graph.evaluations else None
+    parts = [f"last evaluation at {last} samples" if last is not None else "no evaluation yet",
+             f"learner paused last at {graph.checkpoints[TARGET_NS]} samples" if TARGET_NS in graph.checkpoints
+             else "no learner pause seen",
+             f"restarted: {', '.join(nodes.restarts)}" if nodes.restarts else "no restarts"]
+    for kind in ("learner", "evaluator"):
+        h = nodes.find(kind, TARGET_NS)
+        if isinstance(h, NodeProcess):
+            tail = h.tail(6).strip()
+            parts.append(f"{kind} log: " + (" | ".join(tail.splitlines()) if tail else "(empty)"))
+    return "; ".join(parts)
+
 class Orchestrator:
     def __init__(self, exp: Experiment, out: Path, progress: Progress | None = None,
                  log: Callable[[str], None] = print, in_process: bool = False, keep_fds: tuple[int, ...] = ()):
@@ -429,8 +452,26 @@ class Orchestrator:
                                  startup, procs, self.cancel, "the node graph to come up")
 
                 pending_faults = list(exp.faults)
+                # Restarted nodes not yet seen in the graph: (handle, kind, namespace, endpoints of
+                # the dead one, deadline). One that never comes up (a process wedged before its node
+                # exists) is killed at its deadline, which counts as another death: restarted again
+                # or the run fails. The dead node stays in the graph until its lease runs out, so
+                # the new one is told apart by its own endpoints.
+                coming_up: list[tuple[object, str, str, set[bytes], float]] = []
+
+                def watch_restarted() -> None:
+                    for item in list(coming_up):
+                        h, kind, ns, old, deadline = item
+                        if graph.node_endpoints(kind, ns) - old:
+                            coming_up.remove(item)
+                        elif time.monotonic() > deadline and isinstance(h, NodeProcess):
+                            coming_up.remove(item)
+                            self.log(f"  {spec.tag}: restarted {ns}/{kind} not in the graph within "
+                                     f"{startup:.0f} s; killing it")
+                            h.kill()
 
                 def tick():
+                    watch_restarted()
                     if not graph.evaluations:
                         return
                     last = graph.evaluations[-1]
@@ -450,7 +491,10 @@ class Orchestrator:
                     kind = nodes.specs[id(handle)][0]
                     self.log(f"  {spec.tag}: {err.name} died (code {err.returncode}); restarting it")
                     # A restarted learner was already started once: it goes on by itself.
-                    nodes.restart(handle, **({"autostart": True} if kind == "learner" else {}))
+                    ns = nodes.specs[id(handle)][1]
+                    old = graph.node_endpoints(kind, ns)
+                    new = nodes.restart(handle, **({"autostart": True} if kind == "learner" else {}))
+                    coming_up.append((new, kind, ns, old, time.monotonic() + startup))
                     return True
 
                 # Faults and deaths are watched while the start call waits too: a lost reply
@@ -484,7 +528,9 @@ class Orchestrator:
                     curve.learner_cpu_s = None if cpu_at_end is None else cpu_at_end - cpu_at_start
             except (NodeDied, RunFailed, KinError) as e:
                 curve.evaluations = _by_count(graph.evaluations)
-                return RunResult(spec, curve, time.monotonic() - t0, store, report, error=str(e))
+                error = f"{e}; {_where_it_stood(graph, nodes)}" if isinstance(e, RunFailed) else str(e)
+                return RunResult(spec, curve, time.monotonic() - t0, store, report, error=error,
+                                 restarts=list(nodes.restarts))
             finally:
                 nodes.stop()
                 self._close(graph, spec.tag)

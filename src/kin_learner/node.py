@@ -119,7 +119,10 @@ class LearnerNode(Node):
         self.create_service(Trigger, "~/start", self._srv_start)
         self.create_service(Trigger, "~/pause", self._srv_pause)
         self.diagnostics = DiagnosticsPublisher(self, self.counters, period, self._status)
-        self._unpublished_from = len(self.model.database)  # rows [this, n) are not on `samples` yet
+        # Rows [this, n) are not on `samples` yet. A restarted learner announces its restored rows
+        # again: the dead one may have committed some it never announced, and the evaluator's
+        # coverage needs every own row (readers keep each index once).
+        self._unpublished_from = 0 if restored else len(self.model.database)
         self._published_own = self.own_count
         self._checkpoint_done: int | None = None  # the count whose evaluation pause is over
         self._held_transfer: PointCloud2 | None = None
