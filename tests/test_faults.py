@@ -82,7 +82,10 @@ def test_sigkill_learner_mid_run_is_restarted_and_loses_nothing(graph_env, tmp_p
     res, logs = run_tiny(tmp_path, samples=n, on_node_death="restart",
                          faults=[{"kill": "learner", "robot": "target", "at_samples": 250}])
     assert res.error is None, res.error
-    assert res.restarts == ["/target/learner"], logs
+    # A restart that never came up is killed and restarted again (the test below); any other
+    # extra restart is a failure.
+    wedged = sum("not in the graph within" in line for line in logs)
+    assert res.restarts == ["/target/learner"] * (1 + wedged), logs
     assert [e.samples for e in res.curve.evaluations] == list(range(100, n + 1, 100))
     # The restarted learner announces the rows it restored, so coverage counts all of them.
     assert all(np.isfinite(e.coverage) for e in res.curve.evaluations), [e.coverage for e in res.curve.evaluations]

@@ -39,6 +39,9 @@ def test_tiny_experiment_in_process(graph_env, tmp_path):
         assert r.error is None, r.error
         assert [e.samples for e in r.curve.evaluations] == [100, 200]
         assert 0.0 <= r.curve.evaluations[-1].reaching_rate <= 1.0
+        # where the run's time went, phase by phase, adding up to its wall time
+        assert list(r.phases) == ["own node", "start nodes", "graph up", "start call", "learning", "stop nodes"]
+        assert all(v >= 0 for v in r.phases.values()) and 0 <= r.wall_time_s - sum(r.phases.values()) < 0.5
     rep = json.loads((tmp_path / "out" / "transfer" / "lpa_run00.json").read_text())
     assert rep["status"] == "done" and rep["pairs"] == 60 and rep["mapped_points"] == 300
     assert rep["corruption"]["corrupted_points"] == 60 and len(rep["corruption"]["corrupted_indices"]) == 60
@@ -133,3 +136,15 @@ def test_trusted_transfer_in_process_retires_what_the_checks_reject(graph_env, t
     transferred = np.flatnonzero(rows["origin"] == origins.TRANSFERRED)
     assert transferred.size == rep["published_points"]
     assert retired and set(retired) <= set(transferred.tolist())  # only transferred rows retire
+
+
+def test_run_phases_add_each_stretch_to_its_phase(monkeypatch):
+    from kin_bringup import orchestrator
+    clock = iter([10.0, 10.5, 12.0, 12.25, 13.0])
+    monkeypatch.setattr(orchestrator.time, "monotonic", lambda: next(clock))
+    p = orchestrator.RunPhases()  # starts at 10.0
+    p.mark("a")
+    p.mark("b")
+    p.mark("a")  # a phase met again adds up
+    p.mark("c")
+    assert p == {"a": 0.5 + 0.25, "b": 1.5, "c": 0.75}

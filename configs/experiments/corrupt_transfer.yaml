@@ -46,6 +46,15 @@ conditions:
   llm_trust_region_cal: {model: llm, label: "llm, LPA checked (calibrated tolerance), 30 % in one region shifted 3 cm",
                          transfer: {method: lpa, params: {clustering: joint}, at: 900,
                                     trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # the default checks with the target's goals from the interest model (kin_learner.interest,
+  # as in three_link_transfer.yaml), compared per seed with llm from scratch with the same goals
+  llm_scratch_interest: {model: llm, label: "llm, interest goals", babbling: {goals: interest}}
+  llm_trust_30_interest: {model: llm, baseline: llm_scratch_interest, label: "llm, LPA checked, interest goals, 30 %", babbling: {goals: interest},
+                          transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_trust_50_interest: {model: llm, baseline: llm_scratch_interest, label: "llm, LPA checked, interest goals, 50 %", babbling: {goals: interest},
+                          transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_trust_region_interest: {model: llm, baseline: llm_scratch_interest, label: "llm, LPA checked, interest goals, 30 % in one region shifted 3 cm",
+                              babbling: {goals: interest}, transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
   # the thesis's mechanism against the same 30 % (its kernel as printed), and WNN with and without the checks
   nswnn_lpa_30: {model: nswnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
   wnn_lpa_30: {model: wnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}

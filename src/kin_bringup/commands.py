@@ -11,7 +11,7 @@ from kin_bringup.cli import Failed, command
 from kin_common.errors import ConfigError
 
 BENCHES = {"models": "bench_models.py", "graph": "bench_graph.py", "transfer": "bench_transfer.py",
-           "accuracy": "eval_models.py", "fuzz": "bench_fuzz.py"}
+           "accuracy": "eval_models.py", "fuzz": "bench_fuzz.py", "overhead": "run_overhead.py"}
 
 
 def add_parsers(sub) -> None:

@@ -79,9 +79,24 @@ class RunResult:
     transfer_report: Path | None = None
     error: str | None = None
     restarts: list[str] = field(default_factory=list)
+    # Wall seconds of each phase of the run, in order (RunPhases): where a run's time goes.
+    phases: dict[str, float] = field(default_factory=dict)
 
 
 Progress = Callable[[RunSpec, int, float | None], None]  # spec, samples, reaching rate
+
+
+class RunPhases(dict):
+    """Wall seconds per phase of a run: mark(name) closes the phase that ran since the last mark."""
+
+    def __init__(self):
+        super().__init__()
+        self._t = time.monotonic()
+
+    def mark(self, name: str) -> None:
+        now = time.monotonic()
+        self[name] = self.get(name, 0.0) + now - self._t
+        self._t = now
 
 
 def node_env(domain_id: int) -> dict[str, str]:
@@ -308,7 +323,6 @@ class _Launcher:
             self.group.shutdown()
 
 
-
 def _where_it_stood(graph: _Graph, nodes: _Launcher) -> str:
     """What a timed-out run had done, for its error: the last evaluation and learner pause seen,
     the restarts, and the last log lines of the run's target learner and evaluator."""
@@ -323,6 +337,7 @@ def _where_it_stood(graph: _Graph, nodes: _Launcher) -> str:
             tail = h.tail(6).strip()
             parts.append(f"{kind} log: " + (" | ".join(tail.splitlines()) if tail else "(empty)"))
     return "; ".join(parts)
+
 
 class Orchestrator:
     def __init__(self, exp: Experiment, out: Path, progress: Progress | None = None,
@@ -417,10 +432,12 @@ class Orchestrator:
             Path(f"{store}{suffix}").unlink(missing_ok=True)
         report = self.out / "transfer" / f"{spec.tag}.json" if cond.uses_transfer else None
         curve = RunCurve(condition=cond.name, run=spec.run, seed=spec.seed)
+        phases = RunPhases()
         with private_domain(start=(spec.seed * 7 + spec.run) % 90 + 1) as claim:
             graph = _Graph(claim.domain_id, f"orchestrator_{spec.tag}")
             nodes = _Launcher(self, claim)
             procs = nodes.handles
+            phases.mark("own node")
             try:
                 graph.watch_evaluations(TARGET_NS)
                 if cond.uses_transfer:
@@ -442,6 +459,7 @@ class Orchestrator:
                     "threshold_m": exp.threshold_m, "model_label": cond.model})
                 if cond.uses_transfer:
                     nodes.start("transfer", "/", spec.tag, self._transfer_params(spec, report))
+                phases.mark("start nodes")
                 startup = exp.timeouts["startup_s"]
                 # The graph is up when the evaluator listens to the learner's checkpoints and the
                 # learner listens to the simulator (and, with transfer, the transfer node is there).
@@ -450,6 +468,7 @@ class Orchestrator:
                                  and n.count_subscribers(f"{TARGET_NS}/joint_command") >= 1
                                  and (not cond.uses_transfer or n.count_publishers(f"{TARGET_NS}/transferred_samples") >= 1),
                                  startup, procs, self.cancel, "the node graph to come up")
+                phases.mark("graph up")
 
                 pending_faults = list(exp.faults)
                 # Restarted nodes not yet seen in the graph: (handle, kind, namespace, endpoints of
@@ -488,11 +507,10 @@ class Orchestrator:
                 def on_death(handle, err: NodeDied) -> bool:
                     if exp.on_node_death != "restart" or len(nodes.restarts) >= exp.max_restarts:
                         return False
-                    kind = nodes.specs[id(handle)][0]
+                    kind, ns = nodes.specs[id(handle)][:2]
                     self.log(f"  {spec.tag}: {err.name} died (code {err.returncode}); restarting it")
-                    # A restarted learner was already started once: it goes on by itself.
-                    ns = nodes.specs[id(handle)][1]
                     old = graph.node_endpoints(kind, ns)
+                    # A restarted learner was already started once: it goes on by itself.
                     new = nodes.restart(handle, **({"autostart": True} if kind == "learner" else {}))
                     coming_up.append((new, kind, ns, old, time.monotonic() + startup))
                     return True
@@ -504,6 +522,7 @@ class Orchestrator:
                 cpu_at_start = learner.cpu_seconds() if isinstance(learner, NodeProcess) else None
                 graph.call_trigger(f"{TARGET_NS}/learner/start", procs, self.cancel, startup,
                                    tick=tick, on_death=on_death)
+                phases.mark("start call")
                 graph.watch_checkpoint(TARGET_NS)
                 learner_done_at: list[float] = []  # when the learner was first seen at the end
 
@@ -521,6 +540,7 @@ class Orchestrator:
 
                 graph.spin_until(finished, exp.timeouts["run_s"], procs, self.cancel,
                                  f"the evaluation at {exp.samples} samples", tick, on_death)
+                phases.mark("learning")
                 tick()
                 # Learner CPU of the run (issue targets): only when the same process ran it all.
                 if cpu_at_start is not None and f"{TARGET_NS}/learner" not in nodes.restarts:
@@ -530,12 +550,16 @@ class Orchestrator:
                 curve.evaluations = _by_count(graph.evaluations)
                 error = f"{e}; {_where_it_stood(graph, nodes)}" if isinstance(e, RunFailed) else str(e)
                 return RunResult(spec, curve, time.monotonic() - t0, store, report, error=error,
-                                 restarts=list(nodes.restarts))
+                                 restarts=list(nodes.restarts), phases=phases)
             finally:
+                phases.mark("learning")  # 0 more if it ended normally; a failure's time otherwise
                 nodes.stop()
+                phases.mark("stop nodes")
                 self._close(graph, spec.tag)
+                phases.mark("own node")
         curve.evaluations = _by_count(graph.evaluations)
-        result = RunResult(spec, curve, time.monotonic() - t0, store, report, restarts=list(nodes.restarts))
+        result = RunResult(spec, curve, time.monotonic() - t0, store, report, restarts=list(nodes.restarts),
+                           phases=phases)
         self._record(result)
         return result
 
