@@ -133,6 +133,15 @@ class _Graph:
         self.executor.add_node(self.node)
         self.evaluations: list[Evaluation] = []
         self.checkpoints: dict[str, int] = {}
+        self._clients: dict[str, object] = {}
+
+    def client(self, service: str):
+        """The Trigger client of `service`, made once. Made before the nodes start, it is
+        discovered with them: made only when first called, its discovery came after the graph's
+        and cost each run ~0.3 s."""
+        if service not in self._clients:
+            self._clients[service] = self.node.create_client(Trigger, service)
+        return self._clients[service]
 
     def watch_evaluations(self, ns: str) -> None:
         self.node.create_subscription(DiagnosticStatus, f"{ns}/evaluation",
@@ -179,7 +188,7 @@ class _Graph:
         """Call an idempotent Trigger service, asking again when no response comes: right after
         discovery the server's response writer may not be matched to our reader yet, and
         rmw_fastrtps then drops the response ("failed to send response (timeout)")."""
-        client = self.node.create_client(Trigger, service)
+        client = self.client(service)
         self.spin_until(client.service_is_ready, timeout, procs, cancel, f"service {service}")
         deadline = time.monotonic() + timeout
         while True:
@@ -440,6 +449,7 @@ class Orchestrator:
             phases.mark("own node")
             try:
                 graph.watch_evaluations(TARGET_NS)
+                graph.client(f"{TARGET_NS}/learner/start")
                 if cond.uses_transfer:
                     src_store = self.source_store(spec.seed)
                     tag = spec.tag
