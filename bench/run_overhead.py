@@ -30,13 +30,14 @@ from kin_bringup.experiment import experiment_from_dict  # noqa: E402
 from kin_bringup.orchestrator import Orchestrator  # noqa: E402
 
 
-def sweep(arm: str, runs: int, model: str, out: Path) -> list:
+def sweep(arm: str, runs: int, model: str, out: Path) -> tuple[list, Orchestrator]:
     exp = experiment_from_dict({
         "name": "run_overhead", "target_arm": str(ROOT / "configs/arms" / f"{arm}.yaml"), "samples": 10,
         "eval_every": 10, "runs": runs, "seed": 0, "parallel": 1, "grid": {"count": 100},
         "conditions": {model: {"model": model}},
     }, out / "run_overhead.yaml")
-    return Orchestrator(exp, out, log=lambda *_: None).run()
+    orch = Orchestrator(exp, out, log=lambda *_: None)
+    return orch.run(), orch
 
 
 def main(argv=None) -> int:
@@ -53,18 +54,17 @@ def main(argv=None) -> int:
         ap.error("--runs: at least 2 (the first run is left out)")
     if not (ROOT / "configs/arms" / f"{args.arm}.yaml").exists():
         ap.error(f"--arm: no configs/arms/{args.arm}.yaml")
-    if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").upper() in ("", "OFF"):
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     print(f"{args.sweeps} sweep(s) of {args.runs} runs of 10 samples, {args.model} on {args.arm}, one at a time; "
           f"fork server {'off' if os.environ.get('KIN_FORK_SERVER') == '0' else 'on'}")
     for k in range(args.sweeps):
         with tempfile.TemporaryDirectory(prefix="kin-overhead-") as tmp:
             t0 = time.monotonic()
-            results = sweep(args.arm, args.runs, args.model, Path(tmp))
+            results, orch = sweep(args.arm, args.runs, args.model, Path(tmp))
             wall = time.monotonic() - t0
         failed = [r.error for r in results if r.error]
-        if failed:
-            print(f"sweep {k + 1}: {len(failed)} run(s) failed: {failed[0]}")
+        if failed or len(results) < args.runs:
+            why = failed[0] if failed else ("a DDS teardown hung" if orch.dds_hung else "the sweep was cut short")
+            print(f"sweep {k + 1}: {len(results) - len(failed)} of {args.runs} runs finished: {why}")
             return 1
         kept = results[1:]
         names = list(kept[0].phases)

@@ -3,7 +3,17 @@
 import subprocess
 import sys
 
+import pytest
+
+from kin_common import domains
 from kin_common.domains import claim_domain, private_domain
+
+
+@pytest.fixture(autouse=True)
+def own_lock_dir(tmp_path, monkeypatch):
+    """Domain locks of these tests' own: a test beside them (pytest -n 2) claims real domains,
+    and would otherwise take the one a test frees and expects to claim again."""
+    monkeypatch.setattr(domains, "LOCK_DIR", tmp_path / "domains")
 
 
 def test_two_claims_get_different_domains():

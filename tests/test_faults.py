@@ -100,26 +100,30 @@ def test_sigkill_learner_mid_run_is_restarted_and_loses_nothing(graph_env, tmp_p
 @pytest.mark.slow
 def test_a_restarted_node_that_never_comes_up_is_killed_and_restarted_again(graph_env, tmp_path, monkeypatch):
     # The first restart of the learner gives a process that lives but never becomes a node (as a
-    # fork wedged before its node exists would): `sh -c 'sleep 600'` in front of the command.
+    # start wedged before its node exists would): `sh -c 'sleep 600'` in front of the command.
     from kin_bringup import orchestrator
-    real, learners = orchestrator.start_node, []
+    real, learner_starts = orchestrator.start_node, [0]
 
     def start_node(kind, **kw):
         if kind == "learner" and kw.get("namespace") == "/target":
-            learners.append(kind)
-            if len(learners) == 2:
+            learner_starts[0] += 1
+            if learner_starts[0] == 2:
                 kw = dict(kw, prefix=["sh", "-c", "sleep 600", "--"])
         return real(kind, **kw)
     monkeypatch.setattr(orchestrator, "start_node", start_node)
-    n, startup = 800, 8.0
+    t0 = time.monotonic()
+    n, startup = 800, 15.0
     res, logs = run_tiny(tmp_path, samples=n, on_node_death="restart",
                          timeouts=dict(TINY["timeouts"], startup_s=startup),
                          faults=[{"kill": "learner", "robot": "target", "at_samples": 250}])
     assert res.error is None, res.error
     assert res.restarts == ["/target/learner", "/target/learner"], logs
     assert any(f"not in the graph within {startup:.0f} s" in line for line in logs), logs
+    assert [e.samples for e in res.curve.evaluations] == list(range(100, n + 1, 100))
+    assert all(np.isfinite(e.coverage) for e in res.curve.evaluations), [e.coverage for e in res.curve.evaluations]
     assert stored_rows(res)["idx"].tolist() == list(range(n))
-    assert [e.samples for e in res.curve.evaluations][-1] == n
+    print(f"\nrestarted learner wedged before its node existed: killed after {startup:.0f} s, restarted again; "
+          f"{n} samples, none lost; run {time.monotonic() - t0:.1f} s")
 
 
 @pytest.mark.multiprocess

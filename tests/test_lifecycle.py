@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from kin_bringup.process import NodeProcess
-from kin_common.domains import LOCK_DIR, claim_domain, claim_folder
+from kin_common.domains import LOCK_DIR, claim_folder
 
 pytestmark = [pytest.mark.ros, pytest.mark.multiprocess]
 
@@ -92,6 +92,20 @@ def _node_domains(pids) -> set[int]:
     return doms
 
 
+def _flock_takers(path: Path) -> set[int]:
+    """The pids that took the flocks still held on `path` (/proc/locks): a descriptor inherited
+    by another process keeps its lock listed under the pid that took it."""
+    st = os.stat(path)
+    key = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    takers = set()
+    with open("/proc/locks") as f:
+        for line in f:
+            fields = line.split()
+            if "FLOCK" in fields and key in fields:
+                takers.add(int(fields[fields.index(key) - 1]))
+    return takers
+
+
 def _nodes_up(out: Path, n: int):
     """The node processes of `out`: `python -m kin_common.lifeline <module>` ones, and forks of
     its fork server (whose command line they share: a fork server process whose parent is one)."""
@@ -137,11 +151,10 @@ def test_sigkill_of_kin_run_leaves_no_process_and_frees_its_domain(graph_env, tm
         for pid in _processes_with(str(out)):  # a failing test must not leak its orphans
             os.kill(pid, signal.SIGKILL)
     (dom,) = doms
-    again = claim_domain(start=dom)  # the dead run's claims (flocks its nodes held) are gone
-    try:
-        assert again.domain_id == dom
-    finally:
-        again.release()
+    # The dead run's claim (kin run's flock, which its nodes inherited) is gone. Checked by the
+    # lock's taker, not by claiming the domain again: a test beside this one (pytest -n 2) may
+    # rightly have claimed the freed domain in the meantime.
+    assert proc.pid not in _flock_takers(LOCK_DIR / f"{dom}.lock")
     folder = claim_folder(out)
     assert folder is not None
     folder.release()

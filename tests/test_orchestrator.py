@@ -138,11 +138,10 @@ def test_trusted_transfer_in_process_retires_what_the_checks_reject(graph_env, t
     assert retired and set(retired) <= set(transferred.tolist())  # only transferred rows retire
 
 
-def test_run_phases_add_each_stretch_to_its_phase(monkeypatch):
-    from kin_bringup import orchestrator
+def test_run_phases_add_each_stretch_to_its_phase():
+    from kin_bringup.orchestrator import RunPhases
     clock = iter([10.0, 10.5, 12.0, 12.25, 13.0])
-    monkeypatch.setattr(orchestrator.time, "monotonic", lambda: next(clock))
-    p = orchestrator.RunPhases()  # starts at 10.0
+    p = RunPhases(clock=lambda: next(clock))  # starts at 10.0
     p.mark("a")
     p.mark("b")
     p.mark("a")  # a phase met again adds up

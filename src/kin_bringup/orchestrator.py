@@ -89,12 +89,13 @@ Progress = Callable[[RunSpec, int, float | None], None]  # spec, samples, reachi
 class RunPhases(dict):
     """Wall seconds per phase of a run: mark(name) closes the phase that ran since the last mark."""
 
-    def __init__(self):
+    def __init__(self, clock: Callable[[], float] = time.monotonic):
         super().__init__()
-        self._t = time.monotonic()
+        self._clock = clock
+        self._t = clock()
 
     def mark(self, name: str) -> None:
-        now = time.monotonic()
+        now = self._clock()
         self[name] = self.get(name, 0.0) + now - self._t
         self._t = now
 
@@ -152,9 +153,9 @@ class _Graph:
                                       lambda m: self.checkpoints.__setitem__(ns, int(m.data)), qos.LATCHED)
 
     def node_endpoints(self, name: str, ns: str) -> set[bytes]:
-        """The endpoint ids of node `ns`/`name`'s /rosout publisher (every node has one): a
-        restarted node's differ from its dead predecessor's, which the graph still lists until
-        its lease expires."""
+        """The endpoint ids of node `ns`/`name`'s /rosout publisher (every Kin node has one, rclpy's
+        default): a restarted node's differ from its dead predecessor's, which the graph still
+        lists until its lease expires."""
         return {bytes(i.endpoint_gid) for i in self.node.get_publishers_info_by_topic("/rosout")
                 if (i.node_name, i.node_namespace) == (name, ns)}
 
@@ -305,7 +306,7 @@ class _Launcher:
         self.handles.remove(handle)
         if isinstance(handle, NodeProcess):
             handle.stop(grace=0.5)  # reaps it
-        self.restarts.append(f"{ns}/{kind}")
+        self.restarts.append(f"{ns.rstrip('/')}/{kind}")
         return self.start(kind, ns, tag, dict(params, **param_changes))
 
     def start(self, kind: str, ns: str, tag: str, params: dict):
@@ -333,8 +334,9 @@ class _Launcher:
 
 
 def _where_it_stood(graph: _Graph, nodes: _Launcher) -> str:
-    """What a timed-out run had done, for its error: the last evaluation and learner pause seen,
-    the restarts, and the last log lines of the run's target learner and evaluator."""
+    """What a run the orchestrator gave up on (a timeout, a refused call) had done, for its
+    error: the last evaluation and learner pause seen, the restarts, and the last log lines of
+    the run's target learner and evaluator."""
     last = graph.evaluations[-1].samples if graph.evaluations else None
     parts = [f"last evaluation at {last} samples" if last is not None else "no evaluation yet",
              f"learner paused last at {graph.checkpoints[TARGET_NS]} samples" if TARGET_NS in graph.checkpoints
@@ -487,6 +489,7 @@ class Orchestrator:
                 # or the run fails. The dead node stays in the graph until its lease runs out, so
                 # the new one is told apart by its own endpoints.
                 coming_up: list[tuple[object, str, str, set[bytes], float]] = []
+                wedged: set[int] = set()  # id() of the handles killed that way
 
                 def watch_restarted() -> None:
                     for item in list(coming_up):
@@ -497,6 +500,7 @@ class Orchestrator:
                             coming_up.remove(item)
                             self.log(f"  {spec.tag}: restarted {ns}/{kind} not in the graph within "
                                      f"{startup:.0f} s; killing it")
+                            wedged.add(id(h))
                             h.kill()
 
                 def tick():
@@ -515,7 +519,11 @@ class Orchestrator:
                             h.kill()
 
                 def on_death(handle, err: NodeDied) -> bool:
+                    coming_up[:] = [c for c in coming_up if c[0] is not handle]  # it came up or died
                     if exp.on_node_death != "restart" or len(nodes.restarts) >= exp.max_restarts:
+                        if id(handle) in wedged:  # say why it was killed, not only that it was
+                            raise RunFailed(f"{err.name} was restarted but did not come up within "
+                                            f"{startup:.0f} s; killed, and no restarts left")
                         return False
                     kind, ns = nodes.specs[id(handle)][:2]
                     self.log(f"  {spec.tag}: {err.name} died (code {err.returncode}); restarting it")
@@ -557,20 +565,20 @@ class Orchestrator:
                     cpu_at_end = learner.cpu_seconds()
                     curve.learner_cpu_s = None if cpu_at_end is None else cpu_at_end - cpu_at_start
             except (NodeDied, RunFailed, KinError) as e:
-                curve.evaluations = _by_count(graph.evaluations)
+                phases.mark("failed")  # from the last phase that ended to the failure
                 error = f"{e}; {_where_it_stood(graph, nodes)}" if isinstance(e, RunFailed) else str(e)
-                return RunResult(spec, curve, time.monotonic() - t0, store, report, error=error,
-                                 restarts=list(nodes.restarts), phases=phases)
+            else:
+                error = None
             finally:
-                phases.mark("learning")  # 0 more if it ended normally; a failure's time otherwise
                 nodes.stop()
                 phases.mark("stop nodes")
                 self._close(graph, spec.tag)
                 phases.mark("own node")
         curve.evaluations = _by_count(graph.evaluations)
-        result = RunResult(spec, curve, time.monotonic() - t0, store, report, restarts=list(nodes.restarts),
-                           phases=phases)
-        self._record(result)
+        result = RunResult(spec, curve, time.monotonic() - t0, store, report, error=error,
+                           restarts=list(nodes.restarts), phases=phases)
+        if error is None:
+            self._record(result)
         return result
 
     def _close(self, graph: _Graph, tag: str) -> None:

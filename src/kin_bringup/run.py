@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -258,7 +259,8 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
             if t is not None:
                 bar.remove_task(t)
             last = res.curve.evaluations[-1] if res.curve.evaluations else None
-            status = f"[red]FAILED[/] {res.error.splitlines()[0]}" if res.error else \
+            # an error holds node log lines ("[target.learner]", "[/..."): text, never markup
+            status = f"[red]FAILED[/] {escape(res.error.splitlines()[0].split('; ')[0])}" if res.error else \
                 f"rate {last.reaching_rate:.2f}, error {last.mean_error_m * 1000:.1f} mm" if last else "no evaluation"
             bar.console.print(f"  {res.spec.condition.name} run {res.spec.run} (seed {res.spec.seed}): {status} "
                               f"[{res.wall_time_s:.1f} s]")
@@ -308,7 +310,7 @@ def _summarise(console: Console, exp: Experiment, folder: Path, results: list[Ru
         write_json_atomic(folder / "failures.json", [
             {"condition": r.spec.condition.name, "run": r.spec.run, "seed": r.spec.seed, "error": r.error} for r in failed])
         for r in failed:
-            console.print(f"[red]run {r.spec.tag} failed[/]: {r.error}")
+            console.print(f"[red]run {r.spec.tag} failed[/]: {escape(r.error)}")
     elif not interrupted:
         (folder / "failures.json").unlink(missing_ok=True)  # a resume that ran the failed runs again
     if not good:

@@ -79,8 +79,12 @@ def run_node(make_node: Callable[[Context], Node], argv: list[str] | None = None
         stop = []
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda signum, frame: stop.append(signum))
+        # The handler runs only when a spin returns to Python, so this timeout is how long an
+        # idle node takes to notice a stop: 0.05 s. At 0.2 s, stopping a run's nodes took 0.19 s
+        # of a ~0.9 s run (bench/run_overhead.py; now 0.07 s). An idle simulator node then uses
+        # 0.45 % of a core instead of 0.25 %.
         while context.ok() and not stop:
-            executor.spin_once(timeout_sec=0.2)
+            executor.spin_once(timeout_sec=0.05)
         return 0
     except (KinError, ParameterException, InvalidParameterValueException, InvalidParameterTypeException) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -121,8 +121,11 @@ class LearnerNode(Node):
         self.diagnostics = DiagnosticsPublisher(self, self.counters, period, self._status)
         # Rows [this, n) are not on `samples` yet. A restarted learner announces its restored rows
         # again: the dead one may have committed some it never announced, and the evaluator's
-        # coverage needs every own row (readers keep each index once).
+        # coverage needs every own row (readers keep each index once). They wait for a reader:
+        # `samples` is volatile, and a restarted learner can reach a checkpoint before the
+        # evaluator has matched it.
         self._unpublished_from = 0 if restored else len(self.model.database)
+        self._restored_unsent = bool(restored)
         self._published_own = self.own_count
         self._checkpoint_done: int | None = None  # the count whose evaluation pause is over
         self._held_transfer: PointCloud2 | None = None
@@ -333,6 +336,10 @@ class LearnerNode(Node):
         return SampleBatch(q=db.q[start:], x=db.x[start:], index=np.arange(start, len(db)), origin=db.origin[start:])
 
     def _publish_new_rows(self) -> None:
+        if self._restored_unsent:
+            if self._samples_pub.get_subscription_count() == 0:
+                return
+            self._restored_unsent = False
         if self._unpublished_from < len(self.model.database):
             self._samples_pub.publish(to_cloud(self._batch(self._unpublished_from), self.frame_id,
                                                self.get_clock().now().to_msg()))
