@@ -30,6 +30,7 @@ VARIANTS = [
     ("llm", {}),
     ("llm", {"k": 2, "damping": 0.0}),
     ("llm", {"starts": 4, "start_tolerance": 0.0}),
+    ("llm", {"trim": "transferred"}),
 ]
 
 

@@ -263,12 +263,13 @@ def _awkward_databases():
     yield "at the limits", 3, lim, at_limits, fk(at_limits)
 
 
-@pytest.mark.parametrize("starts", [1, 3])
-def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(starts):
+@pytest.mark.parametrize(("starts", "trim"), [(1, "off"), (3, "off"), (1, "transferred")])
+def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(starts, trim):
     rng = np.random.default_rng(12)
     for name, dof, lim, Q, X in _awkward_databases():
-        m = make_model("llm", dof, lim, starts=starts)
-        m.update_batch(Q, X)
+        m = make_model("llm", dof, lim, starts=starts, trim=trim)
+        # with trim, every third row transferred: trimmed and plain fits side by side
+        m.update_batch(Q, X, origin=np.where(np.arange(len(Q)) % 3 == 1, origins.TRANSFERRED, origins.OWN))
         if name == "smooth":  # retired rows (contradicted transferred points) are not neighbours
             m.database.retire(np.arange(0, 200, 3))
         goals = np.r_[X[:5], rng.uniform(-2, 2, (30, 2))]  # hits, reachable and unreachable goals
@@ -453,3 +454,40 @@ def test_predictions_are_finite_and_inside_the_joint_limits(rows, goal, mode, sc
     assert np.all(np.isfinite(q))
     assert np.all(q >= [-0.5, -1.0]) and np.all(q <= [1.0, 0.25])
     assert np.all(np.isfinite(m.forward_batch(np.array([goal]))))
+
+
+def _llm_database(trim: str, wrong: float = 0.0, transferred: bool = True):
+    """llm on the two-link arm: 300 own samples, 300 transferred ones, one of them moved `wrong` m."""
+    from kin_sim import load_arm
+
+    arm = load_arm("configs/arms/two_link.yaml")
+    rng = np.random.default_rng(21)
+    q = rng.uniform(arm.limits[:, 0], arm.limits[:, 1], (600, arm.dof))
+    x = arm.fk(q)
+    x[450] += wrong
+    m = LocalLinearModel.for_arm(arm, trim=trim)
+    m.update_batch(q[:300], x[:300])
+    m.update_batch(q[300:], x[300:], origin=origins.TRANSFERRED if transferred else origins.OWN)
+    return arm, m, q
+
+
+def test_llm_trimmed_fit_is_the_plain_one_without_transferred_neighbours():
+    arm, plain, q = _llm_database("off", transferred=False)
+    _, trimmed, _ = _llm_database("transferred", transferred=False)
+    goals = arm.fk(np.random.default_rng(22).uniform(arm.limits[:, 0], arm.limits[:, 1], (40, arm.dof)))
+    assert np.array_equal(plain.inverse_batch(goals), trimmed.inverse_batch(goals))  # to the bit
+    assert np.array_equal(plain.forward_batch(q[:40]), trimmed.forward_batch(q[:40]))
+
+
+def test_llm_trimmed_fit_drops_the_wrong_transferred_neighbour():
+    arm, plain, q = _llm_database("off", wrong=0.03)
+    _, trimmed, _ = _llm_database("transferred", wrong=0.03)
+    at = q[450] + 1e-3  # beside the wrong point: it is among the k + 1 nearest
+    truth = arm.fk(at[None])[0]
+    err_plain = np.linalg.norm(plain.forward(at) - truth)
+    err_trimmed = np.linalg.norm(trimmed.forward(at) - truth)
+    assert err_plain > 0.005 and err_trimmed < err_plain / 5, (err_plain, err_trimmed)
+    # answers stacked and one by one agree with trim too, transferred points in every neighbourhood
+    goals = arm.fk(q[300:340] + 0.01)
+    np.testing.assert_allclose(trimmed.inverse_batch(goals), np.stack([trimmed.inverse(g) for g in goals]),
+                               rtol=0, atol=1e-9)

@@ -55,6 +55,14 @@ conditions:
                           transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
   llm_trust_region_interest: {model: llm, baseline: llm_scratch_interest, label: "llm, LPA checked, interest goals, 30 % in one region shifted 3 cm",
                               babbling: {goals: interest}, transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # the default checks with llm's trimmed local fit (params: {trim: transferred}): a fit drops the
+  # transferred neighbour it misses by more than 1 mm (docs/results.md section 6)
+  llm_trust_30_trim: {model: llm, params: {trim: transferred}, label: "llm (trimmed fit), LPA checked, 30 %",
+                      transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_trust_50_trim: {model: llm, params: {trim: transferred}, label: "llm (trimmed fit), LPA checked, 50 %",
+                      transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_trust_region_trim: {model: llm, params: {trim: transferred}, label: "llm (trimmed fit), LPA checked, 30 % in one region shifted 3 cm",
+                          transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
   # the thesis's mechanism against the same 30 % (its kernel as printed), and WNN with and without the checks
   nswnn_lpa_30: {model: nswnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
   wnn_lpa_30: {model: wnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}

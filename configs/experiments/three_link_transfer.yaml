@@ -36,6 +36,10 @@ conditions:
   # own evidence from 0.3 rad with a tolerance calibrated on own samples (trust.tolerance_growth: own)
   llm_lpa_trust_cal: {model: llm, baseline: llm_scratch, label: "llm, LPA checked (calibrated tolerance)",
                       transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75}}}
+  # the default checks with llm's trimmed local fit: a fit drops the transferred neighbour it
+  # misses by more than 1 mm (llm params trim: transferred; docs/results.md section 6)
+  llm_lpa_trust_trim: {model: llm, baseline: llm_scratch, params: {trim: transferred}, label: "llm (trimmed fit), LPA checked",
+                       transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
   # ablation: the support filter alone, the learner's checks off
   llm_lpa_support: {model: llm, baseline: llm_scratch, label: "llm, LPA support filter only",
                     transfer: {method: lpa, params: {clustering: joint}, at: 900,

@@ -151,6 +151,13 @@ MODEL_PARAMS: dict[str, dict[str, Param]] = {
                         "one's predicted miss is below start_tolerance; the smallest predicted miss wins"),
         "start_tolerance": Param(float, 0.002, low=0.0,
                                  doc="predicted miss (m, the last local fit's) that ends the search over starts"),
+        "trim": Param(str, "off", choices=("off", "transferred"),
+                      doc="transferred: a local fit is first made on the k + 1 nearest neighbours; if it misses "
+                      "a transferred one by more than trim_tolerance, the fit is made again without the one "
+                      "it misses most, so one wrong transferred point cannot pull it; otherwise, and with "
+                      "off, the plain fit of the k nearest"),
+        "trim_tolerance": Param(float, 0.001, low=0.0, low_open=True,
+                                doc="miss (m) of a transferred neighbour above which trim drops it"),
     },
 }
 
@@ -583,9 +590,35 @@ class LocalLinearModel(MemoryModel):
     def _fit(self, q_c: np.ndarray):
         """(b, J) of the local linear map around q_c, or None if too few samples."""
         db = self.database
+        if self._params["trim"] == "transferred":
+            dist, idx = db.nearest_q(q_c, self._k + 1)
+            transferred = db.origin[idx] == origins.TRANSFERRED
+            if idx.size == self._k + 1 and transferred.any():
+                return self._fit_trimmed(q_c, dist, idx, transferred)
         dist, idx = db.nearest_q(q_c, self._k)
         if idx.size < self.dof + 1:
             return None
+        return self._local_fit(q_c, dist, idx)
+
+    def _fit_trimmed(self, q_c, dist, idx, transferred):
+        """The fit of the k + 1 neighbours, made again without the transferred one whose
+        position it misses most, if that miss is above trim_tolerance (a wrong point pulls a
+        least-squares fit toward itself, but not all the way: it stays the one missed most);
+        otherwise the plain fit of the k nearest. The tolerance also keeps rounding out of the
+        choice: residuals of a fit that fits are noise, and their order means nothing."""
+        full = self._local_fit(q_c, dist, idx, residuals=True)
+        miss = np.where(transferred, full[2], -1.0) if full is not None else None
+        if miss is None or miss.max() <= self._params["trim_tolerance"]:
+            return self._local_fit(q_c, dist[:-1], idx[:-1]) if idx.size - 1 >= self.dof + 1 else None
+        if idx.size - 1 < self.dof + 1:
+            return None
+        keep = np.arange(idx.size) != int(np.argmax(miss))
+        return self._local_fit(q_c, dist[keep], idx[keep])
+
+    def _local_fit(self, q_c, dist, idx, residuals: bool = False):
+        """(b, J) of the weighted fit to neighbours idx, with each neighbour's |x - fit| if
+        `residuals`; None if it overflows."""
+        db = self.database
         h = dist[-1] if dist[-1] > 0 else 1.0
         sw = np.exp(-0.25 * (dist / h) ** 2)  # sqrt of Gaussian weights exp(-(d/h)^2 / 2)
         q_nb = db.q[idx]
@@ -602,7 +635,9 @@ class LocalLinearModel(MemoryModel):
         b = coef[0] + J @ (q_c - q_mean)  # prediction at q_c (m,)
         if not (np.isfinite(b).all() and np.isfinite(J).all()):  # overflow on extreme spreads
             return None
-        return b, J
+        if not residuals:
+            return b, J
+        return b, J, np.linalg.norm(db.x[idx] - (coef[0] + (q_nb - q_mean) @ coef[1:]), axis=1)
 
     def _inverse(self, X):
         _, near = self._knn("x", X, self._params["starts"])
@@ -747,6 +782,17 @@ class LocalLinearModel(MemoryModel):
             J = np.swapaxes(coef[:, 1:, :], 1, 2)
             b = coef[:, 0, :] + np.einsum("nmd,nd->nm", J, Qc - q_mean)
         ok = np.isfinite(b).all(axis=1) & np.isfinite(J).all(axis=(1, 2))
+        if self._params["trim"] == "transferred":
+            # Rows with a transferred sample among their k + 1 neighbours: fitted one by one, as
+            # _fit does (the others keep the stacked plain fit, which is _fit's too).
+            _, near = self._knn("q", Qc, self._k + 1, wide_dense=False, dense_max=250_000)
+            if near.shape[1] == self._k + 1:
+                for r in np.flatnonzero((self.database.origin[near] == origins.TRANSFERRED).any(axis=1)):
+                    fit = self._fit(Qc[r])
+                    if fit is None:
+                        ok[r] = False
+                    else:
+                        b[r], J[r], ok[r] = fit[0], fit[1], True
         return b, J, ok
 
     def _dls_step_batch(self, J, R, Qc, lam2):
