@@ -1,9 +1,9 @@
 """Exploration: does a trimmed local fit in `llm` protect against wrong transferred points?
 
 `llm` fits x ~ b + J (q - q_c) to the k = dof + 2 nearest motor neighbours by weighted least
-squares; one wrong transferred point among five pulls the whole fit. Two trimmed variants,
-defined here only (the library is unchanged), fit k + 1 neighbours, then drop one and refit on
-the other k:
+squares; one wrong transferred point among five pulls the whole fit. Three trimmed variants fit
+k + 1 neighbours, then drop one and refit on the other k (the first two are defined here, the
+third is the library's `trim: transferred`):
 
   llmtrim   drops the neighbour with the largest residual, whatever its origin;
   llmtrimt  drops the transferred neighbour with the largest residual, or, when none of the

@@ -268,10 +268,10 @@ def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(start
     rng = np.random.default_rng(12)
     for name, dof, lim, Q, X in _awkward_databases():
         m = make_model("llm", dof, lim, starts=starts, trim=trim)
-        # with trim, every third row transferred: trimmed and plain fits side by side
+        # every third row transferred (with trim: trimmed and plain fits side by side)
         m.update_batch(Q, X, origin=np.where(np.arange(len(Q)) % 3 == 1, origins.TRANSFERRED, origins.OWN))
         if name == "smooth":  # retired rows (contradicted transferred points) are not neighbours
-            m.database.retire(np.arange(0, 200, 3))
+            m.database.retire(np.arange(1, 200, 6))
         goals = np.r_[X[:5], rng.uniform(-2, 2, (30, 2))]  # hits, reachable and unreachable goals
         stacked = m.inverse_batch(goals)
         single = np.stack([m.inverse(g) for g in goals])
@@ -457,7 +457,8 @@ def test_predictions_are_finite_and_inside_the_joint_limits(rows, goal, mode, sc
 
 
 def _llm_database(trim: str, wrong: float = 0.0, transferred: bool = True):
-    """llm on the two-link arm: 300 own samples, 300 transferred ones, one of them moved `wrong` m."""
+    """llm on the two-link arm: 300 own samples, then 300 more (transferred, or own if not
+    `transferred`), one of them moved `wrong` m."""
     from kin_sim import load_arm
 
     arm = load_arm("configs/arms/two_link.yaml")

@@ -152,10 +152,11 @@ MODEL_PARAMS: dict[str, dict[str, Param]] = {
         "start_tolerance": Param(float, 0.002, low=0.0,
                                  doc="predicted miss (m, the last local fit's) that ends the search over starts"),
         "trim": Param(str, "off", choices=("off", "transferred"),
-                      doc="transferred: a local fit is first made on the k + 1 nearest neighbours; if it misses "
-                      "a transferred one by more than trim_tolerance, the fit is made again without the one "
-                      "it misses most, so one wrong transferred point cannot pull it; otherwise, and with "
-                      "off, the plain fit of the k nearest"),
+                      doc="transferred: where the k + 1 nearest live neighbours include transferred samples, "
+                      "the local fit is first made on those k + 1; if it misses a transferred one by more than "
+                      "trim_tolerance, it is made again without the transferred one it misses most, so that "
+                      "a wrong transferred point pulls it less; otherwise, and with off, the plain fit of "
+                      "the k nearest"),
         "trim_tolerance": Param(float, 0.001, low=0.0, low_open=True,
                                 doc="miss (m) of a transferred neighbour above which trim drops it"),
     },
@@ -602,10 +603,11 @@ class LocalLinearModel(MemoryModel):
 
     def _fit_trimmed(self, q_c, dist, idx, transferred):
         """The fit of the k + 1 neighbours, made again without the transferred one whose
-        position it misses most, if that miss is above trim_tolerance (a wrong point pulls a
-        least-squares fit toward itself, but not all the way: it stays the one missed most);
-        otherwise the plain fit of the k nearest. The tolerance also keeps rounding out of the
-        choice: residuals of a fit that fits are noise, and their order means nothing."""
+        position it misses most, if that miss is above trim_tolerance; otherwise the plain fit
+        of the k nearest. The tolerance keeps rounding out of the choice: residuals of a fit
+        that fits are noise, and their order means nothing. Known flaw (docs/results.md
+        section 6): the most-missed point is often, not always, the wrong one, because a
+        point's own residual is shrunk by its leverage; a leave-one-out residual would not be."""
         full = self._local_fit(q_c, dist, idx, residuals=True)
         miss = np.where(transferred, full[2], -1.0) if full is not None else None
         if miss is None or miss.max() <= self._params["trim_tolerance"]:
