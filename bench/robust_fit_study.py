@@ -39,21 +39,6 @@ from kin_learner import models  # noqa: E402
 class TrimmedLocalLinear(models.LocalLinearModel):
     only_transferred = False
 
-    def _weighted_fit(self, q_c, dist, idx):
-        db = self.database
-        h = dist[-1] if dist[-1] > 0 else 1.0
-        sw = np.exp(-0.25 * (dist / h) ** 2)
-        q_nb = db.q[idx]
-        q_mean = (sw**2) @ q_nb / (sw**2).sum()
-        design = np.hstack([np.ones((idx.size, 1)), q_nb - q_mean]) * sw[:, None]
-        coef, *_ = np.linalg.lstsq(design, db.x[idx] * sw[:, None], rcond=models._RCOND)
-        J = coef[1:].T
-        b = coef[0] + J @ (q_c - q_mean)
-        if not (np.isfinite(b).all() and np.isfinite(J).all()):
-            return None
-        resid = np.linalg.norm(db.x[idx] - (coef[0] + (q_nb - q_mean) @ coef[1:]), axis=1)
-        return b, J, resid
-
     def _fit(self, q_c):
         db = self.database
         dist, idx = db.nearest_q(q_c, self._k + 1)
@@ -62,7 +47,7 @@ class TrimmedLocalLinear(models.LocalLinearModel):
         transferred = db.origin[idx] == origins.TRANSFERRED
         if self.only_transferred and not transferred.any():
             return super()._fit(q_c)
-        full = self._weighted_fit(q_c, dist, idx)
+        full = self._local_fit(q_c, dist, idx, residuals=True)
         if full is None:
             return super()._fit(q_c)
         resid = full[2]
@@ -70,8 +55,7 @@ class TrimmedLocalLinear(models.LocalLinearModel):
             resid = np.where(transferred, resid, -1.0)
         keep = np.ones(idx.size, dtype=bool)
         keep[int(np.argmax(resid))] = False
-        fit = self._weighted_fit(q_c, dist[keep], idx[keep])
-        return None if fit is None else fit[:2]
+        return self._local_fit(q_c, dist[keep], idx[keep])
 
     def _fit_batch(self, Qc):
         n, m, d = Qc.shape[0], self.task_dim, self.dof

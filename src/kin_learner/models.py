@@ -584,6 +584,7 @@ class LocalLinearModel(MemoryModel):
         # neighbourhood wins: the linearisation error grows with its radius squared (bench:
         # 2*dof+2 gave 0.0063 m vs 0.0047 m on the two-link arm).
         self._k = self._params["k"] or self.dof + 2
+        self._trim = self._params["trim"] == "transferred"
 
     def params(self) -> dict:
         return {**super().params(), "k_effective": self._k}
@@ -591,12 +592,14 @@ class LocalLinearModel(MemoryModel):
     def _fit(self, q_c: np.ndarray):
         """(b, J) of the local linear map around q_c, or None if too few samples."""
         db = self.database
-        if self._params["trim"] == "transferred":
-            dist, idx = db.nearest_q(q_c, self._k + 1)
+        if self._trim:
+            dist, idx = db.nearest_q(q_c, self._k + 1)  # one search: its first k are the k nearest
             transferred = db.origin[idx] == origins.TRANSFERRED
             if idx.size == self._k + 1 and transferred.any():
                 return self._fit_trimmed(q_c, dist, idx, transferred)
-        dist, idx = db.nearest_q(q_c, self._k)
+            dist, idx = dist[: self._k], idx[: self._k]
+        else:
+            dist, idx = db.nearest_q(q_c, self._k)
         if idx.size < self.dof + 1:
             return None
         return self._local_fit(q_c, dist, idx)
@@ -608,14 +611,15 @@ class LocalLinearModel(MemoryModel):
         that fits are noise, and their order means nothing. Known flaw (docs/results.md
         section 6): the most-missed point is often, not always, the wrong one, because a
         point's own residual is shrunk by its leverage; a leave-one-out residual would not be."""
-        full = self._local_fit(q_c, dist, idx, residuals=True)
-        miss = np.where(transferred, full[2], -1.0) if full is not None else None
-        if miss is None or miss.max() <= self._params["trim_tolerance"]:
-            return self._local_fit(q_c, dist[:-1], idx[:-1]) if idx.size - 1 >= self.dof + 1 else None
-        if idx.size - 1 < self.dof + 1:
+        if idx.size - 1 < self.dof + 1:  # k neighbours cannot carry a fit: as the plain path
             return None
-        keep = np.arange(idx.size) != int(np.argmax(miss))
-        return self._local_fit(q_c, dist[keep], idx[keep])
+        full = self._local_fit(q_c, dist, idx, residuals=True)
+        if full is not None:
+            resid = np.where(transferred, full[2], -1.0)
+            if resid.max() > self._params["trim_tolerance"]:
+                keep = np.arange(idx.size) != int(np.argmax(resid))
+                return self._local_fit(q_c, dist[keep], idx[keep])
+        return self._local_fit(q_c, dist[:-1], idx[:-1])
 
     def _local_fit(self, q_c, dist, idx, residuals: bool = False):
         """(b, J) of the weighted fit to neighbours idx, with each neighbour's |x - fit| if
@@ -784,7 +788,7 @@ class LocalLinearModel(MemoryModel):
             J = np.swapaxes(coef[:, 1:, :], 1, 2)
             b = coef[:, 0, :] + np.einsum("nmd,nd->nm", J, Qc - q_mean)
         ok = np.isfinite(b).all(axis=1) & np.isfinite(J).all(axis=(1, 2))
-        if self._params["trim"] == "transferred":
+        if self._trim:
             # Rows with a transferred sample among their k + 1 neighbours: fitted one by one, as
             # _fit does (the others keep the stacked plain fit, which is _fit's too).
             _, near = self._knn("q", Qc, self._k + 1, wide_dense=False, dense_max=250_000)
