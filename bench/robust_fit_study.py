@@ -12,6 +12,9 @@ third is the library's `trim: transferred`):
   llmtrimtol  the library's version, `llm` with `trim: transferred`: like llmtrimt, but drops
             the transferred neighbour only if the fit misses it by more than 1 mm
             (`trim_tolerance`), else fits the k nearest.
+  llmtrimloo  the library's `trim: transferred, trim_score: loo`: drops the transferred
+            neighbour whose removal leaves the best fit of the others (the largest
+            w r^2 / (1 - h)), if their fit misses it by more than 1 mm (r / (1 - h)).
 
 They run through bench/transfer_study.py's pipeline (same seeds, LPA, support filter, checks):
 
@@ -80,6 +83,8 @@ def make_model(name, dof, limits, **params):
         return VARIANTS[name](dof, limits, **params)
     if name == "llmtrimtol":  # the library's version: llm with trim: transferred (1 mm tolerance)
         return _make_model("llm", dof, limits, trim="transferred", **params)
+    if name == "llmtrimloo":  # the same, the point to drop chosen by leave-one-out (trim_score: loo)
+        return _make_model("llm", dof, limits, trim="transferred", trim_score="loo", **params)
     return _make_model(name, dof, limits, **params)
 
 

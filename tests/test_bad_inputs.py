@@ -26,6 +26,7 @@ COMMAND_LINES = [
     (["learn", "--arm", "configs/arms/two_link.yaml", "--param", "k"], "KEY=VALUE"),
     (["learn", "--arm", "configs/arms/two_link.yaml", "--param", "k=0"], "k"),
     (["learn", "--arm", "configs/arms/two_link.yaml", "--param", "colour=red"], "colour"),
+    (["learn", "--arm", "configs/arms/two_link.yaml", "--model", "llm", "--param", "k=2"], "dof + 1 = 3"),
     (["learn", "--arm", "configs/arms/two_link.yaml", "--samples", "0"], "--samples"),
     (["bench", "everything"], "invalid choice"),
 ]

@@ -57,6 +57,15 @@ def test_a_condition_babbles_its_own_way_over_the_top_level_babbling():
     assert again.babbling_of("a") == a and again.babbling_of("b") == b
 
 
+def test_model_params_take_their_parameters_types():
+    # an integer for a real-valued parameter would reach rclpy as an INTEGER override of a DOUBLE
+    exp = experiment_from_dict(with_("conditions.a", {"model": "llm", "params": {"trim_tolerance": 1, "iterations": 2}}),
+                               Path("x.yaml").resolve())
+    params = exp.conditions["a"].params
+    assert params == {"trim_tolerance": 1.0, "iterations": 2}
+    assert type(params["trim_tolerance"]) is float and type(params["iterations"]) is int
+
+
 def test_trust_verify_needs_the_probe_and_unknown_trust_keys_list_every_key():
     with pytest.raises(ConfigError, match="verify: got 0.3.*probe off"):
         experiment_from_dict(with_("conditions.b.transfer.trust", {"verify": 0.3, "probe": "off"}), Path("x.yaml").resolve())
@@ -90,6 +99,7 @@ BAD = [
     ("unknown condition key", with_("conditions.a.colour", 1), "conditions.a.colour"),
     ("unknown model param", with_("conditions.a.params", {"K": 3}), "conditions.a.params"),
     ("model param out of range", with_("conditions.a.params", {"k": 0}), "conditions.a.params"),
+    ("llm neighbourhood too small for the arm", with_("conditions.a", {"model": "llm", "params": {"k": 3}}), "conditions.a.params"),
     ("nswnn bad age", with_("conditions.b.params", {"age": "old"}), "conditions.b.params"),
     ("transfer method", with_("conditions.b.transfer.method", "icp"), "conditions.b.transfer.method"),
     ("transfer at beyond samples", with_("conditions.b.transfer.at", 300), "conditions.b.transfer.at"),

@@ -28,9 +28,10 @@ VARIANTS = [
     ("nswnn", {"age": "rank"}),
     ("nswnn", {"age": "horizon", "horizon": 3, "apply_to": "transferred"}),
     ("llm", {}),
-    ("llm", {"k": 2, "damping": 0.0}),
+    ("llm", {"k": "dof + 1", "damping": 0.0}),  # the smallest neighbourhood a fit allows
     ("llm", {"starts": 4, "start_tolerance": 0.0}),
     ("llm", {"trim": "transferred"}),
+    ("llm", {"trim": "transferred", "trim_score": "loo"}),
 ]
 
 
@@ -82,20 +83,25 @@ def _check(model, limits, goals, qs, task_dim):
 @given(db=databases())
 def test_every_model_answers_every_finite_database(name, params, db):
     dof, task_dim, limits, Q, X, origin, goals, qs = db
+    if params.get("k") == "dof + 1":
+        params = {**params, "k": dof + 1}
     model = make_model(name, dof, limits, task_dim=task_dim, **params)
     with np.errstate(all="ignore"):  # overflow warnings on 1e6-scale data are fine; NaN is not
         model.update_batch(Q, X, origin)
         _check(model, limits, goals, qs, task_dim)
 
 
+@pytest.mark.parametrize("fallback", ["off", "own"])
 @pytest.mark.parametrize("name", TRUST_MODELS)
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(db=databases(), own_first=st.integers(0, 10))
-def test_trusted_models_answer_every_finite_database(name, db, own_first):
+def test_trusted_models_answer_every_finite_database(name, fallback, db, own_first):
     """The transfer-vetting wrapper (kin_learner.trust) on the same databases: own samples,
-    then a transferred batch (vetted), then more own samples (rechecks)."""
+    then a transferred batch (vetted), then more own samples (rechecks; with the own-model
+    fallback, judged as they arrive, the earlier ones at the first goal)."""
     dof, task_dim, limits, Q, X, origin, goals, qs = db
-    model = TrustedModel(make_model(name, dof, limits, task_dim=task_dim), recheck_every=2)
+    model = TrustedModel(make_model(name, dof, limits, task_dim=task_dim), recheck_every=2, fallback=fallback,
+                         fallback_radius=1e9)  # every judged sample votes: the switch is exercised
     with np.errstate(all="ignore"):
         k = min(own_first, len(Q))
         model.update_batch(Q[:k], X[:k])

@@ -263,11 +263,13 @@ def _awkward_databases():
     yield "at the limits", 3, lim, at_limits, fk(at_limits)
 
 
-@pytest.mark.parametrize(("starts", "trim"), [(1, "off"), (3, "off"), (1, "transferred")])
-def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(starts, trim):
+@pytest.mark.parametrize(("starts", "trim", "score"),
+                         [(1, "off", "residual"), (3, "off", "residual"), (1, "transferred", "residual"),
+                          (1, "transferred", "loo")])
+def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(starts, trim, score):
     rng = np.random.default_rng(12)
     for name, dof, lim, Q, X in _awkward_databases():
-        m = make_model("llm", dof, lim, starts=starts, trim=trim)
+        m = make_model("llm", dof, lim, starts=starts, trim=trim, trim_score=score)
         # every third row transferred (with trim: trimmed and plain fits side by side)
         m.update_batch(Q, X, origin=np.where(np.arange(len(Q)) % 3 == 1, origins.TRANSFERRED, origins.OWN))
         if name == "smooth":  # retired rows (contradicted transferred points) are not neighbours
@@ -456,7 +458,7 @@ def test_predictions_are_finite_and_inside_the_joint_limits(rows, goal, mode, sc
     assert np.all(np.isfinite(m.forward_batch(np.array([goal]))))
 
 
-def _llm_database(trim: str, wrong: float = 0.0, transferred: bool = True):
+def _llm_database(trim: str, wrong: float = 0.0, transferred: bool = True, **params):
     """llm on the two-link arm: 300 own samples, then 300 more (transferred, or own if not
     `transferred`), one of them moved `wrong` m."""
     from kin_sim import load_arm
@@ -466,7 +468,7 @@ def _llm_database(trim: str, wrong: float = 0.0, transferred: bool = True):
     q = rng.uniform(arm.limits[:, 0], arm.limits[:, 1], (600, arm.dof))
     x = arm.fk(q)
     x[450] += wrong
-    m = LocalLinearModel.for_arm(arm, trim=trim)
+    m = LocalLinearModel.for_arm(arm, trim=trim, **params)
     m.update_batch(q[:300], x[:300])
     m.update_batch(q[300:], x[300:], origin=origins.TRANSFERRED if transferred else origins.OWN)
     return arm, m, q
@@ -480,9 +482,10 @@ def test_llm_trimmed_fit_is_the_plain_one_without_transferred_neighbours():
     assert np.array_equal(plain.forward_batch(q[:40]), trimmed.forward_batch(q[:40]))
 
 
-def test_llm_trimmed_fit_drops_the_wrong_transferred_neighbour():
+@pytest.mark.parametrize("score", ["residual", "loo"])
+def test_llm_trimmed_fit_drops_the_wrong_transferred_neighbour(score):
     arm, plain, q = _llm_database("off", wrong=0.03)
-    _, trimmed, _ = _llm_database("transferred", wrong=0.03)
+    _, trimmed, _ = _llm_database("transferred", wrong=0.03, trim_score=score)
     at = q[450] + 1e-3  # beside the wrong point: it is among the k + 1 nearest
     truth = arm.fk(at[None])[0]
     err_plain = np.linalg.norm(plain.forward(at) - truth)
@@ -492,3 +495,54 @@ def test_llm_trimmed_fit_drops_the_wrong_transferred_neighbour():
     goals = arm.fk(q[300:340] + 0.01)
     np.testing.assert_allclose(trimmed.inverse_batch(goals), np.stack([trimmed.inverse(g) for g in goals]),
                                rtol=0, atol=1e-9)
+
+
+def _neighbourhood(rng, dof: int, spread: float = 0.05):
+    """k + 1 = dof + 3 transferred neighbours of q_c = 0 on a random linear map, q_c first."""
+    q = np.r_[np.zeros((1, dof)), rng.uniform(-spread, spread, (dof + 2, dof))]
+    A, c = rng.normal(size=(2, dof)), rng.normal(size=2)
+    return q, q @ A.T + c, A
+
+
+def test_llm_trim_loo_drops_the_moved_point_where_the_largest_residual_often_does_not():
+    # a linear map is fitted exactly by the k + 1 points but the moved one; with 6 points for 4
+    # coefficients a point's own residual is shrunk by its leverage, so the largest residual is
+    # often a correct point, while the point whose removal leaves the best fit is the moved one
+    rng = np.random.default_rng(31)
+    lim = np.array([[-1.0, 1.0]] * 3)
+    hits = {"residual": 0, "loo": 0}
+    trials = 200
+    for _ in range(trials):
+        q, x, A = _neighbourhood(rng, 3)
+        moved = int(rng.integers(q.shape[0]))
+        x[moved] += 0.01 * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a)])  # 1 cm
+        for score in hits:
+            m = make_model("llm", 3, lim, trim="transferred", trim_score=score)
+            m.update_batch(q, x, origin=origins.TRANSFERRED)
+            _, J = m._fit(np.zeros(3))
+            hits[score] += bool(np.allclose(J, A, atol=1e-9))  # the fit without the moved point
+    assert hits["loo"] == trials, hits
+    assert hits["residual"] < 0.8 * trials, hits
+
+
+def test_llm_trim_loo_never_drops_a_point_no_other_neighbour_checks():
+    # five neighbours on a plane of q and one off it: the off-plane point alone fixes J's third
+    # column (leverage 1), so its leave-one-out miss is 0 / 0; the fit keeps it and drops the
+    # moved in-plane point instead
+    rng = np.random.default_rng(32)
+    lim = np.array([[-1.0, 1.0]] * 3)
+    q = np.r_[np.zeros((1, 3)), np.c_[rng.uniform(-0.05, 0.05, (4, 2)), np.zeros(4)], [[0.01, 0.01, 0.04]]]
+    A = rng.normal(size=(2, 3))
+    x = q @ A.T
+    x[2] += [0.01, -0.01]
+    m = make_model("llm", 3, lim, trim="transferred", trim_score="loo")
+    m.update_batch(q, x, origin=origins.TRANSFERRED)
+    _, J = m._fit(np.zeros(3))
+    np.testing.assert_allclose(J, A, atol=1e-9)
+
+
+def test_llm_refuses_a_neighbourhood_too_small_for_a_fit():
+    # k < dof + 1 would make every local fit fail, and llm answer like NN without a word
+    with pytest.raises(ConfigError, match=r"llm.k: got 3; allowed: an integer >= dof \+ 1 = 4"):
+        make_model("llm", 3, np.array([[-1.0, 1.0]] * 3), k=3)
+    assert make_model("llm", 3, np.array([[-1.0, 1.0]] * 3), k=4).params()["k_effective"] == 4

@@ -271,13 +271,15 @@ def test_a_changed_or_removed_condition_is_refused(finished, tmp_path, capsys, c
 
 
 def test_trust_keys_added_later_count_only_away_from_their_off_value():
-    """A folder whose config.yaml predates trust.tolerance_growth (and its quantile) holds the
-    same experiment as the config now resolved with them at "off": same fingerprint, so it
-    resumes; the same condition with them on is a changed condition."""
-    from kin_bringup.resume import LATER_TRUST_DEFAULTS, condition_changes, fingerprint
+    """A folder whose config.yaml predates trust.tolerance_growth (and its quantile), or
+    trust.fallback (and its neighbours and radius), holds the same experiment as the config now
+    resolved with them at "off": same fingerprint, so it resumes; the same condition with one
+    of them on is a changed condition."""
+    from kin_bringup.resume import LATER_TRUST_SWITCHES, condition_changes, fingerprint
     from kin_learner.trust import TRUST_PARAMS
 
-    assert all(TRUST_PARAMS[k].default == v for k, v in LATER_TRUST_DEFAULTS.items())
+    later = {k: TRUST_PARAMS[k].default for switch, (_, dep) in LATER_TRUST_SWITCHES.items() for k in (switch, *dep)}
+    assert all(TRUST_PARAMS[switch].default == off for switch, (off, _) in LATER_TRUST_SWITCHES.items())
 
     def config(trust):
         return {"name": "t", "samples": 100, "runs": 2, "conditions": {
@@ -285,13 +287,18 @@ def test_trust_keys_added_later_count_only_away_from_their_off_value():
             "plain": {"model": "llm", "transfer": {"method": "lpa", "at": 50, "trust": None}}}}
 
     before = config({"radius": 0.1, "probe": "on"})
-    now = config({"radius": 0.1, "probe": "on", **LATER_TRUST_DEFAULTS})
+    now = config({"radius": 0.1, "probe": "on", **later})
     assert fingerprint(before) == fingerprint(now)
     assert condition_changes(before, now) == ([], [], [])
-    # with the growth off the quantile changes nothing, so any value of it is the same experiment
+    # with a switch off its dependent keys change nothing, so any value of them is the same experiment
     assert fingerprint(config({"radius": 0.1, "probe": "on", "growth_quantile": 0.5})) == fingerprint(before)
-    on = config({"radius": 0.1, "probe": "on", **LATER_TRUST_DEFAULTS, "tolerance_growth": "own"})
-    assert fingerprint(on) != fingerprint(before)
-    assert condition_changes(before, on) == ([], ["checked"], [])
+    assert fingerprint(config({"radius": 0.1, "probe": "on", "fallback_radius": 0.2})) == fingerprint(before)
+    for switch, on_value in (("tolerance_growth", "own"), ("fallback", "own")):
+        on = config({"radius": 0.1, "probe": "on", **later, switch: on_value})
+        assert fingerprint(on) != fingerprint(before), switch
+        assert condition_changes(before, on) == ([], ["checked"], []), switch
+    on = config({"radius": 0.1, "probe": "on", **later, "tolerance_growth": "own"})
     on_75 = config({"radius": 0.1, "probe": "on", "tolerance_growth": "own", "growth_quantile": 0.75})
     assert fingerprint(on_75) != fingerprint(on)
+    fb = config({"radius": 0.1, "probe": "on", **later, "fallback": "own"})
+    assert fingerprint(config({"radius": 0.1, "probe": "on", **later, "fallback": "own", "fallback_radius": 0.1})) != fingerprint(fb)

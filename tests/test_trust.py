@@ -405,3 +405,112 @@ def test_a_sample_and_the_retired_note_commit_together(tmp_path):
     m = TrustedModel(make_model("wnn", 2, ARM.limits))
     assert m.load(np.zeros((3, 2)), np.zeros((3, 2)), [0, 1, 1], [1, 2, 7, 0]) == 2  # 0 is own, 7 absent
     assert m.database.retired.tolist() == [False, True, True]
+
+
+# -- fallback: own -----------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["nn", "wnn", "llm"])
+def test_forward_leaving_out_is_the_forward_of_the_others(name):
+    rng = np.random.default_rng(40)
+    Q = ARM.sample_q(rng, 300)
+    X = ARM.fk(Q)
+    m = make_model(name, 2, ARM.limits)
+    m.update_batch(Q, X)
+    m.database.retire([5, 6])  # retired rows stay out too
+    for i in (0, 17, 299):
+        keep = np.setdiff1d(np.arange(300), [i, 5, 6])
+        ref = make_model(name, 2, ARM.limits)
+        ref.update_batch(Q[keep], X[keep])
+        np.testing.assert_allclose(m.forward_leaving_out(Q[i], i), ref.forward(Q[i]), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(m.forward(Q[3]), m.forward_batch(Q[3:4])[0])  # nothing left out after
+    with pytest.raises(ValueError, match="index: got 300"):
+        m.forward_leaving_out(Q[0], 300)
+    one = make_model(name, 2, ARM.limits)
+    one.update(Q[0], X[0])
+    with pytest.raises(EmptyModelError):
+        one.forward_leaving_out(Q[0], 0)
+
+
+def _region_transfer(name="llm", fallback="own", own_in_region=40, seed=41, shift=0.03):
+    """Own samples everywhere but a patch, a transferred grid over the arm whose points in one
+    region are shifted `shift` m (locally consistent: the batch check and the contradiction check
+    off, so only the fallback and the probe act), then own samples arriving in that region."""
+    rng = np.random.default_rng(seed)
+    m = TrustedModel(make_model(name, 2, ARM.limits), fallback=fallback, consistency="off", contradiction="off",
+                     probe="off")
+    centre = np.array([0.5, 0.5])
+    Q = ARM.sample_q(rng, 1500)
+    Q = Q[np.linalg.norm(Q - centre, axis=1) > 0.35]
+    m.update_batch(Q, ARM.fk(Q))
+    g = np.linspace(-1.4, 1.4, 50)
+    Qt = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+    Xt = ARM.fk(Qt)
+    region = np.linalg.norm(Qt - centre, axis=1) < 0.3
+    Xt[region] += [shift, 0.0]
+    m.insert_transferred(Qt, Xt)
+    Qr = centre + rng.uniform(-0.25, 0.25, (own_in_region, 2))
+    for q in Qr:  # one at a time, as babbling adds them: each is judged as it arrives
+        m.update(q, ARM.fk(q))
+    return m, centre, rng
+
+
+def test_fallback_answers_a_wrongly_mapped_region_from_own_samples_and_elsewhere_from_all():
+    m, centre, rng = _region_transfer()
+    plain, _, _ = _region_transfer(fallback="off")
+    inside = ARM.fk(centre + rng.uniform(-0.15, 0.15, (30, 2)))
+    outside = ARM.fk(np.array([[-1.0, 0.3], [0.2, -0.9], [-0.6, -0.6], [1.0, -0.2]]))
+    miss = lambda model, goals: np.linalg.norm(ARM.fk(model.inverse_batch(goals)) - goals, axis=1)  # noqa: E731
+    assert np.mean(miss(plain, inside) < 0.01) < 0.7  # many answered from the shifted points
+    assert np.mean(miss(m, inside) < 0.01) > 0.9 and m.answered_own >= 25
+    before = m.answered_own
+    # all samples there (two databases built alike: their searches agree to rounding)
+    np.testing.assert_allclose(m.inverse_batch(outside), plain.inverse_batch(outside), rtol=0, atol=1e-12)
+    assert m.answered_own == before
+    # a goal's answer is the same alone or in a batch (llm's stacked path: to rounding), with
+    # both models in the batch
+    goals = np.r_[inside[:10], outside]
+    np.testing.assert_allclose(m.inverse_batch(goals), np.stack([m.inverse(g) for g in goals]), rtol=0, atol=1e-12)
+    assert m.params()["trust"]["fallback"] == "own" and m.retired_count() == 0  # it retires nothing
+
+
+def test_fallback_works_with_wnn_and_without_a_transfer_changes_nothing():
+    # WNN: the same switch (whether it pays is measured in docs/results.md, not asserted: its
+    # coarse averaging predicts a shifted region's own samples badly with or without the shift)
+    m, centre, rng = _region_transfer("wnn", own_in_region=80, shift=0.1)
+    inside = ARM.fk(centre + rng.uniform(-0.15, 0.15, (20, 2)))
+    np.testing.assert_allclose(m.inverse_batch(inside), np.stack([m.inverse(g) for g in inside]), rtol=0, atol=1e-12)
+    assert m.answered_own >= 2 * 5  # some of the 20 goals, twice
+    # no transfer: no judgement, the model's own answers to the bit
+    Q = ARM.sample_q(rng, 500)
+    a = TrustedModel(make_model("llm", 2, ARM.limits), fallback="own")
+    b = TrustedModel(make_model("llm", 2, ARM.limits))
+    for model in (a, b):
+        model.update_batch(Q[:400], ARM.fk(Q[:400]))
+        for q in Q[400:]:
+            model.update(q, ARM.fk(q))
+    goals = ARM.fk(ARM.sample_q(rng, 20))
+    np.testing.assert_array_equal(a.inverse_batch(goals), b.inverse_batch(goals))
+    assert a.answered_own == 0
+
+
+def test_fallback_judges_own_samples_from_before_the_transfer_and_again_after_a_restart():
+    # no own sample arrives after the transfer: the ones from before are judged at the first goal
+    m, centre, rng = _region_transfer(own_in_region=0)
+    Qr = centre + rng.uniform(-0.25, 0.25, (40, 2))
+    m2 = TrustedModel(make_model("llm", 2, ARM.limits), fallback="own", consistency="off", contradiction="off",
+                      probe="off")
+    db = m.database
+    own = db.origin == origins.OWN
+    # own samples in the region, then the transfer: judged leave-one-out at the first goal
+    m2.update_batch(np.r_[db.q[own], Qr], ARM.fk(np.r_[db.q[own], Qr]))
+    m2.insert_transferred(db.q[~own], db.x[~own])
+    inside = ARM.fk(centre + rng.uniform(-0.15, 0.15, (20, 2)))
+    m2.inverse_batch(inside)
+    assert m2.answered_own >= 15
+    # a restarted learner (load) judges every own sample again, as the database stands
+    again = TrustedModel(make_model("llm", 2, ARM.limits), fallback="own", consistency="off", contradiction="off",
+                         probe="off")
+    d2 = m2.database
+    again.load(d2.q, d2.x, d2.origin, np.flatnonzero(d2.retired))
+    np.testing.assert_array_equal(again.inverse_batch(inside), m2.inverse_batch(inside))
+    with pytest.raises(ConfigError, match="trust.fallback: got 'all'"):
+        validate_params({"fallback": "all"})

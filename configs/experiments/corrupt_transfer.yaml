@@ -63,6 +63,15 @@ conditions:
                       transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
   llm_trust_region_trim: {model: llm, params: {trim: transferred}, label: "llm (trimmed fit), LPA checked, 30 % in one region shifted 3 cm",
                           transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # the default checks with the own-model fallback: a goal is answered from the robot's own
+  # samples alone where they have been predicting its own samples near the goal better than all
+  # live samples (kin_learner.trust, fallback: own; docs/results.md section 6)
+  llm_trust_30_fallback: {model: llm, label: "llm, LPA checked + own fallback, 30 %",
+                          transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_trust_50_fallback: {model: llm, label: "llm, LPA checked + own fallback, 50 %",
+                          transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_trust_region_fallback: {model: llm, label: "llm, LPA checked + own fallback, 30 % in one region shifted 3 cm",
+                              transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
   # the thesis's mechanism against the same 30 % (its kernel as printed), and WNN with and without the checks
   nswnn_lpa_30: {model: nswnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
   wnn_lpa_30: {model: wnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}

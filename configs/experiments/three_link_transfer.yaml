@@ -40,6 +40,9 @@ conditions:
   # misses by more than 1 mm (llm params trim: transferred; docs/results.md section 6)
   llm_lpa_trust_trim: {model: llm, baseline: llm_scratch, params: {trim: transferred}, label: "llm (trimmed fit), LPA checked",
                        transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
+  # the default checks with the own-model fallback (kin_learner.trust, fallback: own)
+  llm_lpa_trust_fallback: {model: llm, baseline: llm_scratch, label: "llm, LPA checked + own fallback",
+                           transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}}}
   # ablation: the support filter alone, the learner's checks off
   llm_lpa_support: {model: llm, baseline: llm_scratch, label: "llm, LPA support filter only",
                     transfer: {method: lpa, params: {clustering: joint}, at: 900,

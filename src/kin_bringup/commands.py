@@ -107,7 +107,9 @@ def _learn(args) -> int:
     arm_path = Path(args.arm).resolve()
     arm = load_arm(arm_path)
     params = dict(_parse_param(t) for t in args.param)
-    validate_params(args.model, params)
+    checked = validate_params(args.model, params)
+    make_model(args.model, arm.dof, arm.limits, **params)  # what needs the arm, e.g. llm's k >= dof + 1
+    params = {k: checked[k] for k in params}  # as the parameters' types: rclpy's are typed
     if args.samples < 1:
         raise ConfigError("--samples", args.samples, "an int >= 1")
     store = Path(args.store or f"results/learn/{arm.name}_{args.model}.db").resolve()

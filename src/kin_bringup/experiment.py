@@ -212,13 +212,17 @@ def _resolve_path(value: str, config_path: Path, key: str, source: str) -> Path:
 
 
 def _check_model(path: str, model: str, params: dict, arm: Arm, source: str) -> dict:
-    from kin_learner.models import make_model
+    """The given params, each as its parameter's type (an integer written for a real-valued
+    parameter becomes a float: the learner declares its ROS parameters typed, and rclpy refuses
+    an INTEGER override of a DOUBLE)."""
+    from kin_learner.models import make_model, validate_params
 
     try:
         make_model(model, arm.dof, arm.limits, **params)
+        checked = validate_params(model, params)
     except (ValueError, TypeError) as e:
         raise ConfigError(f"{path}.params", params, str(e), source) from None
-    return params
+    return {key: checked[key] for key in params}
 
 
 def _check_mapping(path: str, method: str, params: dict, source: str) -> dict:

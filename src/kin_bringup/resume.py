@@ -16,7 +16,7 @@ rewrites config.yaml into other text (conditions added, or an earlier version's 
 previous file is kept as config_history/<sha256 of the file>.yaml, so every record's
 fingerprint still belongs to a config in the folder. A changed or removed condition is
 refused (its runs would be orphaned or replaced).
-Babbling and trust keys added later (LATER_BABBLING_DEFAULTS, LATER_TRUST_DEFAULTS) count only
+Babbling and trust keys added later (LATER_BABBLING_DEFAULTS, LATER_TRUST_SWITCHES) count only
 when they are not at the value that means "off", so folders written before them resume.
 
 Everything here only reads, but archive_config, which a resume calls once every check has
@@ -56,9 +56,11 @@ def normalised(resolved: dict) -> dict:
 # folder without them ran with): left out of the fingerprint, so those folders stay resumable and
 # their records' fingerprints stay valid.
 LATER_BABBLING_DEFAULTS = {"motor": 0.0, "motor_path": "jump"}
-# The same for parameters of a transfer's trust block (kin_learner.trust) added later: with
-# tolerance_growth off, neither it nor its quantile changes a run.
-LATER_TRUST_DEFAULTS = {"tolerance_growth": "off", "growth_quantile": 0.9}
+# The same for parameters of a transfer's trust block (kin_learner.trust) added later: a switch,
+# its off value, and the keys that only count with it on (with tolerance_growth off neither it
+# nor its quantile changes a run; with fallback off, neither do its neighbours and radius).
+LATER_TRUST_SWITCHES = {"tolerance_growth": ("off", ("growth_quantile",)),
+                        "fallback": ("off", ("fallback_neighbours", "fallback_radius"))}
 
 
 def _without_later_defaults(babbling):
@@ -72,10 +74,10 @@ def _without_later_trust(c: dict) -> dict:
     if not (isinstance(t, dict) and isinstance(t.get("trust"), dict)):
         return c
     trust = dict(t["trust"])
-    off = LATER_TRUST_DEFAULTS["tolerance_growth"]
-    if trust.get("tolerance_growth", off) == off:  # the quantile only counts with the growth on
-        for key in LATER_TRUST_DEFAULTS:
-            trust.pop(key, None)
+    for switch, (off, dependent) in LATER_TRUST_SWITCHES.items():
+        if trust.get(switch, off) == off:
+            for key in (switch, *dependent):
+                trust.pop(key, None)
     return c | {"transfer": t | {"trust": trust}}
 
 

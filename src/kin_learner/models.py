@@ -46,6 +46,9 @@ _EDGE = 1e-9  # rad: a joint this close to its limit makes llm's stacked rounds 
 # Relative singular-value cut of the local-linear fits (llm): far above rounding (1e-16), far
 # below any real spread of a neighbourhood.
 _RCOND = 1e-9
+# 1 - leverage below which a neighbour is all the evidence for a direction of its fit: no other
+# neighbour checks it, so trim_score 'loo' never drops it (its leave-one-out miss is 0 / 0)
+_LOO_MIN_FREEDOM = 1e-6
 
 
 class EmptyModelError(RuntimeError):
@@ -159,6 +162,12 @@ MODEL_PARAMS: dict[str, dict[str, Param]] = {
                       "the k nearest"),
         "trim_tolerance": Param(float, 0.001, low=0.0, low_open=True,
                                 doc="miss (m) of a transferred neighbour above which trim drops it"),
+        "trim_score": Param(str, "residual", choices=("residual", "loo"),
+                            doc="which transferred neighbour trim drops: residual, the one the k + 1 fit "
+                            "misses most (a miss shrunk by the point's leverage); loo, the one whose removal "
+                            "leaves the best fit of the others (largest w r^2 / (1 - h)), if their fit misses "
+                            "it by more than trim_tolerance (r / (1 - h)); loo keeps a point no other "
+                            "neighbour can check (h ~ 1)"),
     },
 }
 
@@ -341,6 +350,33 @@ class MemoryModel:
     def forward(self, q) -> np.ndarray:
         return self.forward_batch(finite_rows(q, self.dof, "q", single=True))[0]
 
+    def forward_leaving_out(self, q, index: int) -> np.ndarray:
+        """forward(q) as if row `index` were not in the database: how well the other samples
+        predict one (a leave-one-out check; kin_learner.trust's fallback). Every search of
+        the prediction skips the row; nothing else changes."""
+        Q = finite_rows(q, self.dof, "q", single=True)
+        db = self.database
+        if isinstance(index, bool) or not isinstance(index, int | np.integer) or not 0 <= index < len(db):
+            raise ValueError(f"index: got {index!r}; allowed: a row 0..{len(db) - 1}")
+        if db.live_count - (0 if db.retired[index] else 1) == 0:
+            raise EmptyModelError(f"{self.name}: no sample but the one left out")
+        self._left_out = int(index)
+        try:
+            return self._forward(Q)[0]
+        finally:
+            self._left_out = None
+
+    _left_out: int | None = None  # the row forward_leaving_out hides from the searches
+
+    def _accept(self, accept=None):
+        """accept (a database search filter, or None) narrowed to skip the left-out row."""
+        if self._left_out is None:
+            return accept
+        j = self._left_out
+        if accept is None:
+            return lambda idx: idx != j
+        return lambda idx: (idx != j) & np.asarray(accept(idx), dtype=bool)
+
     def forward_batch(self, Q) -> np.ndarray:
         Q = finite_rows(Q, self.dof, "Q")
         self._require_samples()
@@ -397,12 +433,14 @@ class MemoryModel:
             idx = cand.indices(n_db)
             if db.retired_count:
                 idx = idx[~db.retired[idx]]
+            if self._left_out is not None:
+                idx = idx[idx != self._left_out]
             k = min(k, idx.size)
             if k == 0:
                 return np.empty((P.shape[0], 0)), np.empty((P.shape[0], 0), dtype=np.int64)
             return _k_smallest(_distances(P, pts[idx]), k, idx)
         query = db.nearest_x if space == "x" else db.nearest_q
-        accept = cand.accept()
+        accept = self._accept(cand.accept())
         if P.shape[0] == 1:  # the babbling path: one goal
             d, i = query(P[0], k, min_index=cand.min_index, accept=accept)
             return d[None], i[None]
@@ -584,7 +622,11 @@ class LocalLinearModel(MemoryModel):
         # neighbourhood wins: the linearisation error grows with its radius squared (bench:
         # 2*dof+2 gave 0.0063 m vs 0.0047 m on the two-link arm).
         self._k = self._params["k"] or self.dof + 2
+        if self._k < self.dof + 1:  # every fit would fail and the model answer like NN
+            raise ConfigError("llm.k", self._k, f"an integer >= dof + 1 = {self.dof + 1} (a local linear "
+                              "fit needs dof + 1 neighbours), or null for dof + 2")
         self._trim = self._params["trim"] == "transferred"
+        self._trim_loo = self._params["trim_score"] == "loo"
 
     def params(self) -> dict:
         return {**super().params(), "k_effective": self._k}
@@ -592,14 +634,16 @@ class LocalLinearModel(MemoryModel):
     def _fit(self, q_c: np.ndarray):
         """(b, J) of the local linear map around q_c, or None if too few samples."""
         db = self.database
+        accept = self._accept()  # None unless a row is left out (forward_leaving_out)
         if self._trim:
-            dist, idx = db.nearest_q(q_c, self._k + 1)  # one search: its first k are the k nearest
+            # one search: its first k are the k nearest
+            dist, idx = db.nearest_q(q_c, self._k + 1, accept=accept)
             transferred = db.origin[idx] == origins.TRANSFERRED
             if idx.size == self._k + 1 and transferred.any():
                 return self._fit_trimmed(q_c, dist, idx, transferred)
             dist, idx = dist[: self._k], idx[: self._k]
         else:
-            dist, idx = db.nearest_q(q_c, self._k)
+            dist, idx = db.nearest_q(q_c, self._k, accept=accept)
         if idx.size < self.dof + 1:
             return None
         return self._local_fit(q_c, dist, idx)
@@ -608,22 +652,41 @@ class LocalLinearModel(MemoryModel):
         """The fit of the k + 1 neighbours, made again without the transferred one whose
         position it misses most, if that miss is above trim_tolerance; otherwise the plain fit
         of the k nearest. The tolerance keeps rounding out of the choice: residuals of a fit
-        that fits are noise, and their order means nothing. Known flaw (docs/results.md
-        section 6): the most-missed point is often, not always, the wrong one, because a
-        point's own residual is shrunk by its leverage; a leave-one-out residual would not be."""
+        that fits are noise, and their order means nothing. With trim_score 'residual' the
+        most-missed point is often, not always, the wrong one, because a point's own residual is
+        shrunk by its leverage (docs/results.md section 6); 'loo' drops the one whose removal
+        leaves the best fit of the others, which on an exact map with one moved point is it."""
         if idx.size - 1 < self.dof + 1:  # k neighbours cannot carry a fit: as the plain path
             return None
-        full = self._local_fit(q_c, dist, idx, residuals=True)
+        full = self._local_fit(q_c, dist, idx, residuals=True, leverage=self._trim_loo)
         if full is not None:
-            resid = np.where(transferred, full[2], -1.0)
+            miss = full[2]
+            if self._trim_loo:
+                # Weighted least squares: leaving point i out lowers the weighted squared
+                # residuals by w_i r_i^2 / (1 - h_ii), and the fit of the others misses it by
+                # r_i / (1 - h_ii). The point whose removal leaves the best fit of the rest is
+                # dropped (on an exact map with one point moved that is the moved one), if the
+                # others miss it by more than the tolerance. A point with h ~ 1 is all the
+                # evidence for a direction: no other neighbour checks it, so it is kept.
+                free = 1.0 - full[3]
+                checked = transferred & (free > _LOO_MIN_FREEDOM)
+                free = np.where(checked, free, 1.0)
+                gain = np.where(checked, full[4] * miss / np.sqrt(free), -1.0)
+                worst = int(np.argmax(gain))
+                if checked.any() and miss[worst] / free[worst] > self._params["trim_tolerance"]:
+                    keep = np.arange(idx.size) != worst
+                    return self._local_fit(q_c, dist[keep], idx[keep])
+                return self._local_fit(q_c, dist[:-1], idx[:-1])
+            resid = np.where(transferred, miss, -1.0)
             if resid.max() > self._params["trim_tolerance"]:
                 keep = np.arange(idx.size) != int(np.argmax(resid))
                 return self._local_fit(q_c, dist[keep], idx[keep])
         return self._local_fit(q_c, dist[:-1], idx[:-1])
 
-    def _local_fit(self, q_c, dist, idx, residuals: bool = False):
+    def _local_fit(self, q_c, dist, idx, residuals: bool = False, leverage: bool = False):
         """(b, J) of the weighted fit to neighbours idx, with each neighbour's |x - fit| if
-        `residuals`; None if it overflows."""
+        `residuals`, and each one's leverage (the hat matrix's diagonal, lstsq's rank cut) and
+        square-root weight if `leverage` too; None if it overflows."""
         db = self.database
         h = dist[-1] if dist[-1] > 0 else 1.0
         sw = np.exp(-0.25 * (dist / h) ** 2)  # sqrt of Gaussian weights exp(-(d/h)^2 / 2)
@@ -643,7 +706,12 @@ class LocalLinearModel(MemoryModel):
             return None
         if not residuals:
             return b, J
-        return b, J, np.linalg.norm(db.x[idx] - (coef[0] + (q_nb - q_mean) @ coef[1:]), axis=1)
+        miss = np.linalg.norm(db.x[idx] - (coef[0] + (q_nb - q_mean) @ coef[1:]), axis=1)
+        if not leverage:
+            return b, J, miss
+        u, sv, _ = np.linalg.svd(design, full_matrices=False)
+        kept = sv > _RCOND * sv[0] if sv.size and sv[0] > 0 else np.zeros(sv.shape, dtype=bool)
+        return b, J, miss, (u[:, kept] ** 2).sum(axis=1), sw
 
     def _inverse(self, X):
         _, near = self._knn("x", X, self._params["starts"])
@@ -860,7 +928,7 @@ class LocalLinearModel(MemoryModel):
         for row, q in enumerate(Q):
             fit = self._fit(q)
             if fit is None:
-                dist, idx = self.database.nearest_q(q, self._k)
+                dist, idx = self.database.nearest_q(q, self._k, accept=self._accept())
                 out[row] = _weighted_mean(self.database.x[idx][None], dist[None], None)[0]
             else:
                 out[row] = fit[0]

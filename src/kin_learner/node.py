@@ -434,10 +434,13 @@ class LearnerNode(Node):
     def _status(self):
         level = DiagnosticStatus.WARN if self.counters["sim_lost"] else DiagnosticStatus.OK
         db = self.model.database
-        return level, self.state, {"own_samples": self.own_count, "samples_total": len(self.model),
-                                   "retired_samples": db.retired_count,
-                                   "model": self.model_name, "state": self.state,
-                                   "prefetch_hits": db.prefetch_hits, "prefetch_misses": db.prefetch_misses}
+        values = {"own_samples": self.own_count, "samples_total": len(self.model),
+                  "retired_samples": db.retired_count,
+                  "model": self.model_name, "state": self.state,
+                  "prefetch_hits": db.prefetch_hits, "prefetch_misses": db.prefetch_misses}
+        if isinstance(self.model, TrustedModel) and self.model.params()["trust"]["fallback"] != "off":
+            values["goals_answered_own"] = self.model.answered_own  # trust.fallback: own
+        return level, self.state, values
 
     def close(self) -> None:
         if self.store is not None:

@@ -19,6 +19,19 @@ transferred sample is retired when one of these checks rejects it:
 * superseded (`supersede`, off by default: it measured no gain): own data covers its
   neighbourhood densely (`cover` own samples within `cover_radius`).
 Otherwise it stays: confirmed, or not yet checkable (the robot has not been there).
+
+With `fallback: own` the robot also keeps a model of its own samples alone (same kind and
+parameters) and answers each goal from whichever of the two has been predicting its own
+samples near that goal better. Every own sample is judged once a transfer is in: the
+prediction of all other live samples and that of the other own samples, at its command
+(leave-one-out: the sample itself is hidden from both), against its measured position. A goal
+is answered by the own-only model where, among the `fallback_neighbours` judged samples
+nearest to it in task space, at least 3 lie within `fallback_radius` and the own-only
+predictions missed them by less in sum; elsewhere by the model of every live sample. Nothing is
+retired by it: where the transfer is wrong over a whole region (locally consistent, so the
+checks above only catch it point by point where own samples land), the robot answers from
+its own data there until the transferred points have been retired or outnumbered. The own
+samples from before the transfer are judged at the first goal after it.
 The tolerances assume noise-free measurements (the simulator's default): with measurement
 noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
 tolerance_m accordingly (tolerance_growth does not replace that: noise above tolerance_m,
@@ -37,12 +50,14 @@ from scipy.spatial import cKDTree
 
 from kin_common import origins
 from kin_common.errors import ConfigError
-from kin_learner.models import _RCOND, MemoryModel, Param
+from kin_common.validate import finite_rows
+from kin_learner.models import _RCOND, EmptyModelError, MemoryModel, Param
 
 __all__ = ["TRUST_MODELS", "TRUST_PARAMS", "TrustedModel", "own_evidence", "validate_params"]
 
 TRUST_MODELS = ("nn", "wnn", "nswnn", "llm")
 _CONSISTENCY_ROUNDS = 3
+_FALLBACK_MIN_VOTES = 3  # judged own samples within fallback_radius that a switch needs
 
 TRUST_PARAMS: dict[str, Param] = {
     "tolerance_m": Param(float, 0.005, low=0.0, low_open=True,
@@ -77,6 +92,12 @@ TRUST_PARAMS: dict[str, Param] = {
     "consistency_m": Param(float, 0.02, low=0.0, low_open=True, doc="(m)"),
     "consistency_radius": Param(float, 0.4, low=0.0, low_open=True,
                                 doc="the batch check counts only if the k-th neighbour is this close (rad)"),
+    "fallback": Param(str, "off", choices=("off", "own"),
+                      doc="own: answer each goal from the robot's own samples alone where they have been "
+                      "predicting its own samples near the goal better than all live samples (module doc)"),
+    "fallback_neighbours": Param(int, 10, low=1, doc="judged own samples nearest to a goal that vote"),
+    "fallback_radius": Param(float, 0.05, low=0.0, low_open=True,
+                             doc="only judged own samples this close to the goal vote (m)"),
 }
 
 
@@ -160,6 +181,20 @@ class TrustedModel:
         self.retired_contradicted = 0
         self.retired_superseded = 0
         self._tested = np.zeros(0, dtype=bool)  # per row: a probe has tested it (grows with the database)
+        # fallback: own (module doc): the own-only model, which row of it each row of the
+        # database is (-1: transferred), whether a row is judged, and the judged rows' positions
+        # and gains (all live samples' miss minus the own-only miss)
+        self._own: MemoryModel | None = None
+        self.answered_own = 0  # goals answered by the own-only model (diagnostics)
+        if self._p["fallback"] == "own":
+            self._own = type(model)(model.dof, model.limits, model.task_dim, **model._params)
+            self._own_row = np.zeros(0, dtype=np.int64)
+            self._judged = np.zeros(0, dtype=bool)
+            self._judged_x = np.empty((0, model.task_dim))
+            self._gain = np.empty(0)
+            self._n_judged = 0
+            self._judge_pending = False
+            self._add_own(np.arange(len(model.database)))
 
     # -- the wrapped model's API ---------------------------------------------------------------
     name = property(lambda self: self.model.name)
@@ -178,10 +213,24 @@ class TrustedModel:
         return {**self.model.params(), "trust": dict(self._p)}
 
     def inverse(self, x):
+        if self._own is not None and self._own_answers(finite_rows(x, self.task_dim, "x", single=True))[0]:
+            self.answered_own += 1
+            return self._own.inverse(x)
         return self.model.inverse(x)
 
     def inverse_batch(self, X):
-        return self.model.inverse_batch(X)
+        if self._own is None:
+            return self.model.inverse_batch(X)
+        X = finite_rows(X, self.task_dim, "X")
+        own = self._own_answers(X)
+        if not own.any():
+            return self.model.inverse_batch(X)
+        self.answered_own += int(own.sum())
+        out = np.empty((X.shape[0], self.dof))
+        out[own] = self._own.inverse_batch(X[own])
+        if not own.all():
+            out[~own] = self.model.inverse_batch(X[~own])
+        return out
 
     def forward(self, q):
         return self.model.forward(q)
@@ -196,6 +245,10 @@ class TrustedModel:
         if origin == origins.TRANSFERRED:
             return int(self.update_batch(np.asarray(q, float)[None], np.asarray(x, float)[None], origin)[0])
         i = self.model.update(q, x, origin)
+        if self._own is not None:
+            self._add_own(np.array([i]))
+            if self._transferred_live:  # judged as it arrives, before the probe acts on it
+                self._judge(np.array([i]))
         if self._p["probe"] == "on" and self._transferred_live:
             self._probe(np.asarray(q, float).reshape(-1), np.asarray(x, float).reshape(-1))
         self._own_added(1)
@@ -205,6 +258,9 @@ class TrustedModel:
         idx = self.model.update_batch(Q, X, origin)
         org = self.database.origin[idx]
         self._n_transferred += int(np.count_nonzero(org == origins.TRANSFERRED))
+        if self._own is not None:
+            self._add_own(idx)
+            self._judge_pending = self._n_transferred > 0  # at the next goal: after the checks below
         if np.any(org == origins.TRANSFERRED):
             if self._p["consistency"] == "on":
                 self._check_batch(idx[org == origins.TRANSFERRED])
@@ -223,6 +279,9 @@ class TrustedModel:
         ok = (r >= 0) & (r < len(db))
         ok[ok] = db.origin[r[ok]] == origins.TRANSFERRED
         db.retire(r[ok])
+        if self._own is not None:  # the judgements are not stored: judged again, as they stand now
+            self._add_own(idx)
+            self._judge_pending = self._n_transferred > 0
         return int(np.count_nonzero(~ok))
 
     @property
@@ -232,6 +291,69 @@ class TrustedModel:
     def insert_transferred(self, Q, X) -> np.ndarray:
         """Add a transferred batch and check it at once; returns the database indices."""
         return self.update_batch(Q, X, origins.TRANSFERRED)
+
+    # -- fallback: own ---------------------------------------------------------------------------
+    def _add_own(self, idx: np.ndarray) -> None:
+        """Rows idx of the database (just added) into the own-only model, if not transferred."""
+        n = len(self.database)
+        if self._own_row.shape[0] < n:
+            grow = max(n, 2 * self._own_row.shape[0])
+            self._own_row = np.r_[self._own_row, np.full(grow - self._own_row.shape[0], -1, dtype=np.int64)]
+            self._judged = np.r_[self._judged, np.zeros(grow - self._judged.shape[0], dtype=bool)]
+        db = self.database
+        mine = idx[db.origin[idx] != origins.TRANSFERRED]
+        if mine.size:
+            self._own_row[mine] = self._own.update_batch(db.q[mine], db.x[mine], db.origin[mine])
+
+    def _judge(self, rows: np.ndarray) -> None:
+        """Judge own rows: each one's position predicted by every other live sample and by the
+        other own samples (leave-one-out), gain = the first miss minus the second."""
+        db, own = self.database, self._own
+        if len(own) <= self.dof + 1:  # the own-only model cannot leave one out and still fit
+            return
+        xs, gains = [], []
+        for i in rows:
+            q, x = db.q[i], db.x[i]
+            try:
+                miss_all = np.linalg.norm(self.model.forward_leaving_out(q, int(i)) - x)
+                miss_own = np.linalg.norm(own.forward_leaving_out(q, int(self._own_row[i])) - x)
+            except EmptyModelError:
+                continue
+            self._judged[i] = True
+            xs.append(x)
+            gains.append(miss_all - miss_own)
+        if xs:
+            n, add = self._n_judged, len(xs)
+            if self._gain.shape[0] < n + add:  # grown by doubling: one judgement per own sample
+                cap = max(n + add, 2 * self._gain.shape[0], 64)
+                self._judged_x = np.vstack([self._judged_x[:n], np.empty((cap - n, self.task_dim))])
+                self._gain = np.r_[self._gain[:n], np.empty(cap - n)]
+            self._judged_x[n: n + add] = xs
+            self._gain[n: n + add] = gains
+            self._n_judged = n + add
+
+    def _own_answers(self, X: np.ndarray) -> np.ndarray:
+        """Per goal: answer it from the own-only model (module doc)."""
+        if self._judge_pending:
+            self._judge_pending = False
+            n = len(self.database)
+            todo = np.flatnonzero((self._own_row[:n] >= 0) & ~self._judged[:n])
+            self._judge(todo)
+        out = np.zeros(X.shape[0], dtype=bool)
+        n = self._n_judged
+        if n < _FALLBACK_MIN_VOTES:
+            return out
+        m, radius = self._p["fallback_neighbours"], self._p["fallback_radius"]
+        xs, gain = self._judged_x[:n], self._gain[:n]
+        for r, x in enumerate(X):  # row by row: a goal's answer is the same alone or in a batch
+            d = np.sqrt(((xs - x) ** 2).sum(axis=1))
+            close = np.flatnonzero(d <= radius)
+            if close.size < _FALLBACK_MIN_VOTES:
+                continue
+            if close.size > m:  # the m nearest, ties to the earlier judged
+                close = close[np.argsort(d[close], kind="stable")[:m]]
+            out[r] = gain[close].sum() > 0
+        return out
 
     # -- trust ---------------------------------------------------------------------------------
     def _own_added(self, n: int) -> None:
