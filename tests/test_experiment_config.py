@@ -64,6 +64,9 @@ def test_model_params_take_their_parameters_types():
     params = exp.conditions["a"].params
     assert params == {"trim_tolerance": 1.0, "iterations": 2}
     assert type(params["trim_tolerance"]) is float and type(params["iterations"]) is int
+    src = experiment_from_dict(with_("source", {"model": "nswnn", "params": {"c": 1}}), Path("x.yaml").resolve()).source
+    assert type(src["params"]["c"]) is float  # the source's learner too
+    assert experiment_from_dict(GOOD, Path("x.yaml").resolve()).source["params"] is None  # unset stays unset
 
 
 def test_trust_verify_needs_the_probe_and_unknown_trust_keys_list_every_key():

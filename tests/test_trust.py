@@ -514,3 +514,21 @@ def test_fallback_judges_own_samples_from_before_the_transfer_and_again_after_a_
     np.testing.assert_array_equal(again.inverse_batch(inside), m2.inverse_batch(inside))
     with pytest.raises(ConfigError, match="trust.fallback: got 'all'"):
         validate_params({"fallback": "all"})
+
+
+@pytest.mark.parametrize("params", [{"age": "rank"}, {"age": "horizon", "horizon": 3}, {"age": "thesis"}])
+def test_fallback_with_nswnn_windows_never_raises_on_small_databases(params):
+    # the row left out can be the only one inside NSWNN's age window: the window must not
+    # count it (it did, and the search came back empty)
+    rng = np.random.default_rng(43)
+    m = TrustedModel(make_model("nswnn", 2, ARM.limits, **params), fallback="own")
+    Q = ARM.sample_q(rng, 40)
+    m.update_batch(Q[:3], ARM.fk(Q[:3]))
+    m.insert_transferred(Q[3:20], ARM.fk(Q[3:20]) + 0.01)
+    goals = ARM.fk(Q[20:25])
+    for q in Q[20:]:  # own samples one at a time, each judged, with goals between them
+        m.update(q, ARM.fk(q))
+        assert np.isfinite(m.inverse_batch(goals)).all() and np.isfinite(m.inverse(goals[0])).all()
+    own = m.own_model
+    for i in range(len(own)):
+        assert np.isfinite(own.forward_leaving_out(own.database.q[i], i)).all()

@@ -318,7 +318,9 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
                                           override)
     source = check_mapping("source", top["source"], SOURCE, src)
     if source_arm is not None:
-        _check_model("source", source["model"], source["params"] or {}, source_arm, src)
+        checked = _check_model("source", source["model"], source["params"] or {}, source_arm, src)
+        if source["params"]:  # typed as the learner declares them (None stays None: same config)
+            source["params"] = checked
         if source["store"]:
             st = Path(source["store"])
             if not st.is_absolute():

@@ -580,6 +580,9 @@ class NSWNNModel(WNNModel):
         n = len(db)
         first = self._first_live_index()
         dead = db.retired if db.retired_count else None
+        if self._left_out is not None:  # forward_leaving_out: the hidden row is no candidate either
+            dead = np.zeros(n, dtype=bool) if dead is None else dead.copy()
+            dead[self._left_out] = True
         if self._params["apply_to"] == "all":
             if first < n and (dead is None or not dead[first:].all()):
                 return _Candidates(min_index=first)

@@ -439,15 +439,16 @@ class LearnerNode(Node):
                   "model": self.model_name, "state": self.state,
                   "prefetch_hits": db.prefetch_hits, "prefetch_misses": db.prefetch_misses}
         if isinstance(self.model, TrustedModel) and self.model.params()["trust"]["fallback"] != "off":
-            values["goals_answered_own"] = self.model.answered_own  # trust.fallback: own
+            values["goals_answered_own"] = self.model.answered_own  # trust.fallback: own; babbling and evaluation goals
         return level, self.state, values
 
     def close(self) -> None:
         if self.store is not None:
             self.store.close()
-        db = self.model.database
-        if hasattr(db, "close"):
-            db.close()
+        own = getattr(self.model, "own_model", None)  # trust.fallback: own keeps a second database
+        for db in (self.model.database, None if own is None else own.database):
+            if db is not None and hasattr(db, "close"):
+                db.close()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,8 +30,10 @@ nearest to it in task space, at least 3 lie within `fallback_radius` and the own
 predictions missed them by less in sum; elsewhere by the model of every live sample. Nothing is
 retired by it: where the transfer is wrong over a whole region (locally consistent, so the
 checks above only catch it point by point where own samples land), the robot answers from
-its own data there until the transferred points have been retired or outnumbered. The own
-samples from before the transfer are judged at the first goal after it.
+its own data there. Judgements are made once and not revised as the checks retire points; the
+newer ones, made as own data grows, take over a goal's vote as they come nearer. The own
+samples from before the transfer are judged at the first goal after it; a restarted learner
+(load) judges every own sample again, as its database then stands.
 The tolerances assume noise-free measurements (the simulator's default): with measurement
 noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
 tolerance_m accordingly (tolerance_growth does not replace that: noise above tolerance_m,
@@ -95,7 +97,8 @@ TRUST_PARAMS: dict[str, Param] = {
     "fallback": Param(str, "off", choices=("off", "own"),
                       doc="own: answer each goal from the robot's own samples alone where they have been "
                       "predicting its own samples near the goal better than all live samples (module doc)"),
-    "fallback_neighbours": Param(int, 10, low=1, doc="judged own samples nearest to a goal that vote"),
+    "fallback_neighbours": Param(int, 10, low=_FALLBACK_MIN_VOTES,
+                                 doc="judged own samples nearest to a goal that vote (at least 3 must be within fallback_radius)"),
     "fallback_radius": Param(float, 0.05, low=0.0, low_open=True,
                              doc="only judged own samples this close to the goal vote (m)"),
 }
@@ -195,6 +198,7 @@ class TrustedModel:
             self._n_judged = 0
             self._judge_pending = False
             self._add_own(np.arange(len(model.database)))
+            self._judge_pending = self._n_transferred > 0  # a database filled before it was wrapped
 
     # -- the wrapped model's API ---------------------------------------------------------------
     name = property(lambda self: self.model.name)
@@ -293,6 +297,11 @@ class TrustedModel:
         return self.update_batch(Q, X, origins.TRANSFERRED)
 
     # -- fallback: own ---------------------------------------------------------------------------
+    @property
+    def own_model(self) -> MemoryModel | None:
+        """The model of the robot's own samples alone (fallback: own), else None."""
+        return self._own
+
     def _add_own(self, idx: np.ndarray) -> None:
         """Rows idx of the database (just added) into the own-only model, if not transferred."""
         n = len(self.database)
@@ -309,7 +318,8 @@ class TrustedModel:
         """Judge own rows: each one's position predicted by every other live sample and by the
         other own samples (leave-one-out), gain = the first miss minus the second."""
         db, own = self.database, self._own
-        if len(own) <= self.dof + 1:  # the own-only model cannot leave one out and still fit
+        if len(own) <= self.dof + 1:  # the own-only model cannot leave one out and still fit:
+            self._judge_pending = True  # judged at a later goal
             return
         xs, gains = [], []
         for i in rows:
