@@ -24,3 +24,7 @@ conditions:
   llm_trust_region_motor: {model: llm, label: "llm, LPA checked, 30 % in one region shifted 3 cm, half motor babbling",
                            babbling: {motor: 0.5},
                            transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # the same checks with the own-model fallback (trust: {fallback: own}; docs/results.md section 6)
+  llm_trust_region_motor_fallback: {model: llm, label: "llm, LPA checked + own fallback, 30 % in one region shifted 3 cm, half motor babbling",
+                                    babbling: {motor: 0.5},
+                                    transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}

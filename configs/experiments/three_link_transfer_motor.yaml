@@ -20,3 +20,6 @@ conditions:
                   babbling: {motor: 0.5}, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
   llm_lpa_trust_motor: {model: llm, baseline: llm_scratch_motor, label: "llm, LPA checked, half motor babbling",
                         babbling: {motor: 0.5}, transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}
+  # the same checks with the own-model fallback (trust: {fallback: own}; docs/results.md section 6)
+  llm_lpa_trust_motor_fallback: {model: llm, baseline: llm_scratch_motor, label: "llm, LPA checked + own fallback, half motor babbling",
+                                 babbling: {motor: 0.5}, transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}}}
