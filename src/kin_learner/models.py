@@ -637,19 +637,30 @@ class LocalLinearModel(MemoryModel):
     def _fit(self, q_c: np.ndarray):
         """(b, J) of the local linear map around q_c, or None if too few samples."""
         db = self.database
-        accept = self._accept()  # None unless a row is left out (forward_leaving_out)
         if self._trim:
             # one search: its first k are the k nearest
-            dist, idx = db.nearest_q(q_c, self._k + 1, accept=accept)
+            dist, idx = self._nearest_q(q_c, self._k + 1)
             transferred = db.origin[idx] == origins.TRANSFERRED
             if idx.size == self._k + 1 and transferred.any():
                 return self._fit_trimmed(q_c, dist, idx, transferred)
             dist, idx = dist[: self._k], idx[: self._k]
         else:
-            dist, idx = db.nearest_q(q_c, self._k, accept=accept)
+            dist, idx = self._nearest_q(q_c, self._k)
         if idx.size < self.dof + 1:
             return None
         return self._local_fit(q_c, dist, idx)
+
+    def _nearest_q(self, q_c, k: int):
+        """database.nearest_q(q_c, k) without the left-out row (forward_leaving_out): the k + 1
+        nearest with that row dropped, else the first k. The same answer as a filtered search,
+        at about half its cost."""
+        if self._left_out is None:
+            return self.database.nearest_q(q_c, k)
+        dist, idx = self.database.nearest_q(q_c, k + 1)
+        keep = idx != self._left_out
+        if keep.all():
+            return dist[:k], idx[:k]
+        return dist[keep], idx[keep]
 
     def _fit_trimmed(self, q_c, dist, idx, transferred):
         """The fit of the k + 1 neighbours, made again without the transferred one whose
@@ -931,7 +942,7 @@ class LocalLinearModel(MemoryModel):
         for row, q in enumerate(Q):
             fit = self._fit(q)
             if fit is None:
-                dist, idx = self.database.nearest_q(q, self._k, accept=self._accept())
+                dist, idx = self._nearest_q(q, self._k)
                 out[row] = _weighted_mean(self.database.x[idx][None], dist[None], None)[0]
             else:
                 out[row] = fit[0]

@@ -311,7 +311,10 @@ class TrustedModel:
             self._judged = np.r_[self._judged, np.zeros(grow - self._judged.shape[0], dtype=bool)]
         db = self.database
         mine = idx[db.origin[idx] != origins.TRANSFERRED]
-        if mine.size:
+        if mine.size == 1:  # babbling's one sample: the model's per-sample path
+            i = int(mine[0])
+            self._own_row[i] = self._own.update(db.q[i], db.x[i], int(db.origin[i]))
+        elif mine.size:
             self._own_row[mine] = self._own.update_batch(db.q[mine], db.x[mine], db.origin[mine])
 
     def _judge(self, rows: np.ndarray) -> None:
