@@ -100,16 +100,17 @@ def _learn(args) -> int:
     from kin_common.domains import private_domain
     from kin_eval.grid import test_grid
     from kin_eval.metrics import evaluate
-    from kin_learner.models import make_model, validate_params
+    from kin_learner.models import make_model
     from kin_learner.store import SampleStore
     from kin_sim.arm import load_arm
 
     arm_path = Path(args.arm).resolve()
     arm = load_arm(arm_path)
     params = dict(_parse_param(t) for t in args.param)
-    checked = validate_params(args.model, params)
-    make_model(args.model, arm.dof, arm.limits, **params)  # what needs the arm, e.g. llm's k >= dof + 1
-    params = {k: checked[k] for k in params}  # as the parameters' types: rclpy's are typed
+    # validated against the arm too (e.g. llm's k >= dof + 1), each value as its parameter's
+    # type: rclpy's parameters are typed
+    checked = make_model(args.model, arm.dof, arm.limits, **params).params()
+    params = {k: checked[k] for k in params}
     if args.samples < 1:
         raise ConfigError("--samples", args.samples, "an int >= 1")
     store = Path(args.store or f"results/learn/{arm.name}_{args.model}.db").resolve()

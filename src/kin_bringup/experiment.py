@@ -215,11 +215,10 @@ def _check_model(path: str, model: str, params: dict, arm: Arm, source: str) -> 
     """The given params, each as its parameter's type (an integer written for a real-valued
     parameter becomes a float: the learner declares its ROS parameters typed, and rclpy refuses
     an INTEGER override of a DOUBLE)."""
-    from kin_learner.models import make_model, validate_params
+    from kin_learner.models import make_model
 
     try:
-        make_model(model, arm.dof, arm.limits, **params)
-        checked = validate_params(model, params)
+        checked = make_model(model, arm.dof, arm.limits, **params).params()  # validated, typed
     except (ValueError, TypeError) as e:
         raise ConfigError(f"{path}.params", params, str(e), source) from None
     return {key: checked[key] for key in params}

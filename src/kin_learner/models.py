@@ -368,14 +368,17 @@ class MemoryModel:
 
     _left_out: int | None = None  # the row forward_leaving_out hides from the searches
 
-    def _accept(self, accept=None):
-        """accept (a database search filter, or None) narrowed to skip the left-out row."""
+    def _search(self, query, p, k: int, **kw):
+        """query(p, k, **kw) (a database nearest_* search) without the left-out row
+        (forward_leaving_out): the k + 1 nearest with that row dropped, else the first k. The
+        same answer as a search filtered to skip it, at about half the cost."""
         if self._left_out is None:
-            return accept
-        j = self._left_out
-        if accept is None:
-            return lambda idx: idx != j
-        return lambda idx: (idx != j) & np.asarray(accept(idx), dtype=bool)
+            return query(p, k, **kw)
+        dist, idx = query(p, k + 1, **kw)
+        keep = idx != self._left_out
+        if keep.all():
+            return dist[:k], idx[:k]
+        return dist[keep], idx[keep]
 
     def forward_batch(self, Q) -> np.ndarray:
         Q = finite_rows(Q, self.dof, "Q")
@@ -440,11 +443,11 @@ class MemoryModel:
                 return np.empty((P.shape[0], 0)), np.empty((P.shape[0], 0), dtype=np.int64)
             return _k_smallest(_distances(P, pts[idx]), k, idx)
         query = db.nearest_x if space == "x" else db.nearest_q
-        accept = self._accept(cand.accept())
+        accept = cand.accept()
         if P.shape[0] == 1:  # the babbling path: one goal
-            d, i = query(P[0], k, min_index=cand.min_index, accept=accept)
+            d, i = self._search(query, P[0], k, min_index=cand.min_index, accept=accept)
             return d[None], i[None]
-        res = [query(p, k, min_index=cand.min_index, accept=accept) for p in P]
+        res = [self._search(query, p, k, min_index=cand.min_index, accept=accept) for p in P]
         return np.stack([r[0] for r in res]), np.stack([r[1] for r in res])
 
 
@@ -651,16 +654,7 @@ class LocalLinearModel(MemoryModel):
         return self._local_fit(q_c, dist, idx)
 
     def _nearest_q(self, q_c, k: int):
-        """database.nearest_q(q_c, k) without the left-out row (forward_leaving_out): the k + 1
-        nearest with that row dropped, else the first k. The same answer as a filtered search,
-        at about half its cost."""
-        if self._left_out is None:
-            return self.database.nearest_q(q_c, k)
-        dist, idx = self.database.nearest_q(q_c, k + 1)
-        keep = idx != self._left_out
-        if keep.all():
-            return dist[:k], idx[:k]
-        return dist[keep], idx[keep]
+        return self._search(self.database.nearest_q, q_c, k)
 
     def _fit_trimmed(self, q_c, dist, idx, transferred):
         """The fit of the k + 1 neighbours, made again without the transferred one whose
