@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from kin_bringup.experiment import experiment_from_dict
 from kin_common.errors import ConfigError
@@ -251,3 +252,48 @@ def test_coverage_is_paired_when_both_conditions_measured_it():
     assert section["coverage"]["ci_low"][1] is None  # every pair the same
     assert len([ax for ax in plots.plot_paired(s).axes if ax.get_visible()]) == 3
     assert "coverage" not in build_summary("demo", curves(), 1.0, baselines={"lpa": "scratch"})["conditions"]["lpa"]["paired"]
+
+
+def test_many_conditions_are_drawn_one_panel_per_kind_of_transfer(tmp_path):
+    """A sweep's config gives the kinds of transfer (none, clean, each corruption): the curves
+    get a panel per kind with its conditions' baselines dashed, the differences a row per kind."""
+    clean = {"method": "lpa", "corruption": None}
+    config = {"conditions": {"scratch": {"model": "llm", "transfer": None},
+                             "lpa": {"model": "llm", "transfer": clean},
+                             "lpa_30": {"model": "llm", "transfer": {"method": "lpa", "corruption": {
+                                 "fraction": 0.3, "kind": "gaussian_x", "size": 0.05}}}}}
+    groups = plots.condition_groups(config)
+    assert groups == {"without transfer": ["scratch"], "clean transfer": ["lpa"],
+                      "transfer, 30 % corrupted (gaussian_x, 5 cm)": ["lpa_30"]}
+    assert plots.condition_groups({"conditions": {"a": {"transfer": None}, "b": {}}}) is None  # one kind
+    assert plots.condition_groups(None) is None and plots.condition_groups({"conditions": []}) is None
+
+    runs = curves() + [RunCurve("lpa_30", c.run, c.seed, c.evaluations) for c in curves() if c.condition == "lpa"]
+    write_results(tmp_path, "demo", runs, 1.0, baselines={"lpa": "scratch", "lpa_30": "scratch"})
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(config))
+    assert plots.load_groups(tmp_path) == groups
+    written = {p.name for p in plots.plot_results(tmp_path)}
+    assert {plots.REACHING_RATE_PNG, plots.PAIRED_PNG} <= written
+
+    s = load_summary(tmp_path)
+    panels = [ax for ax in plots.plot_curves(s, "reaching_rate", groups=groups).axes if ax.get_visible()]
+    assert [ax.get_title() for ax in panels] == list(groups)
+    labels = [[ln.get_label() for ln in ax.get_lines()] for ax in panels]
+    assert labels[0] == ["scratch"] and labels[1] == ["lpa", "scratch (baseline)"]
+    assert labels[2] == ["lpa_30", "scratch (baseline)"]
+    ref = [ln for ln in panels[1].get_lines() if ln.get_label() == "scratch (baseline)"][0]
+    np.testing.assert_allclose(ref.get_ydata(), s["conditions"]["scratch"]["reaching_rate"]["mean"])
+    assert ref.get_linestyle() == "--" and len(panels[1].collections) == 1  # no band for the baseline
+
+    fig = plots.plot_paired(s, groups=groups)
+    visible = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(visible) == 2 * 2  # two kinds with pairs (scratch has none) x two metrics
+    assert [ax.get_title() for ax in visible] == ["clean transfer"] * 2 + ["transfer, 30 % corrupted (gaussian_x, 5 cm)"] * 2
+    (line,) = [ln for ln in visible[0].get_lines() if ln.get_label() == "lpa − scratch"]
+    np.testing.assert_allclose(line.get_ydata(), [0.0, 0.2, 0.1], atol=1e-12)
+    assert [ln.get_label() for ln in visible[2].get_lines() if "−" in ln.get_label()] == ["lpa_30 − scratch"]
+
+    # without a config (or a broken one) every condition stays in one panel, as before
+    (tmp_path / "config.yaml").write_text("conditions: [unclosed")
+    assert plots.load_groups(tmp_path) is None
+    assert len([ax for ax in plots.plot_curves(s, "reaching_rate").axes if ax.get_visible()]) == 1

@@ -532,3 +532,38 @@ def test_fallback_with_nswnn_windows_never_raises_on_small_databases(params):
     own = m.own_model
     for i in range(len(own)):
         assert np.isfinite(own.forward_leaving_out(own.database.q[i], i)).all()
+
+
+def test_an_own_sample_is_judged_before_the_probe_retires_the_points_it_contradicts():
+    """The judgement of a new own sample sees the transferred points as they were when it was
+    measured: the probe, which then retires the ones it contradicts, acts after it."""
+    centre = np.array([0.5, 0.5])
+
+    def build(probe):
+        rng = np.random.default_rng(5)
+        m = TrustedModel(make_model("llm", 2, ARM.limits), fallback="own", consistency="off", contradiction="off",
+                         probe=probe)
+        Q = ARM.sample_q(rng, 1500)
+        m.update_batch(Q, ARM.fk(Q))
+        g = np.linspace(-1.4, 1.4, 50)
+        Qt = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+        Xt = ARM.fk(Qt)
+        Xt[np.linalg.norm(Qt - centre, axis=1) < 0.3] += [0.03, 0.0]  # a wrong map over a region
+        m.insert_transferred(Qt, Xt)
+        m.inverse(ARM.fk(Q[0]))  # a goal: the own samples from before the transfer are judged
+        return m
+
+    with_probe, without = build("on"), build("off")
+    q = centre + np.array([0.05, -0.03])
+    x = ARM.fk(q)
+    for m in (with_probe, without):
+        m.update(q, x)
+    gain, gain_without = with_probe.judgements()[1][-1], without.judgements()[1][-1]
+    assert len(with_probe.judgements()[1]) == 1501 and without.retired_count() == 0
+    assert with_probe.retired_count() >= 4  # the probe retired the shifted points around q ...
+    assert gain == gain_without > 0.02      # ... after q was judged with them live
+    i, j = len(with_probe.database) - 1, len(with_probe.own_model) - 1
+    judged_after = (np.linalg.norm(with_probe.model.forward_leaving_out(q, i) - x)
+                    - np.linalg.norm(with_probe.own_model.forward_leaving_out(q, j) - x))
+    assert judged_after < gain - 0.005  # judged after the probe, q would have counted for less
+    assert TrustedModel(make_model("llm", 2, ARM.limits)).judgements()[1].shape == (0,)  # no fallback

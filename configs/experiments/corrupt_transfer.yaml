@@ -72,6 +72,15 @@ conditions:
                           transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
   llm_trust_region_fallback: {model: llm, label: "llm, LPA checked + own fallback, 30 % in one region shifted 3 cm",
                               transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # both: the calibrated tolerance (which retires a wrong region sooner) and the own-model
+  # fallback (which answers from own samples where they predict better); docs/results.md section 6
+  llm_trust_30_cal_fallback: {model: llm, label: "llm, LPA checked (calibrated) + own fallback, 30 %", transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                              trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75, fallback: own}, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_trust_50_cal_fallback: {model: llm, label: "llm, LPA checked (calibrated) + own fallback, 50 %", transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                              trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75, fallback: own}, corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_trust_region_cal_fallback: {model: llm, label: "llm, LPA checked (calibrated) + own fallback, 30 % in one region shifted 3 cm",
+                                  transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                                             trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75, fallback: own}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
   # the thesis's mechanism against the same 30 % (its kernel as printed), and WNN with and without the checks
   nswnn_lpa_30: {model: nswnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
   wnn_lpa_30: {model: wnn, baseline: wnn_scratch, transfer: {method: lpa, params: {clustering: joint}, at: 900, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}

@@ -43,6 +43,10 @@ conditions:
   # the default checks with the own-model fallback (kin_learner.trust, fallback: own)
   llm_lpa_trust_fallback: {model: llm, baseline: llm_scratch, label: "llm, LPA checked + own fallback",
                            transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}}}
+  # both: the calibrated tolerance and the own-model fallback (docs/results.md section 6)
+  llm_lpa_trust_cal_fallback: {model: llm, baseline: llm_scratch, label: "llm, LPA checked (calibrated) + own fallback",
+                               transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                                          trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75, fallback: own}}}
   # ablation: the support filter alone, the learner's checks off
   llm_lpa_support: {model: llm, baseline: llm_scratch, label: "llm, LPA support filter only",
                     transfer: {method: lpa, params: {clustering: joint}, at: 900,

@@ -23,3 +23,8 @@ conditions:
   # the same checks with the own-model fallback (trust: {fallback: own}; docs/results.md section 6)
   llm_lpa_trust_motor_fallback: {model: llm, baseline: llm_scratch_motor, label: "llm, LPA checked + own fallback, half motor babbling",
                                  babbling: {motor: 0.5}, transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}}}
+  # both: the calibrated tolerance and the own-model fallback (docs/results.md sections 5 and 6)
+  llm_lpa_trust_motor_cal_fallback: {model: llm, baseline: llm_scratch_motor, label: "llm, LPA checked (calibrated) + own fallback, half motor babbling",
+                                     babbling: {motor: 0.5},
+                                     transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                                                trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75, fallback: own}}}

@@ -1,7 +1,12 @@
 """Plots of a results folder: reaching_rate.png, mean_error.png, coverage.png (when the
 evaluations measured it), paired_difference.png (when a condition has a baseline),
 workspace.png (own samples coloured by their order). Every PNG is written atomically; all of them are
-drawn from the folder's own files (summary.json, workspace.json), never from arm files.
+drawn from the folder's own files (summary.json, workspace.json, config.yaml), never from arm files.
+
+A sweep of many conditions is drawn as small multiples: when the folder's config.yaml gives
+its conditions more than one kind of transfer (none, clean, or each corruption setting), the
+curves get one panel per kind, with the baselines its conditions are compared with drawn
+dashed in it, and the paired differences one row of panels per kind (condition_groups).
 
 Figures are built with matplotlib.figure.Figure directly (Agg canvas, no pyplot): no display
 is needed and no global figure state is kept, so nodes and tests can call these freely.
@@ -22,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from matplotlib.figure import Figure
 
 from kin_common import origins
@@ -65,6 +71,50 @@ def _colour(i: int, n: int):
     return f"C{i}"
 
 
+_REF_DASHES = ("--", "-.", (0, (1, 1.5)), (0, (5, 1, 1, 1, 1, 1)))  # a panel's baselines, told apart
+_LEGEND_INSIDE_MAX = 8  # more entries than this go beside the axes, where they hide no curve
+
+
+def _legend(ax, n_entries: int) -> None:
+    if n_entries <= _LEGEND_INSIDE_MAX:
+        ax.legend(loc="best", fontsize="small")
+    else:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="x-small", borderaxespad=0.0,
+                  ncols=1 + n_entries // 25)
+
+
+def _group_name(transfer: dict | None) -> str:
+    if not transfer:
+        return "without transfer"
+    c = transfer.get("corruption")
+    if not c or not c.get("fraction"):
+        return "clean transfer"
+    return f"transfer, {100 * float(c['fraction']):g} % corrupted ({c.get('kind', '?')}, {_fmt_m(float(c.get('size', 0)))})"
+
+
+def condition_groups(config: dict[str, Any] | None) -> dict[str, list[str]] | None:
+    """Conditions of a results folder's config grouped by their kind of transfer (none, clean,
+    or one corruption setting), in the config's order; None when there is only one kind, or no
+    usable config (the plots then keep every condition in one panel)."""
+    conditions = (config or {}).get("conditions")
+    if not isinstance(conditions, dict):
+        return None
+    groups: dict[str, list[str]] = {}
+    for name, cond in conditions.items():
+        transfer = cond.get("transfer") if isinstance(cond, dict) else None
+        groups.setdefault(_group_name(transfer if isinstance(transfer, dict) else None), []).append(name)
+    return groups if len(groups) > 1 else None
+
+
+def load_groups(results_dir: str | Path) -> dict[str, list[str]] | None:
+    """condition_groups of the folder's config.yaml (None without one, or if it does not parse)."""
+    path = Path(results_dir) / "config.yaml"
+    try:
+        return condition_groups(yaml.safe_load(path.read_text()))
+    except (OSError, yaml.YAMLError, AttributeError):
+        return None
+
+
 def png_bytes(fig: Figure) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
@@ -76,46 +126,86 @@ def save_png(fig: Figure, path: str | Path) -> Path:
     return write_atomic(path, png_bytes(fig))
 
 
-def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = None) -> Figure:
+def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = None,
+                groups: dict[str, list[str]] | None = None) -> Figure:
     """Learning curves of one metric ("reaching_rate", "mean_error_m" or "coverage"): per condition the
-    mean over runs (a line labelled with the condition) and a +-std band."""
+    mean over runs (a line labelled with the condition) and a +-std band. With `groups`
+    (condition_groups), one panel per group, each with the baselines of its conditions dashed."""
     if metric not in _CURVE_LABELS:
         raise ValueError(f"metric: got {metric!r}; allowed: {', '.join(_CURVE_LABELS)}")
+    conditions = summary["conditions"]
+    panels = _panels(conditions, groups)
+    ncols = min(2, len(panels))
+    nrows = math.ceil(len(panels) / ncols)
+    wide = len(panels) == 1 and len(panels[0][1]) > _LEGEND_INSIDE_MAX
+    fig = Figure(figsize=((10 if wide else 7) if ncols == 1 else 13, 4.5 * nrows), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax in axes[len(panels):]:
+        ax.set_visible(False)
     threshold = float(summary.get("threshold_m") or math.nan)
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    ax = fig.add_subplot()
-    positive = True
-    n_cond = len(summary["conditions"])
-    for i, (name, cond) in enumerate(summary["conditions"].items()):
-        if metric not in cond:  # e.g. coverage in a folder from before it was measured
-            continue
-        x = np.asarray(cond["samples"], dtype=float)
-        mean = np.asarray(cond[metric]["mean"], dtype=float)
-        std = np.asarray(cond[metric]["std"], dtype=float)
-        (line,) = ax.plot(x, mean, marker="o", markersize=3, label=name, color=_colour(i, n_cond))
-        lo, hi = mean - std, mean + std
-        if metric in _SHARES:
-            lo, hi = np.clip(lo, 0, 1), np.clip(hi, 0, 1)
-        ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
-        finite = mean[np.isfinite(mean)]
-        positive &= bool(finite.size == 0 or finite.min() > 0)
-    ax.set_xlabel("samples (own database size)")
     t = _fmt_m(threshold) if math.isfinite(threshold) else "the threshold"
-    ax.set_ylabel(_CURVE_LABELS[metric].format(t=t))
-    if metric in _SHARES:
-        ax.set_ylim(-0.02, 1.02)
-    else:
-        if math.isfinite(threshold):
-            ax.axhline(threshold, color="0.4", linestyle="--", linewidth=1, label=f"threshold {_fmt_m(threshold)}")
-        if positive:  # errors span decades as learning proceeds
-            ax.set_yscale("log")
+    for ax, (title, names) in zip(axes, panels, strict=False):
+        refs = [] if groups is None else _references(conditions, names)
+        positive = True
+        for i, name in enumerate(names + refs):
+            cond = conditions[name]
+            if metric not in cond:  # e.g. coverage in a folder from before it was measured
+                continue
+            ref = name in refs
+            x = np.asarray(cond["samples"], dtype=float)
+            mean = np.asarray(cond[metric]["mean"], dtype=float)
+            std = np.asarray(cond[metric]["std"], dtype=float)
+            style = dict(color="0.2", linestyle=_REF_DASHES[refs.index(name) % len(_REF_DASHES)], linewidth=1.2) \
+                if ref else dict(marker="o", markersize=3, color=_colour(i, len(names)))
+            (line,) = ax.plot(x, mean, label=f"{name} (baseline)" if ref else name, **style)
+            if not ref:
+                lo, hi = mean - std, mean + std
+                if metric in _SHARES:
+                    lo, hi = np.clip(lo, 0, 1), np.clip(hi, 0, 1)
+                ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+            finite = mean[np.isfinite(mean)]
+            positive &= bool(finite.size == 0 or finite.min() > 0)
+        ax.set_xlabel("samples (own database size)")
+        ax.set_ylabel(_CURVE_LABELS[metric].format(t=t))
+        if metric in _SHARES:
+            ax.set_ylim(-0.02, 1.02)
+        else:
+            if math.isfinite(threshold):
+                ax.axhline(threshold, color="0.4", linestyle=":", linewidth=1, label=f"threshold {_fmt_m(threshold)}")
+            if positive:  # errors span decades as learning proceeds
+                ax.set_yscale("log")
+        if title:
+            ax.set_title(title, fontsize="medium")
+        ax.grid(True, alpha=0.3)
+        _legend(ax, len(names) + len(refs) + 1)
     runs = summary.get("runs", "?")
-    ax.set_title(f"{summary.get('experiment', '')}: mean ± std over {runs} runs")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    fig.suptitle(f"{summary.get('experiment', '')}: mean ± std over {runs} runs")
     if path is not None:
         save_png(fig, path)
     return fig
+
+
+def _panels(conditions: dict[str, Any], groups: dict[str, list[str]] | None) -> list[tuple[str, list[str]]]:
+    """(title, condition names) per panel: the groups' conditions that the summary has, or
+    every condition in one untitled panel."""
+    if groups:
+        panels = [(title, [n for n in names if n in conditions]) for title, names in groups.items()]
+        grouped = {n for _, names in panels for n in names}
+        rest = [n for n in conditions if n not in grouped]  # e.g. a summary newer than the config
+        panels = [p for p in panels if p[1]] + ([("other", rest)] if rest else [])
+        if len(panels) > 1:
+            return panels
+    return [("", list(conditions))]
+
+
+def _references(conditions: dict[str, Any], names: list[str]) -> list[str]:
+    """The baselines of a panel's conditions that are not in the panel themselves."""
+    refs: list[str] = []
+    for name in names:
+        base = (conditions[name].get("paired") or {}).get("baseline")
+        if base in conditions and base not in names and base not in refs:
+            refs.append(base)
+    return refs
 
 
 _PAIRED_LABELS = {
@@ -126,47 +216,63 @@ _PAIRED_LABELS = {
 
 
 def has_paired(summary: dict[str, Any]) -> bool:
-    return any(c.get("paired") and c["paired"].get("samples") for c in summary["conditions"].values())
+    return any(_has_pairs(c) for c in summary["conditions"].values())
 
 
-def plot_paired(summary: dict[str, Any], path: str | Path | None = None) -> Figure:
+def plot_paired(summary: dict[str, Any], path: str | Path | None = None,
+                groups: dict[str, list[str]] | None = None) -> Figure:
     """Paired difference curves: per condition with a baseline, the mean difference to it over
     seeds (a line) and its 95 % confidence band, one panel per metric, and the zero line.
+    With `groups` (condition_groups), one row of panels per group that has such conditions.
     Points without an interval (one pair, or every pair the same) have no band."""
-    metrics = [m for m in _PAIRED_LABELS if any(m in (c.get("paired") or {}) for c in summary["conditions"].values())]
+    conditions = summary["conditions"]
+    metrics = [m for m in _PAIRED_LABELS if any(m in (c.get("paired") or {}) for c in conditions.values())]
+    rows = [(title, [n for n in names if _has_pairs(conditions[n])]) for title, names in _panels(conditions, groups)]
+    rows = [r for r in rows if r[1]] or [("", [])]
     n = max(1, len(metrics))
-    ncols, nrows = min(2, n), math.ceil(n / 2)  # two panels a row: wider figures read badly
+    if len(rows) == 1:
+        ncols, nrows = min(2, n), math.ceil(n / 2)  # two panels a row: wider figures read badly
+    else:
+        ncols, nrows = n, len(rows)
     fig = Figure(figsize=(6.5 * ncols, 4.3 * nrows), layout="constrained")
-    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
-    for ax in axes[len(metrics):]:
+    axes = fig.subplots(nrows, ncols, squeeze=False)
+    cells = ([(rows[0], m) for m in metrics] if len(rows) == 1 else [(row, m) for row in rows for m in metrics])
+    flat = axes.ravel()
+    for ax in flat[len(cells):]:
         ax.set_visible(False)
-    n_cond = len(summary["conditions"])
     conf = 0.95
-    for ax, metric in zip(axes, metrics, strict=False):
+    for j, (ax, ((title, names), metric)) in enumerate(zip(flat, cells, strict=False)):
         ax.axhline(0.0, color="0.3", linewidth=1)
-        for i, (name, cond) in enumerate(summary["conditions"].items()):
-            paired = cond.get("paired")
-            if not paired or metric not in paired or not paired.get("samples"):
+        for i, name in enumerate(names):
+            paired = conditions[name]["paired"]
+            if metric not in paired:
                 continue
             conf = paired.get("confidence", conf)
             x = np.asarray(paired["samples"], dtype=float)
             entry = paired[metric]
             mean, lo, hi = (np.array([math.nan if v is None else v for v in entry[k]], dtype=float)
                             for k in ("mean_diff", "ci_low", "ci_high"))
-            colour = _colour(i, n_cond)
+            colour = _colour(i, len(names))
             ax.plot(x, mean, marker="o", markersize=3, color=colour, label=f"{name} − {paired['baseline']}")
             ok = np.isfinite(lo) & np.isfinite(hi)
             ax.fill_between(x, np.where(ok, lo, 0), np.where(ok, hi, 0), where=ok, color=colour, alpha=0.2,
                             linewidth=0)
         ax.set_xlabel("samples (own database size)")
         ax.set_ylabel(_PAIRED_LABELS[metric])
+        if title:
+            ax.set_title(title, fontsize="medium")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize="small")
+        if len(rows) == 1 or j % ncols == ncols - 1:  # in rows: one legend, beside the last panel
+            _legend(ax, len(names) if len(rows) == 1 else _LEGEND_INSIDE_MAX + 1)
     fig.suptitle(f"{summary.get('experiment', '')}: paired difference to the baseline, mean and "
                  f"{100 * conf:g}% CI over seeds")
     if path is not None:
         save_png(fig, path)
     return fig
+
+
+def _has_pairs(cond: dict[str, Any]) -> bool:
+    return bool(cond.get("paired") and cond["paired"].get("samples"))
 
 
 def plot_workspace(
@@ -263,15 +369,16 @@ def plot_results(results_dir: str | Path) -> list[Path]:
     workspace.json is there."""
     d = Path(results_dir)
     summary = load_summary(d / SUMMARY_FILE)
+    groups = load_groups(d)
     written = []
     for metric, name in (("reaching_rate", REACHING_RATE_PNG), ("mean_error_m", MEAN_ERROR_PNG)):
-        plot_curves(summary, metric, d / name)
+        plot_curves(summary, metric, d / name, groups)
         written.append(d / name)
     if any("coverage" in c for c in summary["conditions"].values()):
-        plot_curves(summary, "coverage", d / COVERAGE_PNG)
+        plot_curves(summary, "coverage", d / COVERAGE_PNG, groups)
         written.append(d / COVERAGE_PNG)
     if has_paired(summary):
-        plot_paired(summary, d / PAIRED_PNG)
+        plot_paired(summary, d / PAIRED_PNG, groups)
         written.append(d / PAIRED_PNG)
     if (d / WORKSPACE_FILE).is_file():
         w = load_workspace_data(d / WORKSPACE_FILE)

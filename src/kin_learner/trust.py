@@ -302,6 +302,14 @@ class TrustedModel:
         """The model of the robot's own samples alone (fallback: own), else None."""
         return self._own
 
+    def judgements(self) -> tuple[np.ndarray, np.ndarray]:
+        """(positions (n, m), gains (n,)) of the own samples judged so far, in the order judged:
+        a gain is the all-samples model's leave-one-out miss minus the own-only model's (empty
+        without the fallback)."""
+        if self._own is None:
+            return np.empty((0, self.task_dim)), np.empty(0)
+        return self._judged_x[: self._n_judged].copy(), self._gain[: self._n_judged].copy()
+
     def _add_own(self, idx: np.ndarray) -> None:
         """Rows idx of the database (just added) into the own-only model, if not transferred."""
         n = len(self.database)
