@@ -29,6 +29,16 @@ conditions:
                                     babbling: {motor: 0.5},
                                     transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {fallback: own}, corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
   # both: the calibrated tolerance and the own-model fallback (docs/results.md sections 5 and 6)
+  llm_trust_30_motor_cal_fallback: {model: llm, label: "llm, LPA checked (calibrated) + own fallback, 30 % corrupted, half motor babbling",
+                                    babbling: {motor: 0.5},
+                                    transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                                               trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75, fallback: own},
+                                               corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_trust_50_motor_cal_fallback: {model: llm, label: "llm, LPA checked (calibrated) + own fallback, 50 % corrupted, half motor babbling",
+                                    babbling: {motor: 0.5},
+                                    transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                                               trust: {radius: 0.3, tolerance_growth: own, growth_quantile: 0.75, fallback: own},
+                                               corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
   llm_trust_region_motor_cal_fallback: {model: llm, label: "llm, LPA checked (calibrated) + own fallback, 30 % in one region shifted 3 cm, half motor babbling",
                                         babbling: {motor: 0.5},
                                         transfer: {method: lpa, params: {clustering: joint}, at: 900,
