@@ -1,8 +1,9 @@
 """Pure-code study: llm local fits cut to the directions their neighbours span well.
 
-Half of llm's misses on the three-link arm at 2000 samples are answers whose last local fit
-predicts a hit (miss < 5 mm) while the arm misses by 10-25 mm, with a sample 0.02-0.05 rad away.
-One reading: goal-babbling neighbourhoods lie along a few movement paths, the slopes along the
+Half of llm's misses on the three-link arm at 2000 samples (half motor babbling) are answers that
+the model's own forward prediction there (a local fit at the answer) puts within 5 mm of the goal
+while the arm misses by 10-27 mm (`--diagnose`). One reading: neighbourhoods lie along a few
+movement paths, the slopes along the
 directions they barely span are fitted to little, and the damped step moves along them. This
 prototype fits J only along the principal directions of the weighted neighbourhood whose
 singular value is above `tau` times the largest (tau 0 is the library's fit), so the step cannot
@@ -73,9 +74,10 @@ def one_run(arm, goals, checkpoints, seed, motor, tau):
 
 
 def diagnose(arm, goals, n: int, seeds, motor: float) -> None:
-    """The library's llm after n samples: each missed goal split by what its last local fit
-    predicted (a hit within 5 mm, or a miss), and how far the answer is from the own data."""
-    known = wrong = at_limit = total = 0
+    """The library's llm after n samples: each missed goal split by the model's forward
+    prediction at its answer (a local fit there: within 5 mm of the goal, or not), and how far
+    the answer is from the own data."""
+    known = wrong = at_limit = total = known_1cm = 0
     for seed in seeds:
         model = SpanCutLLM(arm.dof, arm.limits)
         GoalBabbler.for_arm(model, arm, seed=seed, sigma=0.2, sigma_delta_ratio=1.0, n_subtargets=10,
@@ -91,12 +93,13 @@ def diagnose(arm, goals, n: int, seeds, motor: float) -> None:
         wrong += fooled.sum()
         known += (miss & ~fooled).sum()
         at_limit += (miss & ~fooled & limit).sum()
-        print(f"seed {seed}: {miss.sum()} misses; predicted a hit: {fooled.sum()} (arm missed by "
-              f"{', '.join(f'{1000 * e:.0f}' for e in err[fooled])} mm); predicted the miss: {(miss & ~fooled).sum()} "
+        known_1cm += (miss & (predicted >= 0.01)).sum()
+        print(f"seed {seed}: {miss.sum()} misses; predicted within 5 mm: {fooled.sum()} (arm missed by "
+              f"{', '.join(f'{1000 * e:.0f}' for e in err[fooled])} mm); not: {(miss & ~fooled).sum()} "
               f"({(miss & ~fooled & limit).sum()} at a joint limit); nearest own sample, median: misses "
               f"{np.median(gap[miss]) if miss.any() else float('nan'):.3f} rad, hits {np.median(gap[~miss]):.3f} rad")
-    print(f"all: {total} misses in {len(goals) * len(seeds)} goals; {wrong} predicted a hit, {known} predicted the miss "
-          f"({at_limit} at a limit)")
+    print(f"all: {total} misses in {len(goals) * len(seeds)} goals; {wrong} predicted within 5 mm, {known} not "
+          f"({known_1cm} predicted to miss by 1 cm or more; {at_limit} at a limit)")
 
 
 def main() -> None:

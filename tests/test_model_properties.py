@@ -4,8 +4,9 @@ Generated databases are built to hit the degenerate cases that real data produce
 samples, points clipped to a joint limit (a column with no spread), collinear or all-identical
 neighbourhoods, tiny and huge spreads, joints with lo == hi, and goals far outside the data.
 At least 1000 databases per model (issue "Robust transfer", item 1): each model's defaults get
-1000, every further variant of it 300 (they share all but a parameter's code path), and the
-transfer-vetting wrapper 1000 per inner model with the own-model fallback and 500 without.
+1000; every further variant of it 300, to keep the suite's time (each still meets every kind
+of degenerate database many times over); the transfer-vetting wrapper 1000 per inner model
+with the own-model fallback and 500 without.
 """
 
 from __future__ import annotations
@@ -80,26 +81,33 @@ def _check(model, limits, goals, qs, task_dim):
     assert fwd.shape == (qs.shape[0], task_dim) and np.isfinite(fwd).all()
 
 
-DEFAULTS_EXAMPLES, VARIANT_EXAMPLES = 1000, 300
+DEFAULTS = [(n, p) for n, p in VARIANTS if not p]
+FURTHER = [(n, p) for n, p in VARIANTS if p]
 
 
-def _examples(name: str, params: dict) -> int:
-    return DEFAULTS_EXAMPLES if not params else VARIANT_EXAMPLES
+def _ids(variants):
+    return [f"{n}-{'-'.join(map(str, p.values())) or 'default'}" for n, p in variants]
 
 
-def test_every_model_has_its_defaults_tested_on_1000_databases():
-    assert {n for n, p in VARIANTS if not p} == set(models.MODEL_PARAMS)
-    assert all(_examples(n, p) >= 1000 for n, p in VARIANTS if not p)
+def test_every_model_has_its_defaults_among_the_variants():
+    assert sorted(n for n, _ in DEFAULTS) == sorted(models.MODEL_PARAMS)
 
 
-@pytest.mark.parametrize(("name", "params"), VARIANTS, ids=[f"{n}-{'-'.join(map(str, p.values())) or 'default'}" for n, p in VARIANTS])
-def test_every_model_answers_every_finite_database(name, params):
-    @settings(max_examples=_examples(name, params), deadline=None, suppress_health_check=[HealthCheck.too_slow])
-    @given(db=databases())
-    def check(db):
-        _answers_every_finite_database(name, params, db)
+# Two tests, not one with the count chosen inside: hypothesis keys its database of failing
+# examples by the test (and pytest's parameter id) only for a top-level @given, so a failure
+# found for one variant is replayed for that variant on the next run.
+@pytest.mark.parametrize(("name", "params"), DEFAULTS, ids=_ids(DEFAULTS))
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(db=databases())
+def test_every_model_answers_every_finite_database(name, params, db):
+    _answers_every_finite_database(name, params, db)
 
-    check()
+
+@pytest.mark.parametrize(("name", "params"), FURTHER, ids=_ids(FURTHER))
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(db=databases())
+def test_every_variant_answers_every_finite_database(name, params, db):
+    _answers_every_finite_database(name, params, db)
 
 
 def _answers_every_finite_database(name, params, db):
@@ -112,19 +120,21 @@ def _answers_every_finite_database(name, params, db):
         _check(model, limits, goals, qs, task_dim)
 
 
-@pytest.mark.parametrize("fallback", ["off", "own"])
 @pytest.mark.parametrize("name", TRUST_MODELS)
-def test_trusted_models_answer_every_finite_database(name, fallback):
-    """The transfer-vetting wrapper (kin_learner.trust) on the same databases: own samples,
-    then a transferred batch (vetted), then more own samples (rechecks; with the own-model
-    fallback, judged as they arrive, the earlier ones at the first goal)."""
-    @settings(max_examples=1000 if fallback == "own" else 500, deadline=None,
-              suppress_health_check=[HealthCheck.too_slow])
-    @given(db=databases(), own_first=st.integers(0, 10))
-    def check(db, own_first):
-        _trusted_answers_every_finite_database(name, fallback, db, own_first)
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(db=databases(), own_first=st.integers(0, 10))
+def test_trusted_models_answer_every_finite_database(name, db, own_first):
+    """The transfer-vetting wrapper (kin_learner.trust) on the same databases, with the
+    own-model fallback: own samples, then a transferred batch (vetted), then more own samples
+    (rechecks; judged as they arrive, the earlier ones at the first goal)."""
+    _trusted_answers_every_finite_database(name, "own", db, own_first)
 
-    check()
+
+@pytest.mark.parametrize("name", TRUST_MODELS)
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(db=databases(), own_first=st.integers(0, 10))
+def test_trusted_models_without_the_fallback_answer_every_finite_database(name, db, own_first):
+    _trusted_answers_every_finite_database(name, "off", db, own_first)
 
 
 def _trusted_answers_every_finite_database(name, fallback, db, own_first):

@@ -255,22 +255,28 @@ def test_coverage_is_paired_when_both_conditions_measured_it():
 
 
 def test_many_conditions_are_drawn_one_panel_per_kind_of_transfer(tmp_path):
-    """A sweep's config gives the kinds of transfer (none, clean, each corruption): the curves
-    get a panel per kind with its conditions' baselines dashed, the differences a row per kind."""
+    """A sweep's config gives the kinds of transfer (none, clean, each corruption): with more
+    than 8 conditions the curves get a panel per kind with its conditions' baselines dashed, the
+    differences a row per kind, in the same colours; a few conditions stay in one panel."""
     clean = {"method": "lpa", "corruption": None}
-    config = {"conditions": {"scratch": {"model": "llm", "transfer": None},
-                             "lpa": {"model": "llm", "transfer": clean},
-                             "lpa_30": {"model": "llm", "transfer": {"method": "lpa", "corruption": {
-                                 "fraction": 0.3, "kind": "gaussian_x", "size": 0.05}}}}}
+    noisy = {"method": "lpa", "corruption": {"fraction": 0.3, "kind": "gaussian_x", "size": 0.05}}
+    extra = [f"lpa_{i}" for i in range(5)] + [f"lpa_30_{i}" for i in range(2)]
+    config = {"conditions": {"scratch": {"model": "llm", "transfer": None}, "lpa": {"model": "llm", "transfer": clean},
+                             **{n: {"transfer": noisy if "30" in n else clean} for n in extra},
+                             "lpa_30": {"model": "llm", "transfer": noisy}}}
     groups = plots.condition_groups(config)
-    assert groups == {"without transfer": ["scratch"], "clean transfer": ["lpa"],
-                      "transfer, 30 % corrupted (gaussian_x, 5 cm)": ["lpa_30"]}
+    noisy_title = "transfer, 30 % corrupted (gaussian_x, 5 cm)"
+    assert groups == {"without transfer": ["scratch"], "clean transfer": ["lpa"] + extra[:5],
+                      noisy_title: extra[5:] + ["lpa_30"]}
     assert plots.condition_groups({"conditions": {"a": {"transfer": None}, "b": {}}}) is None  # one kind
     assert plots.condition_groups(None) is None and plots.condition_groups({"conditions": []}) is None
+    odd = plots.condition_groups({"conditions": {"a": {}, "b": {"transfer": {"corruption": {"fraction": "30%"}}}}})
+    assert list(odd) == ["without transfer", "transfer, corruption {'fraction': '30%'}"]  # named, no crash
 
-    runs = curves() + [RunCurve("lpa_30", c.run, c.seed, c.evaluations) for c in curves() if c.condition == "lpa"]
-    write_results(tmp_path, "demo", runs, 1.0, baselines={"lpa": "scratch", "lpa_30": "scratch"})
-    (tmp_path / "config.yaml").write_text(yaml.safe_dump(config))
+    lpa = [c for c in curves() if c.condition == "lpa"]
+    runs = curves() + [RunCurve(n, c.run, c.seed, c.evaluations) for n in extra + ["lpa_30"] for c in lpa]
+    write_results(tmp_path, "demo", runs, 1.0, baselines={n: "scratch" for n in ["lpa", "lpa_30", *extra]})
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     assert plots.load_groups(tmp_path) == groups
     written = {p.name for p in plots.plot_results(tmp_path)}
     assert {plots.REACHING_RATE_PNG, plots.PAIRED_PNG} <= written
@@ -279,21 +285,35 @@ def test_many_conditions_are_drawn_one_panel_per_kind_of_transfer(tmp_path):
     panels = [ax for ax in plots.plot_curves(s, "reaching_rate", groups=groups).axes if ax.get_visible()]
     assert [ax.get_title() for ax in panels] == list(groups)
     labels = [[ln.get_label() for ln in ax.get_lines()] for ax in panels]
-    assert labels[0] == ["scratch"] and labels[1] == ["lpa", "scratch (baseline)"]
-    assert labels[2] == ["lpa_30", "scratch (baseline)"]
+    assert labels[0] == ["scratch"] and labels[1] == ["lpa", *extra[:5], "scratch (baseline)"]
+    assert labels[2] == [*extra[5:], "lpa_30", "scratch (baseline)"]
     ref = [ln for ln in panels[1].get_lines() if ln.get_label() == "scratch (baseline)"][0]
     np.testing.assert_allclose(ref.get_ydata(), s["conditions"]["scratch"]["reaching_rate"]["mean"])
-    assert ref.get_linestyle() == "--" and len(panels[1].collections) == 1  # no band for the baseline
+    assert ref.get_linestyle() == "--" and len(panels[1].collections) == 6  # a band per condition, none for the baseline
+    curve_colour = {ln.get_label(): ln.get_color() for ax in panels for ln in ax.get_lines()}
 
     fig = plots.plot_paired(s, groups=groups)
     visible = [ax for ax in fig.axes if ax.get_visible()]
     assert len(visible) == 2 * 2  # two kinds with pairs (scratch has none) x two metrics
-    assert [ax.get_title() for ax in visible] == ["clean transfer"] * 2 + ["transfer, 30 % corrupted (gaussian_x, 5 cm)"] * 2
+    assert [ax.get_title() for ax in visible] == ["clean transfer"] * 2 + [noisy_title] * 2
     (line,) = [ln for ln in visible[0].get_lines() if ln.get_label() == "lpa − scratch"]
     np.testing.assert_allclose(line.get_ydata(), [0.0, 0.2, 0.1], atol=1e-12)
-    assert [ln.get_label() for ln in visible[2].get_lines() if "−" in ln.get_label()] == ["lpa_30 − scratch"]
+    assert [ln.get_label() for ln in visible[2].get_lines() if "−" in ln.get_label()] == [
+        f"{n} − scratch" for n in [*extra[5:], "lpa_30"]]
+    for ax in visible:
+        for ln in ax.get_lines():
+            if "−" in ln.get_label():
+                assert ln.get_color() == curve_colour[ln.get_label().split(" − ")[0]]  # the same colours
+    legends = [ax.get_legend() for ax in visible if ax.get_legend() is not None]
+    assert len(legends) == 2 and [t.get_text() for t in legends[1].get_texts()] == [
+        f"{n} − scratch" for n in [*extra[5:], "lpa_30"]]  # one per row, every condition of the row
 
-    # without a config (or a broken one) every condition stays in one panel, as before
+    # few conditions, or no usable config: every condition in one panel, as before
+    few = tmp_path / "few"
+    write_results(few, "demo", curves(), 1.0, baselines={"lpa": "scratch"})
+    (few / "config.yaml").write_text(yaml.safe_dump({"conditions": {"scratch": {"transfer": None}, "lpa": {"transfer": clean}}}))
+    assert plots.load_groups(few) is not None and plots.groups_for(few, load_summary(few)) is None
+    assert plots.groups_for(tmp_path, s) == groups
     (tmp_path / "config.yaml").write_text("conditions: [unclosed")
     assert plots.load_groups(tmp_path) is None
     assert len([ax for ax in plots.plot_curves(s, "reaching_rate").axes if ax.get_visible()]) == 1

@@ -3,10 +3,11 @@ evaluations measured it), paired_difference.png (when a condition has a baseline
 workspace.png (own samples coloured by their order). Every PNG is written atomically; all of them are
 drawn from the folder's own files (summary.json, workspace.json, config.yaml), never from arm files.
 
-A sweep of many conditions is drawn as small multiples: when the folder's config.yaml gives
-its conditions more than one kind of transfer (none, clean, or each corruption setting), the
-curves get one panel per kind, with the baselines its conditions are compared with drawn
-dashed in it, and the paired differences one row of panels per kind (condition_groups).
+A sweep of many conditions (more than 8) is drawn as small multiples: when the folder's
+config.yaml gives its conditions more than one kind of transfer (none, clean, or each
+corruption setting), the curves get one panel per kind, with the baselines its conditions are
+compared with drawn dashed in it, and the paired differences one row of panels per kind
+(condition_groups). The curves and the paired plot give a condition the same colour.
 
 Figures are built with matplotlib.figure.Figure directly (Agg canvas, no pyplot): no display
 is needed and no global figure state is kept, so nodes and tests can call these freely.
@@ -62,8 +63,8 @@ def _fmt_m(value: float) -> str:
 
 
 def _colour(i: int, n: int):
-    """The colour of the i-th of n conditions, the same in every plot (the default cycle has
-    10 colours: more conditions would share them, so tab20 then)."""
+    """The colour of the i-th of n conditions (the default cycle has 10 colours: more
+    conditions would share them, so tab20 then)."""
     if n > 10:
         import matplotlib
 
@@ -71,38 +72,52 @@ def _colour(i: int, n: int):
     return f"C{i}"
 
 
+def _colours(names: list[str]) -> dict[str, Any]:
+    """Colour per condition by its place in `names`: the summary's conditions, or a panel's;
+    the curves and the paired plot draw the same conditions in the same colours."""
+    return {name: _colour(i, len(names)) for i, name in enumerate(names)}
+
+
 _REF_DASHES = ("--", "-.", (0, (1, 1.5)), (0, (5, 1, 1, 1, 1, 1)))  # a panel's baselines, told apart
 _LEGEND_INSIDE_MAX = 8  # more entries than this go beside the axes, where they hide no curve
 
 
-def _legend(ax, n_entries: int) -> None:
-    if n_entries <= _LEGEND_INSIDE_MAX:
-        ax.legend(loc="best", fontsize="small")
+def _legend(ax, handles=None, labels=None) -> None:
+    if handles is None:
+        handles, labels = ax.get_legend_handles_labels()
+    if not handles:
+        return
+    if len(handles) <= _LEGEND_INSIDE_MAX:
+        ax.legend(handles, labels, loc="best", fontsize="small")
     else:
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="x-small", borderaxespad=0.0,
-                  ncols=1 + n_entries // 25)
+        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="x-small",
+                  borderaxespad=0.0, ncols=1 + len(handles) // 25)
 
 
 def _group_name(transfer: dict | None) -> str:
     if not transfer:
         return "without transfer"
     c = transfer.get("corruption")
-    if not c or not c.get("fraction"):
+    if not c or (isinstance(c, dict) and not c.get("fraction")):
         return "clean transfer"
-    return f"transfer, {100 * float(c['fraction']):g} % corrupted ({c.get('kind', '?')}, {_fmt_m(float(c.get('size', 0)))})"
+    try:
+        return (f"transfer, {100 * float(c['fraction']):g} % corrupted ({c.get('kind', '?')}, "
+                f"{_fmt_m(float(c.get('size') or 0))})")
+    except (TypeError, ValueError, KeyError, AttributeError):  # not the resolved form: shown as written
+        return f"transfer, corruption {c}"
 
 
 def condition_groups(config: dict[str, Any] | None) -> dict[str, list[str]] | None:
     """Conditions of a results folder's config grouped by their kind of transfer (none, clean,
     or one corruption setting), in the config's order; None when there is only one kind, or no
     usable config (the plots then keep every condition in one panel)."""
-    conditions = (config or {}).get("conditions")
+    conditions = config.get("conditions") if isinstance(config, dict) else None
     if not isinstance(conditions, dict):
         return None
     groups: dict[str, list[str]] = {}
     for name, cond in conditions.items():
         transfer = cond.get("transfer") if isinstance(cond, dict) else None
-        groups.setdefault(_group_name(transfer if isinstance(transfer, dict) else None), []).append(name)
+        groups.setdefault(_group_name(transfer if isinstance(transfer, dict) else None), []).append(str(name))
     return groups if len(groups) > 1 else None
 
 
@@ -111,8 +126,14 @@ def load_groups(results_dir: str | Path) -> dict[str, list[str]] | None:
     path = Path(results_dir) / "config.yaml"
     try:
         return condition_groups(yaml.safe_load(path.read_text()))
-    except (OSError, yaml.YAMLError, AttributeError):
+    except (OSError, yaml.YAMLError):
         return None
+
+
+def groups_for(results_dir: str | Path, summary: dict[str, Any]) -> dict[str, list[str]] | None:
+    """The groups plot_results draws a folder with: load_groups, but only for more than 8
+    conditions (a few read well in one panel)."""
+    return load_groups(results_dir) if len(summary["conditions"]) > _LEGEND_INSIDE_MAX else None
 
 
 def png_bytes(fig: Figure) -> bytes:
@@ -135,19 +156,22 @@ def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = 
         raise ValueError(f"metric: got {metric!r}; allowed: {', '.join(_CURVE_LABELS)}")
     conditions = summary["conditions"]
     panels = _panels(conditions, groups)
+    threshold = float(summary.get("threshold_m") or math.nan)
+    threshold_line = metric not in _SHARES and math.isfinite(threshold)
     ncols = min(2, len(panels))
     nrows = math.ceil(len(panels) / ncols)
-    wide = len(panels) == 1 and len(panels[0][1]) > _LEGEND_INSIDE_MAX
+    # one panel whose legend goes beside it: a wider figure keeps the axes their size
+    wide = len(panels) == 1 and sum(metric in conditions[n] for n in panels[0][1]) + threshold_line > _LEGEND_INSIDE_MAX
     fig = Figure(figsize=((10 if wide else 7) if ncols == 1 else 13, 4.5 * nrows), layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax in axes[len(panels):]:
         ax.set_visible(False)
-    threshold = float(summary.get("threshold_m") or math.nan)
     t = _fmt_m(threshold) if math.isfinite(threshold) else "the threshold"
     for ax, (title, names) in zip(axes, panels, strict=False):
-        refs = [] if groups is None else _references(conditions, names)
+        refs = [] if len(panels) == 1 else _references(conditions, names)
+        colour = _colours(names)
         positive = True
-        for i, name in enumerate(names + refs):
+        for name in names + refs:
             cond = conditions[name]
             if metric not in cond:  # e.g. coverage in a folder from before it was measured
                 continue
@@ -156,7 +180,7 @@ def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = 
             mean = np.asarray(cond[metric]["mean"], dtype=float)
             std = np.asarray(cond[metric]["std"], dtype=float)
             style = dict(color="0.2", linestyle=_REF_DASHES[refs.index(name) % len(_REF_DASHES)], linewidth=1.2) \
-                if ref else dict(marker="o", markersize=3, color=_colour(i, len(names)))
+                if ref else dict(marker="o", markersize=3, color=colour[name])
             (line,) = ax.plot(x, mean, label=f"{name} (baseline)" if ref else name, **style)
             if not ref:
                 lo, hi = mean - std, mean + std
@@ -170,14 +194,14 @@ def plot_curves(summary: dict[str, Any], metric: str, path: str | Path | None = 
         if metric in _SHARES:
             ax.set_ylim(-0.02, 1.02)
         else:
-            if math.isfinite(threshold):
-                ax.axhline(threshold, color="0.4", linestyle=":", linewidth=1, label=f"threshold {_fmt_m(threshold)}")
+            if threshold_line:  # thin and solid: the dashes are the baselines'
+                ax.axhline(threshold, color="0.55", linestyle="-", linewidth=0.9, label=f"threshold {_fmt_m(threshold)}")
             if positive:  # errors span decades as learning proceeds
                 ax.set_yscale("log")
         if title:
             ax.set_title(title, fontsize="medium")
         ax.grid(True, alpha=0.3)
-        _legend(ax, len(names) + len(refs) + 1)
+        _legend(ax)
     runs = summary.get("runs", "?")
     fig.suptitle(f"{summary.get('experiment', '')}: mean ± std over {runs} runs")
     if path is not None:
@@ -192,7 +216,7 @@ def _panels(conditions: dict[str, Any], groups: dict[str, list[str]] | None) -> 
         panels = [(title, [n for n in names if n in conditions]) for title, names in groups.items()]
         grouped = {n for _, names in panels for n in names}
         rest = [n for n in conditions if n not in grouped]  # e.g. a summary newer than the config
-        panels = [p for p in panels if p[1]] + ([("other", rest)] if rest else [])
+        panels = [p for p in panels if p[1]] + ([("not in config.yaml", rest)] if rest else [])
         if len(panels) > 1:
             return panels
     return [("", list(conditions))]
@@ -223,12 +247,14 @@ def plot_paired(summary: dict[str, Any], path: str | Path | None = None,
                 groups: dict[str, list[str]] | None = None) -> Figure:
     """Paired difference curves: per condition with a baseline, the mean difference to it over
     seeds (a line) and its 95 % confidence band, one panel per metric, and the zero line.
-    With `groups` (condition_groups), one row of panels per group that has such conditions.
-    Points without an interval (one pair, or every pair the same) have no band."""
+    With `groups` (condition_groups), one row of panels per group that has such conditions,
+    with the colours of the curves plot's panels. Points without an interval (one pair, or
+    every pair the same) have no band."""
     conditions = summary["conditions"]
     metrics = [m for m in _PAIRED_LABELS if any(m in (c.get("paired") or {}) for c in conditions.values())]
-    rows = [(title, [n for n in names if _has_pairs(conditions[n])]) for title, names in _panels(conditions, groups)]
-    rows = [r for r in rows if r[1]] or [("", [])]
+    rows = [(title, names, _colours(names)) for title, names in _panels(conditions, groups)]
+    rows = [(t, [n for n in names if _has_pairs(conditions[n])], c) for t, names, c in rows]
+    rows = [r for r in rows if r[1]] or [("", [], {})]
     n = max(1, len(metrics))
     if len(rows) == 1:
         ncols, nrows = min(2, n), math.ceil(n / 2)  # two panels a row: wider figures read badly
@@ -236,34 +262,43 @@ def plot_paired(summary: dict[str, Any], path: str | Path | None = None,
         ncols, nrows = n, len(rows)
     fig = Figure(figsize=(6.5 * ncols, 4.3 * nrows), layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False)
-    cells = ([(rows[0], m) for m in metrics] if len(rows) == 1 else [(row, m) for row in rows for m in metrics])
-    flat = axes.ravel()
-    for ax in flat[len(cells):]:
-        ax.set_visible(False)
     conf = 0.95
-    for j, (ax, ((title, names), metric)) in enumerate(zip(flat, cells, strict=False)):
-        ax.axhline(0.0, color="0.3", linewidth=1)
-        for i, name in enumerate(names):
-            paired = conditions[name]["paired"]
-            if metric not in paired:
-                continue
-            conf = paired.get("confidence", conf)
-            x = np.asarray(paired["samples"], dtype=float)
-            entry = paired[metric]
-            mean, lo, hi = (np.array([math.nan if v is None else v for v in entry[k]], dtype=float)
-                            for k in ("mean_diff", "ci_low", "ci_high"))
-            colour = _colour(i, len(names))
-            ax.plot(x, mean, marker="o", markersize=3, color=colour, label=f"{name} − {paired['baseline']}")
-            ok = np.isfinite(lo) & np.isfinite(hi)
-            ax.fill_between(x, np.where(ok, lo, 0), np.where(ok, hi, 0), where=ok, color=colour, alpha=0.2,
-                            linewidth=0)
-        ax.set_xlabel("samples (own database size)")
-        ax.set_ylabel(_PAIRED_LABELS[metric])
-        if title:
-            ax.set_title(title, fontsize="medium")
-        ax.grid(True, alpha=0.3)
-        if len(rows) == 1 or j % ncols == ncols - 1:  # in rows: one legend, beside the last panel
-            _legend(ax, len(names) if len(rows) == 1 else _LEGEND_INSIDE_MAX + 1)
+    for r, (title, names, colour) in enumerate(rows):
+        row_axes = list(axes.ravel()[:len(metrics)]) if len(rows) == 1 else list(axes[r])
+        handles: dict[str, Any] = {}  # the row's legend: every condition drawn in any of its panels
+        for ax, metric in zip(row_axes, metrics, strict=False):
+            ax.axhline(0.0, color="0.3", linewidth=1)
+            for name in names:
+                paired = conditions[name]["paired"]
+                if metric not in paired:
+                    continue
+                conf = paired.get("confidence", conf)
+                x = np.asarray(paired["samples"], dtype=float)
+                entry = paired[metric]
+                mean, lo, hi = (np.array([math.nan if v is None else v for v in entry[k]], dtype=float)
+                                for k in ("mean_diff", "ci_low", "ci_high"))
+                label = f"{name} − {paired['baseline']}"
+                (line,) = ax.plot(x, mean, marker="o", markersize=3, color=colour[name], label=label)
+                handles.setdefault(label, line)
+                ok = np.isfinite(lo) & np.isfinite(hi)
+                ax.fill_between(x, np.where(ok, lo, 0), np.where(ok, hi, 0), where=ok, color=colour[name], alpha=0.2,
+                                linewidth=0)
+            ax.set_xlabel("samples (own database size)")
+            ax.set_ylabel(_PAIRED_LABELS[metric])
+            if title:
+                ax.set_title(title, fontsize="medium")
+            ax.grid(True, alpha=0.3)
+            if len(rows) == 1:
+                _legend(ax)
+        if len(rows) > 1 and row_axes:  # in rows: one legend, beside the row's last panel
+            last = row_axes[len(metrics) - 1]
+            last.legend(list(handles.values()), list(handles), loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                        fontsize="x-small", borderaxespad=0.0, ncols=1 + len(handles) // 25)
+    for ax in axes.ravel()[(len(metrics) if len(rows) == 1 else axes.size):]:
+        ax.set_visible(False)
+    for ax in axes.ravel():
+        if not ax.lines:  # a panel without metrics to draw (fewer metrics than a row has room for)
+            ax.set_visible(False)
     fig.suptitle(f"{summary.get('experiment', '')}: paired difference to the baseline, mean and "
                  f"{100 * conf:g}% CI over seeds")
     if path is not None:
@@ -369,7 +404,7 @@ def plot_results(results_dir: str | Path) -> list[Path]:
     workspace.json is there."""
     d = Path(results_dir)
     summary = load_summary(d / SUMMARY_FILE)
-    groups = load_groups(d)
+    groups = groups_for(d, summary)
     written = []
     for metric, name in (("reaching_rate", REACHING_RATE_PNG), ("mean_error_m", MEAN_ERROR_PNG)):
         plot_curves(summary, metric, d / name, groups)
