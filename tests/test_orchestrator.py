@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import re
 
 import pytest
 import yaml
@@ -88,7 +89,9 @@ def test_a_node_that_dies_fails_its_run_with_its_name_and_log(graph_env, tmp_pat
     exp.target_arm_path = tmp_path / "missing_arm.yaml"  # passes validation, then the nodes cannot load it
     results = Orchestrator(exp, tmp_path / "out").run()
     (r,) = results
-    assert r.error is not None and "sim" in r.error and "missing_arm.yaml" in r.error, r.error
+    # the simulator, learner and evaluator all load the arm: whichever exits first is named
+    assert r.error is not None and "missing_arm.yaml" in r.error, r.error
+    assert re.search(r"node broken_run00_target_(sim|learner|evaluator) exited with code \d+; last log lines:", r.error), r.error
 
 
 def test_a_condition_babbling_reaches_the_target_learner_only(tmp_path):
