@@ -82,12 +82,13 @@ _REF_DASHES = ("--", "-.", (0, (1, 1.5)), (0, (5, 1, 1, 1, 1, 1)))  # a panel's 
 _LEGEND_INSIDE_MAX = 8  # more entries than this go beside the axes, where they hide no curve
 
 
-def _legend(ax, handles=None, labels=None) -> None:
+def _legend(ax, handles=None, labels=None, beside: bool = False) -> None:
+    """The legend of ax (or of the given handles): inside if it is short, else beside the axes."""
     if handles is None:
         handles, labels = ax.get_legend_handles_labels()
     if not handles:
         return
-    if len(handles) <= _LEGEND_INSIDE_MAX:
+    if not beside and len(handles) <= _LEGEND_INSIDE_MAX:
         ax.legend(handles, labels, loc="best", fontsize="small")
     else:
         ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="x-small",
@@ -291,13 +292,9 @@ def plot_paired(summary: dict[str, Any], path: str | Path | None = None,
             if len(rows) == 1:
                 _legend(ax)
         if len(rows) > 1 and row_axes:  # in rows: one legend, beside the row's last panel
-            last = row_axes[len(metrics) - 1]
-            last.legend(list(handles.values()), list(handles), loc="upper left", bbox_to_anchor=(1.01, 1.0),
-                        fontsize="x-small", borderaxespad=0.0, ncols=1 + len(handles) // 25)
-    for ax in axes.ravel()[(len(metrics) if len(rows) == 1 else axes.size):]:
-        ax.set_visible(False)
+            _legend(row_axes[len(metrics) - 1], list(handles.values()), list(handles), beside=True)
     for ax in axes.ravel():
-        if not ax.lines:  # a panel without metrics to draw (fewer metrics than a row has room for)
+        if not ax.lines:  # a panel no metric was drawn in (fewer metrics than the grid has room for)
             ax.set_visible(False)
     fig.suptitle(f"{summary.get('experiment', '')}: paired difference to the baseline, mean and "
                  f"{100 * conf:g}% CI over seeds")

@@ -438,7 +438,7 @@ class LearnerNode(Node):
                   "retired_samples": db.retired_count,
                   "model": self.model_name, "state": self.state,
                   "prefetch_hits": db.prefetch_hits, "prefetch_misses": db.prefetch_misses}
-        if isinstance(self.model, TrustedModel) and self.model.params()["trust"]["fallback"] != "off":
+        if isinstance(self.model, TrustedModel) and self.model.own_model is not None:
             values["goals_answered_own"] = self.model.answered_own  # trust.fallback: own; babbling and evaluation goals
         return level, self.state, values
 
