@@ -94,6 +94,40 @@ def _open_fds(pid: int) -> dict[int, str]:
     return {int(fd): os.readlink(f"/proc/{pid}/fd/{fd}") for fd in os.listdir(f"/proc/{pid}/fd")}
 
 
+_SETTLE_PROBE = """
+import gc, inspect, os, sys
+import kin_learner.node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from kin_bringup import forkserver
+if sys.argv[1] == "settle":
+    forkserver._settle()
+calls = []
+real = os.path.realpath
+os.path.realpath = lambda p, **kw: calls.append(p) or real(p, **kw)
+inspect.getmodule(sys._getframe())  # what rclpy's logger does at a node's first log line
+os.path.realpath = real
+print(len(calls), type(JointState)._TYPE_SUPPORT is not None, type(Trigger)._TYPE_SUPPORT is not None,
+      gc.get_freeze_count() > 0)
+"""
+
+
+@pytest.mark.parametrize("settle", [False, True])
+def test_the_server_does_once_what_every_fork_would_do_first(settle):
+    # Without it every node maps each loaded module's file at its first log line, loads its
+    # message types' C support and collects every inherited object (0.34 s -> 0.08 s a learner).
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _SETTLE_PROBE, "settle" if settle else "no"], capture_output=True,
+                         text=True, timeout=120, check=True).stdout.split()
+    realpaths, joint_state, trigger, frozen = int(out[0]), *(w == "True" for w in out[1:])
+    if settle:
+        assert realpaths < 5 and joint_state and trigger and frozen, out
+    else:
+        assert realpaths > 100 and not (joint_state or trigger or frozen), out
+
+
 def test_a_fork_ends_like_a_process_and_the_server_goes_on(graph_env, tmp_path):
     env = node_env(int(graph_env["ROS_DOMAIN_ID"]))
     server = ForkServer(env, tmp_path / "server.log")

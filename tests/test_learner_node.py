@@ -59,6 +59,49 @@ def test_babbling_through_the_graph_equals_babbling_against_analytic_kinematics(
     assert np.array_equal(rows["q"], learner.model.database.q)
 
 
+def test_a_reader_that_matches_after_the_evaluations_still_gets_them(ros, tmp_path):
+    # A short run can end before the orchestrator's reader and the evaluator's writer have
+    # matched each other; its evaluations must still reach the orchestrator (qos.RESULTS).
+    learner, ev = graph(ros, tmp_path, samples=300, autostart=True)
+    assert ros.spin_until(lambda: len(ev.evaluations) == 3, timeout=60)
+    late = []
+    client = ros.node("late_client")
+    client.create_subscription(DiagnosticStatus, "/arm/evaluation", lambda m: late.append(evaluation_from_status(m)),
+                               qos.RESULTS)
+    assert ros.spin_until(lambda: len(late) == 3, timeout=10)
+    assert [e.samples for e in late] == [100, 200, 300]
+    assert [e.reaching_rate for e in late] == [e.reaching_rate for e in ev.evaluations]
+
+
+def test_the_first_command_waits_for_the_simulator_instead_of_its_resend(ros, tmp_path):
+    # Started before its simulator exists, the learner sends nothing into the void: babbling
+    # begins once the link is matched, not a reply timeout (here 5 s) later after a resend.
+    learner = ros.add(LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=params(
+        arm=ARM, model="wnn", samples=30, autostart=True, reply_timeout_s=5.0, seed=1)))
+    ros.spin_for(0.3)  # the learner is babbling, with no simulator to answer
+    assert learner.state == "babbling" and learner.own_count == 0
+    ros.add(SimulatorNode(context=ros.context, namespace="/arm", parameter_overrides=params(arm=ARM)))
+    assert ros.spin_until(lambda: learner.state == "done", timeout=4.0)
+    assert learner.counters["timeouts"] == 0 and learner.own_count == 30
+
+
+def test_an_evaluation_request_waits_for_a_learner_to_read_it(ros):
+    # The checkpoint is latched and can reach the evaluator before its request writer has
+    # matched the learner's reader; the request then waits for the reader instead of being lost
+    # (and sent again a reply timeout, here 30 s, later).
+    from std_msgs.msg import UInt64
+
+    ev = ros.add(EvaluatorNode(context=ros.context, namespace="/arm", parameter_overrides=params(
+        arm=ARM, grid_count=16, reply_timeout_s=30.0)))
+    fake = ros.node("fake_learner")
+    fake.create_publisher(UInt64, "/arm/checkpoint", qos.LATCHED).publish(UInt64(data=10))
+    assert ros.spin_until(lambda: ev._pending is not None, timeout=5)
+    requests = []
+    fake.create_subscription(PoseArray, "/arm/inverse/request", requests.append, qos.EVENTS)
+    assert ros.spin_until(lambda: requests, timeout=5)
+    assert len(requests[0].poses) == len(ev.goals) and ev.counters["request_timeouts"] == 0
+
+
 def test_inverse_request_reply_and_bad_requests(ros, tmp_path):
     learner, _ = graph(ros, tmp_path, evaluator=False, samples=50, eval_every=0, autostart=True)
     assert ros.spin_until(lambda: learner.state == "done", timeout=30)

@@ -159,6 +159,37 @@ def _warm(arm_paths: list[str]) -> None:
             print(f"forkserver: warmed {path} in {time.monotonic() - t0:.2f} s", flush=True)
 
 
+def _settle() -> None:
+    """Do once here what every forked node would otherwise do first, each on its own copy
+    (bench/run_overhead.py; a learner took 0.34 s from fork to node, 0.08 s after this):
+    - rclpy loads a message type's C type support at its first publisher, subscription or
+      service of that type (~0.05 s per node): loaded here for every interface class the
+      imported modules hold;
+    - rclpy's logger finds its caller through `inspect`, whose first call maps the file of every
+      loaded module (~0.15 s, with scikit-learn and scipy loaded): mapped here;
+    - a node's start-up `gc.collect()` walked every inherited object (~0.05 s, and each page
+      it touches is copied): they are frozen here, out of the collector's reach in every fork.
+    None of it changes what a node computes."""
+    import gc
+    import inspect
+
+    from rclpy.type_support import check_for_type_support
+
+    for name, module in list(sys.modules.items()):
+        if module is None or not name.endswith((".msg", ".srv")):
+            continue
+        for attr in dir(module):
+            cls = getattr(module, attr, None)
+            if isinstance(cls, type) and hasattr(type(cls), "__import_type_support__"):
+                try:
+                    check_for_type_support(cls)
+                except Exception as e:  # noqa: BLE001 - a node loads it itself (and reports it)
+                    print(f"forkserver: no type support for {name}.{attr}: {e}", flush=True)
+    inspect.getmodule(inspect.currentframe())
+    gc.collect()
+    gc.freeze()
+
+
 def serve(sock: socket.socket, warm: list[str] | None = None) -> int:
     from kin_common.lifeline import set_parent_death_signal
 
@@ -166,6 +197,7 @@ def serve(sock: socket.socket, warm: list[str] | None = None) -> int:
     for name in PRELOAD:
         __import__(name)
     _warm(warm or [])
+    _settle()
     _send(sock, {"op": "ready", "id": 0})  # spawn() timeouts count from here, not from the start
     children: dict[int, int] = {}  # pid -> request id
     wake_r, wake_w = os.pipe()

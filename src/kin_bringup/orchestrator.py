@@ -146,7 +146,7 @@ class _Graph:
 
     def watch_evaluations(self, ns: str) -> None:
         self.node.create_subscription(DiagnosticStatus, f"{ns}/evaluation",
-                                      lambda m: self.evaluations.append(evaluation_from_status(m)), qos.EVENTS)
+                                      lambda m: self.evaluations.append(evaluation_from_status(m)), qos.RESULTS)
 
     def watch_checkpoint(self, ns: str) -> None:
         self.node.create_subscription(UInt64, f"{ns}/checkpoint",

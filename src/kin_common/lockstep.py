@@ -62,8 +62,8 @@ class LockstepClient:
         p = prefix.rstrip("/")
         topic = (lambda t: f"{p}/{t}") if p else (lambda t: t)
         self._pub = node.create_publisher(JointState, topic("joint_command"), qos.COMMAND)
-        node.create_subscription(JointState, topic("joint_states"), self._on_state, qos.COMMAND)
-        node.create_subscription(PointStamped, topic("end_effector"), self._on_ee, qos.COMMAND)
+        self._subs = (node.create_subscription(JointState, topic("joint_states"), self._on_state, qos.COMMAND),
+                      node.create_subscription(PointStamped, topic("end_effector"), self._on_ee, qos.COMMAND))
         self._pending: dict[tuple[int, int], _Pending] = {}
         self._last_ns = 0
         self._tag = 0
@@ -76,6 +76,13 @@ class LockstepClient:
     def ready(self) -> bool:
         """True once the simulator's command subscription is matched."""
         return self._pub.get_subscription_count() > 0
+
+    def linked(self) -> bool:
+        """True once all three endpoints of the link are matched, as this node sees them: the
+        simulator's command reader and both its reply writers. A command sent before that can be
+        lost and then waits for a resend (timeout_s): a run that starts right after discovery
+        lost ~2 s that way, in 1 of 6 runs."""
+        return self.ready() and all(s.get_publisher_count() > 0 for s in self._subs)
 
     def _stamp(self) -> Time:
         # Strictly increasing stamps make every command's key unique, even within one clock tick.

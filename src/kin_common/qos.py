@@ -25,3 +25,11 @@ EVENTS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=50,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
+# A run's results (evaluations): reliable and kept for a reader that matches late. A run of
+# few samples can finish before the orchestrator's reader and the evaluator's writer have
+# matched each other (discovery is not symmetric in time); a volatile evaluation was then
+# lost and the run failed. Volatile readers (monitors, tests) still match a writer of this.
+RESULTS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)

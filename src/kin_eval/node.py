@@ -83,7 +83,7 @@ class EvaluatorNode(Node):
                                  "stale_replies", "rejected_sample_clouds", "coverage_incomplete")
         self.evaluations: list[Evaluation] = []
         self._request_pub = self.create_publisher(PoseArray, "inverse/request", qos.EVENTS)
-        self._eval_pub = self.create_publisher(DiagnosticStatus, "evaluation", qos.EVENTS)
+        self._eval_pub = self.create_publisher(DiagnosticStatus, "evaluation", qos.RESULTS)
         self.create_subscription(JointTrajectory, "inverse/reply", self._on_reply, qos.EVENTS)
         # samples before checkpoint: the orchestrator starts babbling once checkpoint has a reader
         self.create_subscription(PointCloud2, "samples", self._on_samples, qos.SAMPLES)
@@ -92,6 +92,7 @@ class EvaluatorNode(Node):
         self.diagnostics = DiagnosticsPublisher(self, self.counters, period)
         self._done_counts: set[int] = set()
         self._pending: tuple[tuple[int, int], int, float, int] | None = None  # stamp, samples, sent, tries
+        self._unsent: PoseArray | None = None  # the pending request, held until a learner is matched
         self._queue: list[int] = []
         self._last_ns = 0
         self.create_timer(0.1, self._check_timeout)
@@ -155,6 +156,13 @@ class EvaluatorNode(Node):
         msg.header.stamp = Time(sec=stamp[0], nanosec=stamp[1])
         msg.header.frame_id = self.frame_id
         self._pending = ((msg.header.stamp.sec, msg.header.stamp.nanosec), samples, time.monotonic(), tries)
+        if self._request_pub.get_subscription_count() == 0:
+            # No learner matched yet (a checkpoint is latched and can arrive first): a request
+            # published now is lost and waits a whole reply timeout. _check_timeout sends it
+            # as soon as the learner's reader is matched.
+            self._unsent = msg
+            return
+        self._unsent = None
         self._request_pub.publish(msg)
 
     def _on_reply(self, msg: JointTrajectory) -> None:
@@ -211,6 +219,9 @@ class EvaluatorNode(Node):
 
     def _check_timeout(self) -> None:
         self._release_held()
+        if self._unsent is not None and self._pending is not None and self._request_pub.get_subscription_count():
+            msg, self._unsent = self._unsent, None
+            self._request_pub.publish(msg)
         if self._pending is None or time.monotonic() - self._pending[2] < self.reply_timeout:
             return
         self.counters.inc("request_timeouts")

@@ -115,7 +115,7 @@ class LearnerNode(Node):
         self._checkpoint_pub = self.create_publisher(UInt64, "checkpoint", qos.LATCHED)
         self._reply_pub = self.create_publisher(JointTrajectory, "inverse/reply", qos.EVENTS)
         self.create_subscription(PointCloud2, "transferred_samples", self._on_transferred, qos.LATCHED)
-        self.create_subscription(PoseArray, "inverse/request", self._on_request, qos.EVENTS)
+        self._request_sub = self.create_subscription(PoseArray, "inverse/request", self._on_request, qos.EVENTS)
         self.create_service(Trigger, "~/start", self._srv_start)
         self.create_service(Trigger, "~/pause", self._srv_pause)
         self.diagnostics = DiagnosticsPublisher(self, self.counters, period, self._status)
@@ -131,6 +131,12 @@ class LearnerNode(Node):
         self._held_transfer: PointCloud2 | None = None
         self._pause_started = 0.0
         self._in_flight = False
+        # The first command waits until the simulator link is matched (LockstepClient.linked)
+        # and, when evaluations are due, the evaluator's endpoints too (_peers_matched), for at
+        # most one reply timeout: then it goes anyway, and the resends and timeouts report a
+        # node that is not there as before.
+        self._link_wait: tuple[float, object] | None = None  # since, retry timer
+        self._linked = False
         self.state = IDLE
         self._watchdog = self.create_timer(0.2, self._check_pauses)
         self._publish_snapshot()
@@ -239,8 +245,30 @@ class LearnerNode(Node):
         if self._finished():
             self._finish()
             return
+        if not self._linked and not self._link_ready():
+            return
         self._in_flight = True
         self.lock.send(self.babbler.next_command())
+
+    def _link_ready(self) -> bool:
+        """Whether the first command may go; if not, _next is called again shortly."""
+        if self._link_wait is None:
+            self._link_wait = (time.monotonic(), self.create_timer(0.005, self._next))
+        since, timer = self._link_wait
+        if (self.lock.linked() and self._peers_matched()) or time.monotonic() - since > self.lock.timeout_s:
+            self._linked = True
+            timer.cancel()  # not destroyed: this may be its own callback
+        return self._linked
+
+    def _peers_matched(self) -> bool:
+        """With evaluations due, the evaluator's readers of `samples`, `checkpoint` and
+        `inverse/reply` and its writer of `inverse/request` are matched. All are volatile but
+        the checkpoint: rows or a reply sent before a reader matched were lost (an evaluation
+        without coverage, or one waiting 10 s for its request to be sent again)."""
+        if not self.eval_every:
+            return True
+        return (self._samples_pub.get_subscription_count() > 0 and self._checkpoint_pub.get_subscription_count() > 0
+                and self._reply_pub.get_subscription_count() > 0 and self._request_sub.get_publisher_count() > 0)
 
     def _on_reply(self, tag: int, q_cmd: np.ndarray, q_reached: np.ndarray, x: np.ndarray) -> None:
         self._in_flight = False
