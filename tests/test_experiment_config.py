@@ -69,6 +69,24 @@ def test_model_params_take_their_parameters_types():
     assert experiment_from_dict(GOOD, Path("x.yaml").resolve()).source["params"] is None  # unset stays unset
 
 
+def test_answer_params_are_checked_typed_and_kept_in_the_resolved_config():
+    exp = experiment_from_dict(with_("conditions.a", {"model": "llm", "answer_params": {"spread_damping": 1}}),
+                               Path("x.yaml").resolve())
+    answer = exp.conditions["a"].answer_params
+    assert answer == {"spread_damping": 1.0} and type(answer["spread_damping"]) is float
+    assert exp.conditions["b"].answer_params is None
+    resolved = exp.resolved()
+    assert resolved["conditions"]["a"]["answer_params"] == answer and "answer_params" not in resolved["conditions"]["b"]
+    assert experiment_from_dict(resolved, Path("x.yaml").resolve()).conditions["a"].answer_params == answer
+    with pytest.raises(ConfigError) as e:  # a parameter of another model
+        experiment_from_dict(with_("conditions.a", {"model": "wnn", "answer_params": {"spread_damping": 0.1}}),
+                             Path("x.yaml").resolve())
+    assert "conditions.a.answer_params" in str(e.value) and "spread_damping" in str(e.value)
+    with pytest.raises(ConfigError, match="conditions.b.answer_params.*transfer.trust"):
+        experiment_from_dict(with_("conditions.b", {"model": "llm", "transfer": {"at": 100, "trust": {}},
+                                                    "answer_params": {"spread_damping": 0.1}}), Path("x.yaml").resolve())
+
+
 def test_trust_verify_needs_the_probe_and_unknown_trust_keys_list_every_key():
     with pytest.raises(ConfigError, match="verify: got 0.3.*probe off"):
         experiment_from_dict(with_("conditions.b.transfer.trust", {"verify": 0.3, "probe": "off"}), Path("x.yaml").resolve())

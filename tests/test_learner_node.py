@@ -102,6 +102,39 @@ def test_an_evaluation_request_waits_for_a_learner_to_read_it(ros):
     assert len(requests[0].poses) == len(ev.goals) and ev.counters["request_timeouts"] == 0
 
 
+def test_answer_parameters_change_the_answers_and_not_the_babbling(ros, tmp_path):
+    # answer.<key>: the evaluator's answers come from a model with those parameters over the
+    # same database; babbling (which asks the learner's own model) is the same sample for sample.
+    learners = []
+    for name, extra in (("plain", {}), ("held", {"answer.spread_damping": 0.5})):
+        ros.add(SimulatorNode(context=ros.context, namespace=f"/{name}", parameter_overrides=params(arm=ARM)))
+        learners.append(ros.add(LearnerNode(context=ros.context, namespace=f"/{name}", parameter_overrides=params(
+            arm=ARM, model="llm", samples=200, autostart=True, seed=5, **extra))))
+    plain, held = learners
+    assert ros.spin_until(lambda: plain.state == held.state == "done", timeout=60)
+    assert plain.answer_model is plain.model and held.answer_model is not held.model
+    assert held.answer_model.database is held.model.database
+    assert held.answer_model.params()["spread_damping"] == 0.5 and held.model.params()["spread_damping"] == 0.0
+    assert np.array_equal(plain.model.database.q, held.model.database.q)
+    replies = {}
+    client = ros.node("client")
+    goals = np.array([[0.9, 0.4], [0.2, -0.8], [1.1, 0.0]])
+    for name in ("plain", "held"):
+        client.create_subscription(JointTrajectory, f"/{name}/inverse/reply", lambda m, n=name: replies.setdefault(n, m),
+                                   qos.EVENTS)
+        pub = client.create_publisher(PoseArray, f"/{name}/inverse/request", qos.EVENTS)
+        assert ros.spin_until(lambda p=pub: p.get_subscription_count() > 0)
+        req = PoseArray(poses=[Pose() for _ in goals])
+        for p, g in zip(req.poses, goals, strict=True):
+            p.position.x, p.position.y = g
+        pub.publish(req)
+    assert ros.spin_until(lambda: len(replies) == 2, timeout=10)
+    got = {n: np.array([p.positions for p in m.points]) for n, m in replies.items()}
+    assert np.array_equal(got["plain"], plain.model.inverse_batch(goals))
+    assert np.array_equal(got["held"], held.answer_model.inverse_batch(goals))
+    assert not np.allclose(got["plain"], got["held"], atol=1e-6)
+
+
 def test_inverse_request_reply_and_bad_requests(ros, tmp_path):
     learner, _ = graph(ros, tmp_path, evaluator=False, samples=50, eval_every=0, autostart=True)
     assert ros.spin_until(lambda: learner.state == "done", timeout=30)

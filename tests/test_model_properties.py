@@ -33,6 +33,8 @@ VARIANTS = [
     ("llm", {}),
     ("llm", {"k": "dof + 1", "damping": 0.0}),  # the smallest neighbourhood a fit allows
     ("llm", {"starts": 4, "start_tolerance": 0.0}),
+    ("llm", {"spread_damping": 0.03}),
+    ("llm", {"spread_damping": 10.0, "damping": 0.0}),  # a penalty that dominates, without lambda
     ("llm", {"trim": "transferred"}),
     ("llm", {"trim": "transferred", "trim_score": "loo"}),
 ]

@@ -200,6 +200,29 @@ def test_llm_frees_the_other_joint_when_one_hits_its_limit():
     assert q == pytest.approx([1.0, 0.9], abs=1e-9)
 
 
+def test_llm_spread_damping_holds_back_steps_along_what_the_neighbours_barely_span():
+    # x = q0 + q1, all samples along q0 (q1 within 1e-3 of 0.1): the fit's slope along q1 rests
+    # on millimetres of spread. Plain, the min-norm step splits a long move between both joints;
+    # with spread_damping the q1 share is held back, while a neighbourhood spread evenly
+    # (any direction as well spanned as the best) gets no penalty at all.
+    rng = np.random.default_rng(4)
+    Q = np.c_[rng.uniform(-1, 1, 200), 0.1 + rng.uniform(-1e-3, 1e-3, 200)]
+    plain = make_model("llm", 2, [[-2, 2]] * 2, task_dim=1, iterations=1)
+    plain.update_batch(Q, Q.sum(axis=1, keepdims=True))
+    held = make_model("llm", 2, [[-2, 2]] * 2, task_dim=1, iterations=1, database=plain.database,
+                      spread_damping=0.03)
+    start = plain.database.q[plain.database.nearest_x([1.3], 1)[1][0]]  # x* beyond the data (x <= 1.1)
+    dq_plain, dq_held = plain.inverse([1.3]) - start, held.inverse([1.3]) - start
+    assert abs(dq_plain[1]) > 0.05 and abs(dq_held[1]) < 0.1 * abs(dq_plain[1])
+    assert dq_held[0] > dq_plain[0]  # q0, well spanned, takes the move over
+    P = held._spread_penalty(start, 0.03)
+    assert np.all(np.linalg.eigvalsh(P) >= -1e-12) and P[1, 1] > 1e3 * abs(P[0, 0])
+    even = make_model("llm", 2, [[-2, 2]] * 2, task_dim=1, spread_damping=0.03)
+    ring = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 4, endpoint=False)])
+    even.update_batch(ring, ring.sum(axis=1, keepdims=True))  # 4 points, singular values equal
+    assert np.abs(even._spread_penalty(np.zeros(2), 0.03)).max() < 1e-12
+
+
 def test_llm_degenerate_databases_answer_like_nn():
     m = make_model("llm", 2, [[-1, 1], [-1, 1]])
     m.update([0.2, 0.3], [1.0, 1.0])

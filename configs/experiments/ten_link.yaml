@@ -18,3 +18,9 @@ babbling: {T: 10, sigma: 0.05, sigma_delta_ratio: 1.0}
 conditions:
   llm_scratch: {model: llm}
   llm_lpa: {model: llm, transfer: {method: lpa, params: {clustering: joint}, at: 900}}
+# The same babbling as llm_scratch (seed for seed), but the answers to the evaluation take a
+# damped step held back along the joint directions the local fit's neighbours barely span
+# (llm's spread_damping, 0.03 m/rad, chosen on tuning seeds 100-104; docs/results.md,
+# Exploration). Babbling with it measured worse, so only the answers use it.
+  llm_scratch_spread: {model: llm, answer_params: {spread_damping: 0.03}, baseline: llm_scratch,
+                       label: "llm, answers with spread damping"}

@@ -108,6 +108,9 @@ CONDITION = {
     "baseline": Field(str, None, nullable=True, help="this condition's baseline (default: the top-level baseline)"),
     "babbling": Field(dict, None, nullable=True,
                       help="the target's babbling in this condition: keys of the top-level babbling that replace it"),
+    "answer_params": Field(dict, None, nullable=True,
+                           help="model parameters that replace params in the learner's answers to the evaluator "
+                           "(inverse requests); babbling keeps params"),
 }
 ARMS = {"target": Field(dict, None, nullable=True), "source": Field(dict, None, nullable=True)}
 TRANSFER = {
@@ -136,6 +139,7 @@ class Condition:
     label: str
     baseline: str | None = None  # the condition it is compared with (never itself)
     babbling: dict | None = None  # keys of the top-level babbling this condition's target replaces
+    answer_params: dict | None = None  # model parameters of the learner's answers, over params
 
     @property
     def uses_transfer(self) -> bool:
@@ -194,7 +198,8 @@ class Experiment:
                     "babbling", "source", "timeouts", "on_node_death", "max_restarts", "faults", "hosts"):
             out[key] = getattr(self, key)
         out["conditions"] = {n: {"model": c.model, "params": c.params, "transfer": c.transfer, "label": c.label,
-                                 "baseline": c.baseline, **({"babbling": c.babbling} if c.babbling else {})}
+                                 "baseline": c.baseline, **({"babbling": c.babbling} if c.babbling else {}),
+                                 **({"answer_params": c.answer_params} if c.answer_params else {})}
                              for n, c in self.conditions.items()}
         return out
 
@@ -313,8 +318,16 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
         if c["babbling"] is not None:  # over the top-level babbling; the source's stays the top-level one
             merged = check_mapping(f"{p}.babbling", {**babbling, **c["babbling"]}, BABBLING, src)
             override = {k: merged[k] for k in c["babbling"]}
+        answer = None
+        if c["answer_params"]:
+            if transfer is not None and transfer["trust"] is not None:
+                raise ConfigError(f"{p}.answer_params", c["answer_params"],
+                                  "none with transfer.trust (the checks wrap the model the learner babbles with)", src)
+            merged = _check_model(f"{p}.answer_params", c["model"], {**(c["params"] or {}), **c["answer_params"]},
+                                  target_arm, src)
+            answer = {k: merged[k] for k in c["answer_params"]}
         conditions[str(name)] = Condition(str(name), c["model"], params, transfer, c["label"] or str(name), baseline,
-                                          override)
+                                          override, answer)
     source = check_mapping("source", top["source"], SOURCE, src)
     if source_arm is not None:
         checked = _check_model("source", source["model"], source["params"] or {}, source_arm, src)

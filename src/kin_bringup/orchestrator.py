@@ -465,6 +465,8 @@ class Orchestrator:
                 lp = self._learner_params(exp.target_arm_path, cond.model, cond.params, exp.samples, spec.seed, store,
                                           spec.tag, exp.eval_every, transfer.get("at", 0), exp.babbling_of(cond.name))
                 lp.update(_trust_params(transfer.get("trust")))
+                for k, v in (cond.answer_params or {}).items():  # the model of the answers to the evaluator
+                    lp[f"answer.{k}"] = 0 if v is None else v
                 nodes.start("learner", TARGET_NS, spec.tag, lp)
                 nodes.start("evaluator", TARGET_NS, spec.tag, {
                     "arm": str(exp.target_arm_path), "grid_file": str(self.grid_file),

@@ -154,6 +154,12 @@ MODEL_PARAMS: dict[str, dict[str, Param]] = {
                         "one's predicted miss is below start_tolerance; the smallest predicted miss wins"),
         "start_tolerance": Param(float, 0.002, low=0.0,
                                  doc="predicted miss (m, the last local fit's) that ends the search over starts"),
+        "spread_damping": Param(float, 0.0, low=0.0,
+                                doc="extra damping (m/rad) of every step along the joint directions the local "
+                                "fit's neighbours barely span: gamma^2 ((s_1 / s_j)^2 - 1) on the j-th principal "
+                                "direction of the weighted neighbourhood (singular values s_1 >= s_j), so none "
+                                "on a neighbourhood spread evenly; the slopes there are fitted to little. "
+                                "0: off. When on, goals are answered one by one (not stacked)"),
         "trim": Param(str, "off", choices=("off", "transferred"),
                       doc="transferred: where the k + 1 nearest live neighbours include transferred samples, "
                       "the local fit is first made on those k + 1; if it misses a transferred one by more than "
@@ -723,7 +729,7 @@ class LocalLinearModel(MemoryModel):
 
     def _inverse(self, X):
         _, near = self._knn("x", X, self._params["starts"])
-        if X.shape[0] < _BATCH_MIN:
+        if X.shape[0] < _BATCH_MIN or self._params["spread_damping"] > 0:
             rows = range(X.shape[0])
             out = np.empty((X.shape[0], self.dof))
         else:
@@ -764,6 +770,7 @@ class LocalLinearModel(MemoryModel):
         db, lo, hi = self.database, self.limits[:, 0], self.limits[:, 1]
         lam2 = self._params["damping"] ** 2
         max_step = self._params["max_step"]
+        gamma = self._params["spread_damping"]
         q_c = db.q[i0].copy()
         miss = np.inf
         for _ in range(self._params["iterations"]):
@@ -771,7 +778,10 @@ class LocalLinearModel(MemoryModel):
             if fit is None:
                 break
             b, J = fit
-            dq = self._dls_step(J, goal - b, q_c, lam2)
+            if gamma > 0:
+                dq = self._spread_step(J, goal - b, q_c, lam2, self._spread_penalty(q_c, gamma))
+            else:
+                dq = self._dls_step(J, goal - b, q_c, lam2)
             norm = np.linalg.norm(dq)
             if norm > max_step:
                 dq *= max_step / norm
@@ -931,6 +941,41 @@ class LocalLinearModel(MemoryModel):
             free &= ~blocked
         return dq
 
+    def _spread_penalty(self, q_c, gamma: float) -> np.ndarray:
+        """gamma^2 V diag((s_1 / s_j)^2 - 1) V^T (dof x dof) from the SVD of the k nearest
+        neighbours' weighted, centred postures (the design of _local_fit without its intercept)."""
+        dist, idx = self._nearest_q(q_c, self._k)
+        h = dist[-1] if dist[-1] > 0 else 1.0
+        sw = np.exp(-0.25 * (dist / h) ** 2)
+        q_nb = self.database.q[idx]
+        q_mean = (sw**2) @ q_nb / (sw**2).sum()
+        _, sv, vt = np.linalg.svd((q_nb - q_mean) * sw[:, None], full_matrices=False)
+        if sv.size < self.dof or not sv[0] > 0:  # nothing spanned (all neighbours alike): no preference
+            return np.zeros((self.dof, self.dof))
+        ratio2 = (sv[0] / np.maximum(sv, _SPREAD_FLOOR * sv[0])) ** 2
+        return (vt.T * (gamma**2 * (ratio2 - 1.0))) @ vt
+
+    def _spread_step(self, J, residual, q_c, lam2, P):
+        """The damped step with the penalty P: argmin |r - J dq|^2 + lam2 |dq|^2 + dq^T P dq,
+        i.e. (J^T J + lam2 I + P)^-1 J^T r, with _dls_step's freezing of joints at a limit."""
+        lo, hi, eye = self.limits[:, 0], self.limits[:, 1], np.eye(self.dof)
+        free = np.ones(self.dof, dtype=bool)
+        for _ in range(self.dof):
+            Jf = J * free
+            A = Jf.T @ Jf + lam2 * eye + P * np.outer(free, free)
+            rhs = Jf.T @ residual
+            try:
+                dq = np.linalg.solve(A, rhs)
+            except np.linalg.LinAlgError:  # lam2 = 0 with a frozen joint: min-norm
+                dq = np.linalg.lstsq(A, rhs, rcond=None)[0]
+            if not np.isfinite(dq).all():
+                dq = self._dls_step(J * free, residual, q_c, lam2)
+            blocked = free & (((q_c <= lo) & (dq < 0)) | ((q_c >= hi) & (dq > 0)))
+            if not blocked.any():
+                break
+            free &= ~blocked
+        return dq
+
     def _forward(self, Q):
         out = np.empty((Q.shape[0], self.task_dim))
         for row, q in enumerate(Q):
@@ -941,6 +986,9 @@ class LocalLinearModel(MemoryModel):
             else:
                 out[row] = fit[0]
         return out
+
+
+_SPREAD_FLOOR = 1e-6  # spread_damping: singular values below this share of the largest count as this
 
 
 def _within_rounding(a, b) -> np.ndarray:

@@ -10,11 +10,14 @@ Topics (relative to the robot namespace <r>):
                                          inverse reply (or checkpoint_timeout_s)
   sub transferred_samples  PointCloud2   a mapped batch to insert (latched; applied once)
   sub inverse/request      PoseArray     goals; pub inverse/reply JointTrajectory, same stamp
+                                         (answered by the model with the answer.<key> parameters
+                                         set, over the same database; by default the model itself)
   services ~/start ~/pause std_srvs/Trigger
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
@@ -31,6 +34,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from kin_common import origins, qos
 from kin_common.cloud import CloudError, SampleBatch, from_cloud, to_cloud
 from kin_common.diagnostics import Counters, DiagnosticsPublisher
+from kin_common.errors import ConfigError
 from kin_common.lockstep import MAX_ABS, LockstepClient
 from kin_common.params import declare
 from kin_common.runner import run_node
@@ -86,9 +90,22 @@ class LearnerNode(Node):
         self.robot = self.get_namespace().strip("/") or "arm"
         self.frame_id = frame_for(self.get_namespace(), self.arm.base_frame)
         self.model = make_model(model_name, self.arm.dof, self.arm.limits, **model_params)
-        if declare(self, "trust.enabled", False, "check transferred samples against the robot's own "
-                   "(kin_learner.trust): retire the contradicted, inconsistent and superseded"):
+        # answer.<key>: the model parameters of the answers to inverse requests (the evaluation),
+        # each the same as <model>.<key> unless set; babbling keeps the model's own.
+        answer_params = self._declare_params("answer", {k: dataclasses.replace(spec, default=model_params[k])
+                                                        for k, spec in MODEL_PARAMS[model_name].items()})
+        trusted = declare(self, "trust.enabled", False, "check transferred samples against the robot's own "
+                          "(kin_learner.trust): retire the contradicted, inconsistent and superseded")
+        if trusted:
             self.model = TrustedModel(self.model, **self._declare_params("trust", TRUST_PARAMS))
+        self.answer_model = self.model
+        if answer_params != model_params:
+            if trusted:
+                raise ConfigError("answer", answer_params, "the model's own parameters with trust.enabled "
+                                  "(the checks wrap the model the learner babbles with)")
+            # same database: the answers see every sample the babbling model has
+            self.answer_model = make_model(model_name, self.arm.dof, self.arm.limits,
+                                           database=self.model.database, **answer_params)
         self.model_name = model_name
         self.counters = Counters("samples", "transferred_inserted", "transfer_batches", "rejected_transferred_rows",
                                  "rejected_transfer_batches", "rejected_requests", "inverse_requests",
@@ -436,7 +453,7 @@ class LearnerNode(Node):
         if self.model.database.live_count == 0:  # not seeded yet: the babbler's first answer is home too
             q = np.tile(self.arm.home, (goals.shape[0], 1))
         else:
-            q = self.model.inverse_batch(goals)
+            q = self.answer_model.inverse_batch(goals)
         reply = JointTrajectory(joint_names=list(self.arm.joint_names),
                                 points=[JointTrajectoryPoint(positions=row.tolist()) for row in q])
         reply.header.stamp = msg.header.stamp

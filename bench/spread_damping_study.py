@@ -1,0 +1,119 @@
+"""Pure-code study: llm's answers with the damped step held back along poorly spanned directions.
+
+A local fit's slopes along the joint directions its neighbours barely span rest on little data
+(goal-babbling neighbourhoods lie along a few movement paths, most of all on the ten-link arm).
+`spread_damping` (gamma, m/rad) adds gamma^2 ((s_1 / s_j)^2 - 1) to the damped step's cost along
+the j-th principal direction of the fit's weighted neighbourhood (kin_learner.models). The robot
+babbles with plain llm; at each checkpoint the same database is answered by a model with each
+gamma (the learner's `answer.spread_damping`, an experiment's `answer_params`). The test grid is
+only queried between babbling steps.
+
+    .venv/bin/python bench/spread_damping_study.py --arm ten_link --sigma 0.05 --motor 0 \\
+        --checkpoints 1000,3000,5000 --gamma 0,0.01,0.03,0.1,0.3
+    .venv/bin/python bench/spread_damping_study.py --arm two_link --motor 1 --starts 3 \\
+        --checkpoints 500,1000 --seeds 100-109
+    ... --absolute        the ablation: gamma^2 / s_j^2 (not relative to the best-spanned direction)
+    ... --babble          babble with the damped model too (one babbling per gamma)
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from kin_eval.grid import test_grid
+from kin_learner import models
+from kin_learner.babbling import GoalBabbler
+from kin_sim import load_arm
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class AbsoluteSpreadLLM(models.LocalLinearModel):
+    """The ablation: the penalty gamma^2 / s_j^2 on every direction, whatever the best one's spread."""
+
+    def _spread_penalty(self, q_c, gamma):
+        dist, idx = self._nearest_q(q_c, self._k)
+        h = dist[-1] if dist[-1] > 0 else 1.0
+        sw = np.exp(-0.25 * (dist / h) ** 2)
+        q_nb = self.database.q[idx]
+        q_mean = (sw**2) @ q_nb / (sw**2).sum()
+        _, sv, vt = np.linalg.svd((q_nb - q_mean) * sw[:, None], full_matrices=False)
+        return (vt.T * (gamma**2 / np.maximum(sv, 1e-9) ** 2)) @ vt
+
+
+def make(arm, gamma, absolute, starts, database=None):
+    cls = AbsoluteSpreadLLM if absolute else models.LocalLinearModel
+    return cls(arm.dof, arm.limits, database=database, spread_damping=gamma, starts=starts)
+
+
+def rates(model, arm, goals):
+    err = np.linalg.norm(arm.fk(model.inverse_batch(goals)) - goals, axis=1)
+    return float(np.mean(err < 0.01)), float(err.mean())
+
+
+def one_seed(arm, goals, args, seed, gammas, checkpoints):
+    """(gammas, checkpoints) reaching rates and mean errors for one seed."""
+    rate, err = np.zeros((len(gammas), len(checkpoints))), np.zeros((len(gammas), len(checkpoints)))
+    kw = dict(seed=seed, sigma=args.sigma, sigma_delta_ratio=1.0, n_subtargets=10, motor=args.motor)
+    if args.babble:  # every gamma babbles its own database
+        for g, gamma in enumerate(gammas):
+            model, done = make(arm, gamma, args.absolute, args.starts), 0
+            babbler = GoalBabbler.for_arm(model, arm, **kw)
+            for c, n in enumerate(checkpoints):
+                babbler.run(arm.fk, n - done)
+                done = n
+                rate[g, c], err[g, c] = rates(model, arm, goals)
+        return rate, err
+    model, done = make(arm, 0.0, False, args.starts), 0
+    babbler = GoalBabbler.for_arm(model, arm, **kw)
+    answerers = [make(arm, gamma, args.absolute, args.starts, model.database) for gamma in gammas]
+    for c, n in enumerate(checkpoints):
+        babbler.run(arm.fk, n - done)
+        done = n
+        for g, answer in enumerate(answerers):
+            rate[g, c], err[g, c] = rates(answer, arm, goals)
+    return rate, err
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--arm", default="ten_link")
+    ap.add_argument("--sigma", type=float, default=0.05, help="babbling noise (ten_link.yaml: 0.05; the others 0.2)")
+    ap.add_argument("--motor", type=float, default=0.0, help="share of motor-babbling movements")
+    ap.add_argument("--starts", type=int, default=1, help="llm starts (two_link.yaml's best condition: 3)")
+    ap.add_argument("--checkpoints", default="1000,3000,5000")
+    ap.add_argument("--seeds", default="100-104", help="first-last, inclusive")
+    ap.add_argument("--gamma", default="0,0.01,0.03,0.1", help="comma-separated; the first is the baseline")
+    ap.add_argument("--absolute", action="store_true", help="the ablation gamma^2 / s_j^2")
+    ap.add_argument("--babble", action="store_true", help="babble with the damped model too")
+    args = ap.parse_args()
+    arm = load_arm(ROOT / f"configs/arms/{args.arm}.yaml")
+    goals = test_grid(arm, 100)
+    checkpoints = [int(c) for c in args.checkpoints.split(",")]
+    gammas = [float(g) for g in args.gamma.split(",")]
+    lo, _, hi = args.seeds.partition("-")
+    seeds = range(int(lo), int(hi or lo) + 1)
+    t0 = time.process_time()
+    runs = [one_seed(arm, goals, args, s, gammas, checkpoints) for s in seeds]
+    rate, err = np.array([r for r, _ in runs]), np.array([e for _, e in runs])  # (seeds, gammas, checkpoints)
+    print(f"{arm.name}, sigma {args.sigma}, motor {args.motor}, starts {args.starts}, seeds {args.seeds}"
+          f"{', absolute' if args.absolute else ''}{', babbling with it' if args.babble else ''}; "
+          f"reaching rate at {checkpoints} ({time.process_time() - t0:.0f} s CPU)")
+    for g, gamma in enumerate(gammas):
+        line = (f"gamma {gamma:<6} " + " ".join(f"{m:.3f}" for m in rate[:, g].mean(0))
+                + "   error " + " ".join(f"{1000 * m:.1f}" for m in err[:, g].mean(0)) + " mm")
+        if g:
+            d = rate[:, g] - rate[:, 0]
+            hw = stats.t.ppf(0.975, len(d) - 1) * d.std(0, ddof=1) / np.sqrt(len(d))
+            line += "   diff " + " ".join(f"{m:+.3f} [{m - h:+.3f}, {m + h:+.3f}]"
+                                         for m, h in zip(d.mean(0), hw, strict=True))
+        print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()
