@@ -14,6 +14,8 @@ only queried between babbling steps.
         --checkpoints 500,1000 --seeds 100-109
     ... --absolute        the ablation: gamma^2 / s_j^2 (not relative to the best-spanned direction)
     ... --babble          babble with the damped model too (one babbling per gamma)
+    ... --variants "spread_damping=0.03;spread_damping=0.03,starts=3;spread_damping=0.03,k=16"
+                          answer-model parameter sets instead of --gamma (the first is the baseline)
 """
 
 from __future__ import annotations
@@ -38,17 +40,31 @@ class AbsoluteSpreadLLM(models.LocalLinearModel):
 
     def _spread_penalty(self, q_c, gamma):
         dist, idx = self._nearest_q(q_c, self._k)
-        h = dist[-1] if dist[-1] > 0 else 1.0
-        sw = np.exp(-0.25 * (dist / h) ** 2)
+        sw = models._fit_weights(dist)
         q_nb = self.database.q[idx]
         q_mean = (sw**2) @ q_nb / (sw**2).sum()
         _, sv, vt = np.linalg.svd((q_nb - q_mean) * sw[:, None], full_matrices=False)
         return (vt.T * (gamma**2 / np.maximum(sv, 1e-9) ** 2)) @ vt
 
 
-def make(arm, gamma, absolute, starts, database=None):
+def make(arm, variant: dict, absolute, starts, database=None):
     cls = AbsoluteSpreadLLM if absolute else models.LocalLinearModel
-    return cls(arm.dof, arm.limits, database=database, spread_damping=gamma, starts=starts)
+    return cls(arm.dof, arm.limits, database=database, **{"starts": starts, **variant})
+
+
+def parse_variants(text: str) -> list[dict]:
+    """'k=v,k=v;k=v' -> [{k: v, ...}, ...] (values as numbers where they parse)."""
+    out = []
+    for part in text.split(";"):
+        variant = {}
+        for item in filter(None, part.split(",")):
+            key, _, value = item.partition("=")
+            try:
+                variant[key.strip()] = int(value) if value.strip().lstrip("-").isdigit() else float(value)
+            except ValueError:
+                variant[key.strip()] = value.strip()
+        out.append(variant)
+    return out
 
 
 def rates(model, arm, goals):
@@ -56,22 +72,22 @@ def rates(model, arm, goals):
     return float(np.mean(err < 0.01)), float(err.mean())
 
 
-def one_seed(arm, goals, args, seed, gammas, checkpoints):
-    """(gammas, checkpoints) reaching rates and mean errors for one seed."""
-    rate, err = np.zeros((len(gammas), len(checkpoints))), np.zeros((len(gammas), len(checkpoints)))
+def one_seed(arm, goals, args, seed, variants, checkpoints):
+    """(variants, checkpoints) reaching rates and mean errors for one seed."""
+    rate, err = np.zeros((len(variants), len(checkpoints))), np.zeros((len(variants), len(checkpoints)))
     kw = dict(seed=seed, sigma=args.sigma, sigma_delta_ratio=1.0, n_subtargets=10, motor=args.motor)
-    if args.babble:  # every gamma babbles its own database
-        for g, gamma in enumerate(gammas):
-            model, done = make(arm, gamma, args.absolute, args.starts), 0
+    if args.babble:  # every variant babbles its own database
+        for g, variant in enumerate(variants):
+            model, done = make(arm, variant, args.absolute, args.starts), 0
             babbler = GoalBabbler.for_arm(model, arm, **kw)
             for c, n in enumerate(checkpoints):
                 babbler.run(arm.fk, n - done)
                 done = n
                 rate[g, c], err[g, c] = rates(model, arm, goals)
         return rate, err
-    model, done = make(arm, 0.0, False, args.starts), 0
+    model, done = make(arm, {}, False, args.starts), 0
     babbler = GoalBabbler.for_arm(model, arm, **kw)
-    answerers = [make(arm, gamma, args.absolute, args.starts, model.database) for gamma in gammas]
+    answerers = [make(arm, variant, args.absolute, args.starts, model.database) for variant in variants]
     for c, n in enumerate(checkpoints):
         babbler.run(arm.fk, n - done)
         done = n
@@ -91,21 +107,25 @@ def main() -> None:
     ap.add_argument("--gamma", default="0,0.01,0.03,0.1", help="comma-separated; the first is the baseline")
     ap.add_argument("--absolute", action="store_true", help="the ablation gamma^2 / s_j^2")
     ap.add_argument("--babble", action="store_true", help="babble with the damped model too")
+    ap.add_argument("--variants", help="';'-separated answer-model parameter sets, e.g. 'spread_damping=0.03;"
+                    "spread_damping=0.03,starts=3' (instead of --gamma; the first is the baseline)")
     args = ap.parse_args()
     arm = load_arm(ROOT / f"configs/arms/{args.arm}.yaml")
     goals = test_grid(arm, 100)
     checkpoints = [int(c) for c in args.checkpoints.split(",")]
-    gammas = [float(g) for g in args.gamma.split(",")]
+    variants = (parse_variants(args.variants) if args.variants
+                else [{"spread_damping": float(g)} for g in args.gamma.split(",")])
     lo, _, hi = args.seeds.partition("-")
     seeds = range(int(lo), int(hi or lo) + 1)
     t0 = time.process_time()
-    runs = [one_seed(arm, goals, args, s, gammas, checkpoints) for s in seeds]
+    runs = [one_seed(arm, goals, args, s, variants, checkpoints) for s in seeds]
     rate, err = np.array([r for r, _ in runs]), np.array([e for _, e in runs])  # (seeds, gammas, checkpoints)
     print(f"{arm.name}, sigma {args.sigma}, motor {args.motor}, starts {args.starts}, seeds {args.seeds}"
           f"{', absolute' if args.absolute else ''}{', babbling with it' if args.babble else ''}; "
           f"reaching rate at {checkpoints} ({time.process_time() - t0:.0f} s CPU)")
-    for g, gamma in enumerate(gammas):
-        line = (f"gamma {gamma:<6} " + " ".join(f"{m:.3f}" for m in rate[:, g].mean(0))
+    for g, variant in enumerate(variants):
+        name = ",".join(f"{k}={v}" for k, v in variant.items()) if args.variants else f"gamma {variant['spread_damping']:<6}"
+        line = (f"{name} " + " ".join(f"{m:.3f}" for m in rate[:, g].mean(0))
                 + "   error " + " ".join(f"{1000 * m:.1f}" for m in err[:, g].mean(0)) + " mm")
         if g:
             d = rate[:, g] - rate[:, 0]

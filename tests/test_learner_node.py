@@ -1,5 +1,6 @@
 """In-process graph: simulator + learner + evaluator (and a test client) in one Context."""
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -75,13 +76,15 @@ def test_a_reader_that_matches_after_the_evaluations_still_gets_them(ros, tmp_pa
 
 def test_the_first_command_waits_for_the_simulator_instead_of_its_resend(ros, tmp_path):
     # Started before its simulator exists, the learner sends nothing into the void: babbling
-    # begins once the link is matched, not a reply timeout (here 5 s) later after a resend.
+    # begins once the link is matched, not a reply timeout (here 20 s) later after a resend.
     learner = ros.add(LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=params(
-        arm=ARM, model="wnn", samples=30, autostart=True, reply_timeout_s=5.0, seed=1)))
+        arm=ARM, model="wnn", samples=30, autostart=True, reply_timeout_s=20.0, seed=1)))
     ros.spin_for(0.3)  # the learner is babbling, with no simulator to answer
     assert learner.state == "babbling" and learner.own_count == 0
+    t0 = time.monotonic()
     ros.add(SimulatorNode(context=ros.context, namespace="/arm", parameter_overrides=params(arm=ARM)))
-    assert ros.spin_until(lambda: learner.state == "done", timeout=4.0)
+    assert ros.spin_until(lambda: learner.state == "done", timeout=10.0)
+    assert time.monotonic() - t0 < 5.0  # far below the resend
     assert learner.counters["timeouts"] == 0 and learner.own_count == 30
 
 

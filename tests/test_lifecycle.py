@@ -165,7 +165,9 @@ def test_a_lost_terminal_stops_kin_run_cleanly_and_keeps_the_finished_runs(graph
     # terminal's master side hangs it up: the kernel sends SIGHUP, and writing to it fails.
     out = tmp_path / "out"
     cfg = tmp_path / "lifecycle.yaml"
-    cfg.write_text(yaml.safe_dump(TINY))
+    # runs long enough (a few seconds) that the terminal closes while run 1 is still going:
+    # 200-sample runs could all end before the test saw run 1's nodes
+    cfg.write_text(yaml.safe_dump(dict(TINY, samples=3000, eval_every=1000)))
     cmd = [sys.executable, "-m", "kin_bringup.cli", "run", str(cfg), "--out", str(out)]
     setsid = shutil.which("setsid")
     master, slave = pty.openpty()

@@ -325,24 +325,26 @@ def test_dense_search_helpers_equal_the_plain_formulas_to_the_bit():
 
 
 def test_llm_stacked_path_defers_where_rounding_picks_the_branch():
-    """Goal babbling on the three-link arm (seed 0, 1000 samples): for one grid goal the
-    stacked rounds, run on without deferring, end 0.27 rad away from inverse()'s answer (a
-    joint on its limit is frozen in one and not in the other, by a 1e-16 step); inverse_batch
-    defers those goals and gives inverse()'s numbers."""
+    """Goal babbling on the three-link arm (1000 samples): for a few grid goals the stacked
+    rounds, run on without deferring, can end far from inverse()'s answer (a joint on its limit
+    is frozen in one and not in the other, by a 1e-16 step: 0.27 rad for seed 0 under one numpy
+    build, 0.079 rad for seed 2 under numpy 2.4). Which goal flips depends on the BLAS build,
+    so the invariant is checked over several seeds: inverse_batch defers the fragile goals and
+    gives inverse()'s numbers, and the stacked numbers it keeps are inverse()'s too."""
     from kin_eval.grid import test_grid
     from kin_learner.babbling import GoalBabbler
 
     arm = load_arm(ROOT / "configs/arms/three_link_target.yaml")
     goals = test_grid(arm, 100)
-    m = make_model("llm", arm.dof, arm.limits)
-    GoalBabbler.for_arm(m, arm, seed=0, sigma=0.2, sigma_delta_ratio=1.0, n_subtargets=10).run(arm.fk, 1000)
-    single = np.stack([m.inverse(g) for g in goals])
-    _, near = m._knn("x", goals, 1)
-    raw, fragile = m._solve_from_batch(goals, near)
-    assert np.abs(raw - single).max() > 0.1  # what deferring prevents
-    assert 0 < fragile.sum() < len(goals) // 2
-    np.testing.assert_allclose(raw[~fragile], single[~fragile], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(m.inverse_batch(goals), single, rtol=0, atol=1e-12)
+    for seed in range(4):
+        m = make_model("llm", arm.dof, arm.limits)
+        GoalBabbler.for_arm(m, arm, seed=seed, sigma=0.2, sigma_delta_ratio=1.0, n_subtargets=10).run(arm.fk, 1000)
+        single = np.stack([m.inverse(g) for g in goals])
+        _, near = m._knn("x", goals, 1)
+        raw, fragile = m._solve_from_batch(goals, near)
+        assert 0 < fragile.sum() < len(goals) // 2, seed
+        np.testing.assert_allclose(raw[~fragile], single[~fragile], rtol=0, atol=1e-12, err_msg=str(seed))
+        np.testing.assert_allclose(m.inverse_batch(goals), single, rtol=0, atol=1e-12, err_msg=str(seed))
 
 
 def test_llm_stacked_starts_defer_when_a_miss_ties_the_tolerance():

@@ -178,13 +178,13 @@ def _settle() -> None:
     for name, module in list(sys.modules.items()):
         if module is None or not name.endswith((".msg", ".srv")):
             continue
-        for attr in dir(module):
-            cls = getattr(module, attr, None)
-            if isinstance(cls, type) and hasattr(type(cls), "__import_type_support__"):
-                try:
+        try:  # an odd module (a __getattr__ that raises) must not keep the server from starting
+            for attr in dir(module):
+                cls = getattr(module, attr, None)
+                if isinstance(cls, type) and hasattr(type(cls), "__import_type_support__"):
                     check_for_type_support(cls)
-                except Exception as e:  # noqa: BLE001 - a node loads it itself (and reports it)
-                    print(f"forkserver: no type support for {name}.{attr}: {e}", flush=True)
+        except Exception as e:  # noqa: BLE001 - a node loads what it needs itself (and reports it)
+            print(f"forkserver: type supports of {name} not all loaded: {e}", flush=True)
     inspect.getmodule(inspect.currentframe())
     gc.collect()
     gc.freeze()

@@ -221,7 +221,10 @@ class EvaluatorNode(Node):
         self._release_held()
         if self._unsent is not None and self._pending is not None and self._request_pub.get_subscription_count():
             msg, self._unsent = self._unsent, None
+            stamp, samples, _, tries = self._pending
+            self._pending = (stamp, samples, time.monotonic(), tries)  # its reply timeout starts now
             self._request_pub.publish(msg)
+            return
         if self._pending is None or time.monotonic() - self._pending[2] < self.reply_timeout:
             return
         self.counters.inc("request_timeouts")
@@ -231,7 +234,7 @@ class EvaluatorNode(Node):
         else:
             self.counters.inc("gave_up")
             self.get_logger().warn(f"no inverse reply for the evaluation at {samples} samples; skipped")
-            self._pending = None
+            self._pending = self._unsent = None
             self._send_next()
 
     def close(self) -> None:

@@ -702,8 +702,7 @@ class LocalLinearModel(MemoryModel):
         `residuals`, and each one's leverage (the hat matrix's diagonal, lstsq's rank cut) and
         square-root weight if `leverage` too; None if it overflows."""
         db = self.database
-        h = dist[-1] if dist[-1] > 0 else 1.0
-        sw = np.exp(-0.25 * (dist / h) ** 2)  # sqrt of Gaussian weights exp(-(d/h)^2 / 2)
+        sw = _fit_weights(dist)
         q_nb = db.q[idx]
         # Centre on the weighted mean: the intercept column is then orthogonal to the slopes,
         # so directions the neighbours do not span get J = 0 (min-norm) instead of leaking into
@@ -943,10 +942,11 @@ class LocalLinearModel(MemoryModel):
 
     def _spread_penalty(self, q_c, gamma: float) -> np.ndarray:
         """gamma^2 V diag((s_1 / s_j)^2 - 1) V^T (dof x dof) from the SVD of the k nearest
-        neighbours' weighted, centred postures (the design of _local_fit without its intercept)."""
+        neighbours' weighted, centred postures: the design of _local_fit without its intercept
+        (with trim, the fit's own neighbours can differ by one). A search of its own: the
+        option answers goal by goal, where one more search per round is cheap."""
         dist, idx = self._nearest_q(q_c, self._k)
-        h = dist[-1] if dist[-1] > 0 else 1.0
-        sw = np.exp(-0.25 * (dist / h) ** 2)
+        sw = _fit_weights(dist)
         q_nb = self.database.q[idx]
         q_mean = (sw**2) @ q_nb / (sw**2).sum()
         _, sv, vt = np.linalg.svd((q_nb - q_mean) * sw[:, None], full_matrices=False)
@@ -968,7 +968,7 @@ class LocalLinearModel(MemoryModel):
                 dq = np.linalg.solve(A, rhs)
             except np.linalg.LinAlgError:  # lam2 = 0 with a frozen joint: min-norm
                 dq = np.linalg.lstsq(A, rhs, rcond=None)[0]
-            if not np.isfinite(dq).all():
+            if not np.isfinite(dq).all():  # overflow against a huge penalty: the plain step's SVD rescue
                 dq = self._dls_step(J * free, residual, q_c, lam2)
             blocked = free & (((q_c <= lo) & (dq < 0)) | ((q_c >= hi) & (dq > 0)))
             if not blocked.any():
@@ -989,6 +989,12 @@ class LocalLinearModel(MemoryModel):
 
 
 _SPREAD_FLOOR = 1e-6  # spread_damping: singular values below this share of the largest count as this
+
+
+def _fit_weights(dist: np.ndarray) -> np.ndarray:
+    """Square roots of llm's Gaussian neighbour weights exp(-(d/h)^2 / 2), h the k-th distance."""
+    h = dist[-1] if dist[-1] > 0 else 1.0
+    return np.exp(-0.25 * (dist / h) ** 2)
 
 
 def _within_rounding(a, b) -> np.ndarray:

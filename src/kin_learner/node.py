@@ -26,6 +26,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 from rclpy.context import Context
 from rclpy.node import Node
+from rclpy.timer import Timer
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import UInt64
 from std_srvs.srv import Trigger
@@ -152,7 +153,7 @@ class LearnerNode(Node):
         # and, when evaluations are due, the evaluator's endpoints too (_peers_matched), for at
         # most one reply timeout: then it goes anyway, and the resends and timeouts report a
         # node that is not there as before.
-        self._link_wait: tuple[float, object] | None = None  # since, retry timer
+        self._link_wait: tuple[float, Timer] | None = None  # since, retry timer
         self._linked = False
         self.state = IDLE
         self._watchdog = self.create_timer(0.2, self._check_pauses)
@@ -270,18 +271,27 @@ class LearnerNode(Node):
     def _link_ready(self) -> bool:
         """Whether the first command may go; if not, _next is called again shortly."""
         if self._link_wait is None:
-            self._link_wait = (time.monotonic(), self.create_timer(0.005, self._next))
+            self._link_wait = (time.monotonic(), self.create_timer(0.005, self._link_tick))
         since, timer = self._link_wait
         if (self.lock.linked() and self._peers_matched()) or time.monotonic() - since > self.lock.timeout_s:
             self._linked = True
             timer.cancel()  # not destroyed: this may be its own callback
         return self._linked
 
+    def _link_tick(self) -> None:
+        if self.state == BABBLING:
+            self._next()
+        else:  # paused while waiting: wait afresh (a new deadline) when babbling resumes
+            self._link_wait[1].cancel()
+            self._link_wait = None
+
     def _peers_matched(self) -> bool:
         """With evaluations due, the evaluator's readers of `samples`, `checkpoint` and
         `inverse/reply` and its writer of `inverse/request` are matched. All are volatile but
         the checkpoint: rows or a reply sent before a reader matched were lost (an evaluation
-        without coverage, or one waiting 10 s for its request to be sent again)."""
+        without coverage, or one waiting 10 s for its request to be sent again). A learner with
+        evaluations due and no evaluator starts one reply timeout late (and then waits at its
+        first checkpoint for checkpoint_timeout_s, as before)."""
         if not self.eval_every:
             return True
         return (self._samples_pub.get_subscription_count() > 0 and self._checkpoint_pub.get_subscription_count() > 0
