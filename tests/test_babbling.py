@@ -308,3 +308,48 @@ def test_motor_babbling_resumes_identically_mid_movement(path):
 def test_motor_options_are_validated(kw, key):
     with pytest.raises(ConfigError, match=key):
         GoalBabbler.for_arm(Recorder([0.0, 0.0]), ARM, **kw)
+
+
+# -- frontier goals -----------------------------------------------------------------------------
+
+
+def test_frontier_goal_is_the_candidate_farthest_from_the_own_samples_up_to_its_reach():
+    import copy
+
+    model = make_model("wnn", ARM.dof, ARM.limits)
+    rng = np.random.default_rng(5)
+    q_own = rng.uniform(ARM.limits[:, 0], ARM.limits[:, 1] * 0.3, (40, 2))  # own samples in one corner of joint space
+    model.update_batch(q_own, ARM.fk(q_own))
+    q_far = rng.uniform(ARM.limits[:, 0], ARM.limits[:, 1], (200, 2))  # transferred ones everywhere: not reached
+    model.update_batch(q_far, ARM.fk(q_far), origin=origins.TRANSFERRED)
+    own_x = ARM.fk(q_own)
+    for reach in (0.05, 0.3, 10.0):
+        b = GoalBabbler(model, ARM.home, ARM.limits, BOX, seed=2, goals="frontier", frontier_candidates=6,
+                        frontier_reach=reach)
+        twin = copy.deepcopy(b._goal_rng)
+        cand = twin.uniform(b.bounds[:, 0], b.bounds[:, 1], size=(6, 2))
+        d = np.linalg.norm(cand[:, None] - own_x[None], axis=2).min(axis=1)
+        goal = b._draw_goal()
+        assert np.array_equal(goal, cand[np.argmax(np.where(d <= reach, d, 2 * reach - d))])
+        if reach == 10.0:  # every candidate within reach: the farthest from the own samples
+            assert np.array_equal(goal, cand[np.argmax(d)])
+        if reach == 0.05 and d.min() > reach:  # none within reach: the one nearest the data
+            assert np.array_equal(goal, cand[np.argmin(d)])
+
+
+def test_frontier_babbling_is_seeded_and_does_not_see_the_evaluator():
+    a, ba = babble(3, 200, goals="frontier")
+    b, _ = babble(3, 200, interleave=True, goals="frontier")  # queries between steps change nothing
+    u, _ = babble(3, 200)
+    assert ba.interest is None and ba.goals == "frontier"
+    assert np.array_equal(a.database.q, b.database.q)
+    assert not np.allclose(a.database.q, u.database.q)
+
+
+@pytest.mark.parametrize(("kw", "key"), [({"frontier_candidates": 0}, "frontier_candidates: got 0"),
+                                         ({"frontier_candidates": 2.5}, "frontier_candidates: got 2.5"),
+                                         ({"frontier_reach": 0.0}, "frontier_reach: got 0.0"),
+                                         ({"goals": "frontier"}, "goals: got 'frontier'.*without a sample database")])
+def test_frontier_options_are_validated(kw, key):
+    with pytest.raises(ConfigError, match=key):
+        GoalBabbler.for_arm(Recorder([0.0, 0.0]), ARM, **kw)

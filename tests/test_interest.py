@@ -124,16 +124,18 @@ def babble(n, goals="interest", seed=3, grid=None, every=50):
     return model, b
 
 
-def test_babbling_is_identical_for_two_different_test_grids():
+@pytest.mark.parametrize("goals", ["interest", "frontier"])
+def test_babbling_is_identical_for_two_different_test_grids(goals):
     small, large = grid_for(ARM, 30), grid_for(ARM, 100)
     assert len(small) != len(large)
-    a, ba = babble(400, grid=small)
-    b, bb = babble(400, grid=large)
-    c, _ = babble(400)  # and without any evaluation
+    a, ba = babble(400, goals, grid=small)
+    b, bb = babble(400, goals, grid=large)
+    c, _ = babble(400, goals)  # and without any evaluation
     for name in ("q", "x"):
         assert np.array_equal(getattr(a.database, name), getattr(b.database, name))
         assert np.array_equal(getattr(a.database, name), getattr(c.database, name))
-    assert np.array_equal(ba.interest.interests(), bb.interest.interests())
+    if goals == "interest":
+        assert np.array_equal(ba.interest.interests(), bb.interest.interests())
 
 
 def test_interest_goals_are_seeded_scored_per_subtarget_and_differ_from_uniform():

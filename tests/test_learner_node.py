@@ -60,6 +60,20 @@ def test_babbling_through_the_graph_equals_babbling_against_analytic_kinematics(
     assert np.array_equal(rows["q"], learner.model.database.q)
 
 
+def test_frontier_goals_through_the_graph_equal_the_pure_babbler(ros, tmp_path):
+    # the babbling.frontier_* parameters reach the babbler: the same database as in pure code
+    learner, _ = graph(ros, tmp_path, evaluator=False, samples=120, eval_every=0, autostart=True,
+                       **{"babbling.goals": "frontier", "babbling.frontier_candidates": 3,
+                          "babbling.frontier_reach": 0.15})
+    assert ros.spin_until(lambda: learner.state == "done", timeout=60)
+    arm = load_arm(ARM)
+    ref = make_model("wnn", arm.dof, arm.limits)
+    GoalBabbler.for_arm(ref, arm, seed=3, sigma=0.05, sigma_delta_ratio=0.1, goals="frontier",
+                        frontier_candidates=3, frontier_reach=0.15).run(arm.fk, 120)
+    assert learner.babbler.goals == "frontier" and learner.babbler.frontier_reach == 0.15
+    assert np.allclose(learner.model.database.q, ref.database.q, atol=1e-6)
+
+
 def test_a_reader_that_matches_after_the_evaluations_still_gets_them(ros, tmp_path):
     # A short run can end before the orchestrator's reader and the evaluator's writer have
     # matched each other; its evaluations must still reach the orchestrator (qos.RESULTS).

@@ -96,6 +96,7 @@ def test_a_node_that_dies_fails_its_run_with_its_name_and_log(graph_env, tmp_pat
 
 def test_a_condition_babbling_reaches_the_target_learner_only(tmp_path):
     cfg = dict(TINY, conditions={"curious": {"model": "wnn", "babbling": {"goals": "interest", "motor": 0.5}},
+                                 "edge": {"model": "wnn", "babbling": {"goals": "frontier", "frontier_reach": 0.1}},
                                  "plain": {"model": "wnn"}})
     exp = experiment_from_dict(cfg, (tmp_path / "t.yaml").resolve())
     orch = Orchestrator(exp, tmp_path / "out")
@@ -105,6 +106,9 @@ def test_a_condition_babbling_reaches_the_target_learner_only(tmp_path):
                                  exp.babbling_of(cond) if cond else None)
         return p["babbling.goals"], p["babbling.motor"], p["babbling.motor_path"]
     assert babbling("curious") == ("interest", 0.5, "jump")
+    assert babbling("edge") == ("frontier", 0.0, "jump")
+    p = orch._learner_params(exp.target_arm_path, "wnn", {}, 10, 0, tmp_path / "s.db", "r", 0, 0, exp.babbling_of("edge"))
+    assert p["babbling.frontier_reach"] == 0.1 and p["babbling.frontier_candidates"] == 8
     assert babbling("plain") == babbling(None) == ("uniform", 0.0, "jump")
 
 

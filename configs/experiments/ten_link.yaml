@@ -24,3 +24,9 @@ conditions:
 # Exploration). Babbling with it measured worse, so only the answers use it.
   llm_scratch_spread: {model: llm, answer_params: {spread_damping: 0.03}, baseline: llm_scratch,
                        label: "llm, answers with spread damping"}
+  # Goals at the frontier of the robot's own samples (babbling goals: frontier): of 8 candidate
+  # goals drawn in the box, the one farthest from every own sample, up to 0.2 m (kin_learner.babbling;
+  # chosen on tuning seeds 100-109, docs/results.md, Exploration); answers as llm_scratch_spread.
+  llm_frontier_spread: {model: llm, babbling: {goals: frontier, frontier_candidates: 8, frontier_reach: 0.2},
+                        answer_params: {spread_damping: 0.03}, baseline: llm_scratch_spread,
+                        label: "llm, frontier goals, answers with spread damping"}

@@ -15,6 +15,7 @@ from pathlib import Path
 from kin_bringup.schema import Field, check_mapping
 from kin_common.errors import ConfigError
 from kin_common.validate import load_yaml
+from kin_learner.babbling import GOALS
 from kin_sim.arm import Arm, arm_from_dict
 from kin_transfer.corruption import CORRUPTION_KINDS
 
@@ -81,10 +82,14 @@ BABBLING = {
     "sigma": Field(float, 0.05, lo=0.0, hi=10.0),
     "sigma_delta_ratio": Field(float, 0.1, lo=0.0, hi=10.0),
     "p_home": Field(float, 0.0, lo=0.0, hi=1.0),
-    "goals": Field(str, "uniform", choices=("uniform", "interest"), help="uniform in the task box, or active (competence progress)"),
+    "goals": Field(str, "uniform", choices=GOALS,
+                   help="uniform in the task box, active (competence progress), or the frontier of the own samples"),
     "regions": Field(int, 6, lo=1, hi=1000, help="goals: interest - regions per task-space axis"),
     "window": Field(int, 12, lo=2, hi=100_000, help="goals: interest - competences kept per region"),
     "uniform_share": Field(float, 0.2, lo=0.0, hi=1.0, help="goals: interest - share of uniform goals"),
+    "frontier_candidates": Field(int, 8, lo=1, hi=10_000, help="goals: frontier - candidate goals per movement"),
+    "frontier_reach": Field(float, 0.2, lo=1e-6, hi=100.0,
+                            help="goals: frontier - distance from the own samples that scores best (m)"),
     "motor": Field(float, 0.0, lo=0.0, hi=1.0, help="share of goal movements replaced by motor babbling (random postures)"),
     "motor_path": Field(str, "jump", choices=("jump", "line"), help="motor movements: T random postures, or a joint line to one"),
 }

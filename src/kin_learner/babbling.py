@@ -19,7 +19,12 @@ straight joint-space line, without noise.
 Goals: `goals="uniform"` draws them uniformly in the task box (Rolf 2011); `goals="interest"`
 draws them from a competence-progress interest model over regions of the box
 (kin_learner.interest, SAGG-RIAC in spirit) that scores every sub-target of a goal movement by
-how close the robot got to it.
+how close the robot got to it. `goals="frontier"` draws `frontier_candidates` goals uniformly
+in the box and heads for the one whose nearest own sample is farthest away, up to
+`frontier_reach` metres; past that the score falls again (reach - (d - reach)), so candidates far
+beyond everything the robot has reached, which are likely out of reach, lose to the edges of
+what it knows (docs/results.md, Exploration: a large gain on the ten-link arm, a loss on the
+three-link one).
 
 Verification visits (`verify`, with a checked transfer, kin_learner.trust): while the model
 holds transferred samples that no own sample has tested yet, a share of the movements goes on
@@ -48,13 +53,14 @@ from collections.abc import Callable
 
 import numpy as np
 
+from kin_common import origins
 from kin_common.errors import ConfigError
 from kin_learner.interest import InterestModel
 
 __all__ = ["GOALS", "MOTOR_PATHS", "GoalBabbler"]
 
 _HOME, _GOAL, _RETURN, _VISIT, _MOTOR = "home", "goal", "return", "visit", "motor"  # kinds of movement
-GOALS = ("uniform", "interest")  # how goals are chosen
+GOALS = ("uniform", "interest", "frontier")  # how goals are chosen
 MOTOR_PATHS = ("jump", "line")  # motor movements: T random postures, or a joint line to one
 
 
@@ -85,9 +91,13 @@ class GoalBabbler:
       sigma: std of the exploration-noise entries (rad per m for A, rad for b).
       sigma_delta_ratio: step of the noise walk relative to sigma.
       p_home: probability that a movement returns home instead of heading to a goal.
-      goals: "uniform" or "interest" (active goal selection, kin_learner.interest).
+      goals: "uniform", "interest" (active goal selection, kin_learner.interest) or
+        "frontier" (the candidate goal farthest from the own samples, up to a reach).
       regions, window, uniform_share: the interest model's cells per task axis, competences
         kept per region, share of uniform goals (used with goals="interest").
+      frontier_candidates, frontier_reach: candidate goals per movement and the distance (m)
+        from the own samples that scores best (used with goals="frontier"; the model needs a
+        `database`).
       verify: probability that a movement visits a transferred sample the robot has not
         tested yet (model.untested_sample, a kin_learner.trust.TrustedModel); 0: off.
       motor: probability that a movement which would go to a goal (no return home, no
@@ -111,6 +121,8 @@ class GoalBabbler:
         regions: int = 6,
         window: int = 12,
         uniform_share: float = 0.2,
+        frontier_candidates: int = 8,
+        frontier_reach: float = 0.2,
         verify: float = 0.0,
         motor: float = 0.0,
         motor_path: str = "jump",
@@ -134,6 +146,13 @@ class GoalBabbler:
         self.p_home = _probability("p_home", p_home)
         if goals not in GOALS:
             raise ConfigError("goals", goals, " or ".join(GOALS))
+        if (isinstance(frontier_candidates, bool) or not isinstance(frontier_candidates, int | np.integer)
+                or frontier_candidates < 1):
+            raise ConfigError("frontier_candidates", frontier_candidates, "an int >= 1")
+        self.frontier_candidates = int(frontier_candidates)
+        self.frontier_reach = _number("frontier_reach", frontier_reach, 0.0, low_open=True)
+        if goals == "frontier" and getattr(model, "database", None) is None:
+            raise ConfigError("goals", goals, "uniform or interest for a model without a sample database")
         self.verify = _probability("verify", verify)
         if self.verify > 0 and not callable(getattr(model, "untested_sample", None)):
             raise ConfigError("verify", verify, "0 unless the model checks its transfer (transfer.trust)")
@@ -152,7 +171,7 @@ class GoalBabbler:
         self._home_rng = np.random.default_rng(home_ss)
         self._verify_rng = np.random.default_rng(verify_ss)
         self.goals = goals
-        self.interest = None if goals == "uniform" else InterestModel(
+        self.interest = None if goals != "interest" else InterestModel(
             box, np.random.default_rng(interest_ss), regions=regions, window=window, uniform_share=uniform_share)
         # E(x) = A x + b, entries ~ N(0, sigma^2).
         self.A = self._noise_rng.normal(0.0, self.sigma, (d, self.task_dim))
@@ -229,8 +248,7 @@ class GoalBabbler:
                     self._visit_q = self._motor_rng.uniform(self.limits[:, 0], self.limits[:, 1])
                 else:
                     self._kind, self._start = _GOAL, self.x_last.copy()
-                    self.goal = (self._goal_rng.uniform(self.bounds[:, 0], self.bounds[:, 1]) if self.interest is None
-                                 else self.interest.sample())
+                    self.goal = self._draw_goal()
         frac = (self._step + 1) / self.n_subtargets
         if self._kind == _RETURN:
             return self._start + frac * (self.home - self._start), None
@@ -243,6 +261,24 @@ class GoalBabbler:
         target = self._start + frac * (self.goal - self._start)
         q = self.model.inverse(target) + self.noise(target)
         return np.clip(q, self.limits[:, 0], self.limits[:, 1]), target
+
+    def _draw_goal(self) -> np.ndarray:
+        if self.interest is not None:
+            return self.interest.sample()
+        lo, hi = self.bounds[:, 0], self.bounds[:, 1]
+        if self.goals == "uniform":
+            return self._goal_rng.uniform(lo, hi)
+        cand = self._goal_rng.uniform(lo, hi, size=(self.frontier_candidates, self.task_dim))
+        db = self.model.database
+        own = db.x[db.origin == origins.OWN]
+        if own.shape[0] == 0:
+            return cand[0]
+        # nearest own sample per candidate, once per movement (every T samples): n distances per
+        # candidate, one candidate at a time to keep the memory at n (the database's index also
+        # holds transferred samples, which are not what the robot has reached)
+        d = np.sqrt([((own - c) ** 2).sum(axis=1).min() for c in cand])
+        reach = self.frontier_reach
+        return cand[int(np.argmax(np.where(d <= reach, d, 2.0 * reach - d)))]
 
     def _verify_sample(self) -> tuple[np.ndarray, np.ndarray] | None:
         # Drawn only while the model holds untested transferred samples, from a generator of

@@ -72,6 +72,10 @@ class LearnerNode(Node):
         regions = declare(self, "babbling.regions", 6, "interest goals: regions per task axis", lo=1, hi=1000)
         window = declare(self, "babbling.window", 12, "interest goals: competences kept per region", lo=2, hi=100_000)
         uniform_share = declare(self, "babbling.uniform_share", 0.2, "interest goals: share of uniform goals", lo=0.0, hi=1.0)
+        frontier_candidates = declare(self, "babbling.frontier_candidates", 8, "frontier goals: candidates per movement",
+                                      lo=1, hi=10_000)
+        frontier_reach = declare(self, "babbling.frontier_reach", 0.2, "frontier goals: distance from the own "
+                                 "samples that scores best (m)", lo=1e-6, hi=100.0)
         verify = declare(self, "babbling.verify", 0.0, "share of movements that visit a transferred sample "
                          "no own one has tested yet (needs trust.enabled)", lo=0.0, hi=1.0)
         motor = declare(self, "babbling.motor", 0.0, "share of goal movements replaced by motor "
@@ -118,6 +122,7 @@ class LearnerNode(Node):
         self.babbler = GoalBabbler.for_arm(self.model, self.arm, seed=seed + restored, n_subtargets=n_sub,
                                            sigma=sigma, sigma_delta_ratio=ratio, p_home=p_home, goals=goals,
                                            regions=regions, window=window, uniform_share=uniform_share,
+                                           frontier_candidates=frontier_candidates, frontier_reach=frontier_reach,
                                            verify=verify, motor=motor, motor_path=motor_path)
         if restored:  # the arm is where the last own sample left it, not at a transferred point
             last_own = int(np.flatnonzero(self.model.database.origin == origins.OWN)[-1])
