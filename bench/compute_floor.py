@@ -57,7 +57,7 @@ def one_run(exp, cond, goals, seed: int) -> tuple[float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("config")
-    ap.add_argument("--cores", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--cores", type=int, default=len(os.sched_getaffinity(0)), help="default: the cores this process may use")
     ap.add_argument("--target", type=float, help="the sweep's wall-time target (s), printed beside the floor")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()

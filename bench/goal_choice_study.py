@@ -85,7 +85,7 @@ def main() -> None:
     ap.add_argument("--spread-damping", type=float, default=0.0, help="llm spread_damping of the answers")
     ap.add_argument("--checkpoints", default="1000,2000")
     ap.add_argument("--seeds", default="100-104", help="first-last, inclusive")
-    ap.add_argument("--variants", default="uniform;frontier:8:0.05;reachable:0.05:0.2",
+    ap.add_argument("--variants", default="uniform;frontier:8:0.2;reachable:0.05:0.2",
                     help="';'-separated: uniform, frontier:K:D, reachable:TOL:P; the first is the baseline")
     args = ap.parse_args()
     arm = load_arm(ROOT / f"configs/arms/{args.arm}.yaml")

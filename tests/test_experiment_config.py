@@ -57,6 +57,15 @@ def test_a_condition_babbles_its_own_way_over_the_top_level_babbling():
     assert again.babbling_of("a") == a and again.babbling_of("b") == b
 
 
+def test_frontier_keys_reach_the_conditions_that_babble_with_frontier_goals():
+    data = with_("conditions.a.babbling", {"goals": "frontier"})
+    data["babbling"] = {"frontier_reach": 0.1}  # top level, inherited by the frontier condition
+    exp = experiment_from_dict(data, Path("x.yaml").resolve())
+    assert exp.babbling_of("a")["goals"] == "frontier" and exp.babbling_of("a")["frontier_reach"] == 0.1
+    again = experiment_from_dict(exp.resolved(), Path("x.yaml").resolve())  # config.yaml loads back
+    assert again.babbling_of("a") == exp.babbling_of("a")
+
+
 def test_model_params_take_their_parameters_types():
     # an integer for a real-valued parameter would reach rclpy as an INTEGER override of a DOUBLE
     exp = experiment_from_dict(with_("conditions.a", {"model": "llm", "params": {"trim_tolerance": 1, "iterations": 2}}),
@@ -138,6 +147,9 @@ BAD = [
     ("condition babbling frontier reach", with_("conditions.a.babbling", {"goals": "frontier", "frontier_reach": 0.0}),
      "conditions.a.babbling.frontier_reach"),
     ("babbling frontier candidates", with_("babbling", {"frontier_candidates": 0}), "babbling.frontier_candidates"),
+    ("frontier key without frontier goals", with_("conditions.a.babbling", {"goals": "interest", "frontier_reach": 0.1}),
+     "conditions.a.babbling.frontier_reach"),
+    ("top-level frontier key that nothing uses", with_("babbling", {"frontier_candidates": 3}), "babbling.frontier_candidates"),
     ("condition babbling a list", with_("conditions.a.babbling", ["interest"]), "conditions.a.babbling"),
     ("sim mode", with_("sim", {"mode": "warp"}), "sim.mode"),
     ("sim noise negative", with_("sim", {"noise_std": -1.0}), "sim.noise_std"),

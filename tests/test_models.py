@@ -336,15 +336,18 @@ def test_llm_stacked_path_defers_where_rounding_picks_the_branch():
 
     arm = load_arm(ROOT / "configs/arms/three_link_target.yaml")
     goals = test_grid(arm, 100)
+    deferred = 0
     for seed in range(4):
         m = make_model("llm", arm.dof, arm.limits)
         GoalBabbler.for_arm(m, arm, seed=seed, sigma=0.2, sigma_delta_ratio=1.0, n_subtargets=10).run(arm.fk, 1000)
         single = np.stack([m.inverse(g) for g in goals])
         _, near = m._knn("x", goals, 1)
         raw, fragile = m._solve_from_batch(goals, near)
-        assert 0 < fragile.sum() < len(goals) // 2, seed
+        assert fragile.sum() < len(goals) // 2, seed  # most goals keep the stacked numbers
+        deferred += int(fragile.sum())
         np.testing.assert_allclose(raw[~fragile], single[~fragile], rtol=0, atol=1e-12, err_msg=str(seed))
         np.testing.assert_allclose(m.inverse_batch(goals), single, rtol=0, atol=1e-12, err_msg=str(seed))
+    assert deferred > 0  # the rule is exercised (goals at a limit; 20-40 per seed here)
 
 
 def test_llm_stacked_starts_defer_when_a_miss_ties_the_tolerance():

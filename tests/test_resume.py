@@ -205,6 +205,18 @@ def test_the_fingerprint_ignores_runs_and_parallel_only(tmp_path):
     assert expected_counts(250, 100) == [100, 200, 250] and expected_counts(200, 100) == [100, 200]
     with_motor = dict(TINY, conditions={"wnn": {"model": "wnn", "babbling": {"motor": 0.5}}, "nswnn": {"model": "nswnn"}})
     assert fingerprint(resolved(**with_motor)) != base  # a babbling change is another experiment
+    # a goal choice's own keys count only where that choice is made, with the values it runs with
+    babble = dict(TINY.get("babbling") or {})
+    unused = resolved()  # (the config check refuses this one; a fingerprint must not depend on it)
+    unused["babbling"]["frontier_reach"] = 0.5
+    assert fingerprint(unused) == base  # goals: uniform
+    def frontier(**kw):
+        return dict(TINY, conditions={"wnn": {"model": "wnn", "babbling": {"goals": "frontier", **kw}},
+                                      "nswnn": {"model": "nswnn"}})
+    edge = fingerprint(resolved(**frontier()))
+    assert edge != base and fingerprint(resolved(**frontier(frontier_reach=0.2))) == edge  # 0.2: the default
+    assert fingerprint(resolved(**frontier(frontier_reach=0.1))) != edge
+    assert fingerprint(resolved(**dict(frontier(), babbling=dict(babble, frontier_reach=0.1)))) != edge  # inherited
 
 
 def test_a_folder_written_before_later_babbling_keys_resumes(finished, tmp_path, capsys):
@@ -216,9 +228,10 @@ def test_a_folder_written_before_later_babbling_keys_resumes(finished, tmp_path,
     shutil.copytree(finished, out)
     old = yaml.safe_load((out / "config.yaml").read_text())
     for b in [old["babbling"], *(c.setdefault("babbling", {}) for c in old["conditions"].values())]:
-        b.update({k: v for k, v in old["babbling"].items() if k not in ("motor", "motor_path")})
-        b.pop("motor", None)
-        b.pop("motor_path", None)
+        later = ("motor", "motor_path", "frontier_candidates", "frontier_reach")
+        b.update({k: v for k, v in old["babbling"].items() if k not in later})
+        for k in later:
+            b.pop(k, None)
     (out / "config.yaml").write_text(yaml.safe_dump(old, sort_keys=False))
     for p in (out / "runs").glob("*.json"):
         rec = json.loads(p.read_text())

@@ -93,6 +93,7 @@ BABBLING = {
     "motor": Field(float, 0.0, lo=0.0, hi=1.0, help="share of goal movements replaced by motor babbling (random postures)"),
     "motor_path": Field(str, "jump", choices=("jump", "line"), help="motor movements: T random postures, or a joint line to one"),
 }
+FRONTIER_KEYS = ("frontier_candidates", "frontier_reach")  # read only with goals: frontier
 SOURCE = {
     "samples": Field(int, 5000, lo=1, hi=10_000_000, help="own samples the source babbles before transfer"),
     "model": Field(str, "wnn", choices=MODELS),
@@ -323,6 +324,10 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
         if c["babbling"] is not None:  # over the top-level babbling; the source's stays the top-level one
             merged = check_mapping(f"{p}.babbling", {**babbling, **c["babbling"]}, BABBLING, src)
             override = {k: merged[k] for k in c["babbling"]}
+            for key in FRONTIER_KEYS:
+                if key in c["babbling"] and merged["goals"] != "frontier":
+                    raise ConfigError(f"{p}.babbling.{key}", c["babbling"][key],
+                                      f"only with goals: frontier (this condition's goals: {merged['goals']})", src)
         answer = None
         if c["answer_params"]:
             if transfer is not None and transfer["trust"] is not None:
@@ -333,6 +338,12 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
             answer = {k: merged[k] for k in c["answer_params"]}
         conditions[str(name)] = Condition(str(name), c["model"], params, transfer, c["label"] or str(name), baseline,
                                           override, answer)
+    uses_frontier = babbling["goals"] == "frontier" or any(
+        (c.babbling or {}).get("goals") == "frontier" for c in conditions.values())
+    for key in FRONTIER_KEYS:  # the defaults are written into every config.yaml: only a change counts
+        if babbling[key] != BABBLING[key].default and not uses_frontier:
+            raise ConfigError(f"babbling.{key}", babbling[key], "only with goals: frontier (no condition babbles "
+                              "with it)", src)
     source = check_mapping("source", top["source"], SOURCE, src)
     if source_arm is not None:
         checked = _check_model("source", source["model"], source["params"] or {}, source_arm, src)

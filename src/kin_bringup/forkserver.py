@@ -179,12 +179,16 @@ def _settle() -> None:
         if module is None or not name.endswith((".msg", ".srv")):
             continue
         try:  # an odd module (a __getattr__ that raises) must not keep the server from starting
-            for attr in dir(module):
-                cls = getattr(module, attr, None)
-                if isinstance(cls, type) and hasattr(type(cls), "__import_type_support__"):
-                    check_for_type_support(cls)
+            classes = [getattr(module, attr, None) for attr in dir(module)]
         except Exception as e:  # noqa: BLE001 - a node loads what it needs itself (and reports it)
-            print(f"forkserver: type supports of {name} not all loaded: {e}", flush=True)
+            print(f"forkserver: type supports of {name} not loaded: {e}", flush=True)
+            continue
+        for cls in classes:
+            if isinstance(cls, type) and hasattr(type(cls), "__import_type_support__"):
+                try:
+                    check_for_type_support(cls)
+                except Exception as e:  # noqa: BLE001 - as above, for one class
+                    print(f"forkserver: no type support for {name}.{cls.__name__}: {e}", flush=True)
     inspect.getmodule(inspect.currentframe())
     gc.collect()
     gc.freeze()

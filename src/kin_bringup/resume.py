@@ -17,7 +17,8 @@ previous file is kept as config_history/<sha256 of the file>.yaml, so every reco
 fingerprint still belongs to a config in the folder. A changed or removed condition is
 refused (its runs would be orphaned or replaced).
 Babbling and trust keys added later (LATER_BABBLING_DEFAULTS, LATER_TRUST_SWITCHES) count only
-when they are not at the value that means "off", so folders written before them resume.
+when they are not at the value that means "off", and a goal choice's own keys (GOAL_CHOICE_KEYS)
+only where that choice is made, so folders written before them resume.
 
 Everything here only reads, but archive_config, which a resume calls once every check has
 passed: a refused resume leaves the folder as it was.
@@ -56,6 +57,9 @@ def normalised(resolved: dict) -> dict:
 # folder without them ran with): left out of the fingerprint, so those folders stay resumable and
 # their records' fingerprints stay valid.
 LATER_BABBLING_DEFAULTS = {"motor": 0.0, "motor_path": "jump"}
+# Babbling keys that only a goal choice reads: they count where that choice is made (top level or
+# a condition's override), with the values it runs with, and nowhere else.
+GOAL_CHOICE_KEYS = {"frontier": ("frontier_candidates", "frontier_reach")}
 # The same for parameters of a transfer's trust block (kin_learner.trust) added later: a switch,
 # its off value, and the keys that only count with it on (with tolerance_growth off neither it
 # nor its quantile changes a run; with fallback off, neither do its neighbours and radius).
@@ -67,6 +71,10 @@ def _without_later_defaults(babbling):
     if not isinstance(babbling, dict):
         return babbling
     return {k: v for k, v in babbling.items() if LATER_BABBLING_DEFAULTS.get(k, object()) != v}
+
+
+def _unused_goal_keys(goals) -> set[str]:
+    return {k for choice, keys in GOAL_CHOICE_KEYS.items() if choice != goals for k in keys}
 
 
 def _without_later_trust(c: dict) -> dict:
@@ -87,7 +95,10 @@ def comparable(resolved: dict) -> dict:
     the keys that differ from the top-level babbling (config.yaml once held a full copy per
     condition, now only the override: the same experiment either way)."""
     body = _fingerprinted(resolved)
-    top = _without_later_defaults(body.get("babbling"))
+    full = _without_later_defaults(body.get("babbling"))
+    top = full
+    if isinstance(full, dict):
+        top = {k: v for k, v in full.items() if k not in _unused_goal_keys(full.get("goals"))}
     if "babbling" in body:
         body["babbling"] = top
     if isinstance(body.get("conditions"), dict):
@@ -96,8 +107,11 @@ def comparable(resolved: dict) -> dict:
                 c = _without_later_trust(c)
             if not (isinstance(c, dict) and isinstance(c.get("babbling"), dict)):
                 return c
-            b = {k: v for k, v in _without_later_defaults(c["babbling"]).items()
-                 if not (isinstance(top, dict) and top.get(k, object()) == v)}
+            ran = (full if isinstance(full, dict) else {}) | c["babbling"]  # what its target babbled with
+            unused = _unused_goal_keys(ran.get("goals"))
+            b = {k: v for k, v in (_without_later_defaults(c["babbling"]) | {
+                     k: ran[k] for keys in GOAL_CHOICE_KEYS.values() for k in keys if k in ran}).items()
+                 if k not in unused and not (isinstance(top, dict) and top.get(k, object()) == v)}
             return {k: v for k, v in c.items() if k != "babbling"} | ({"babbling": b} if b else {})
         body["conditions"] = {name: own(c) for name, c in body["conditions"].items()}
     return body

@@ -23,8 +23,8 @@ how close the robot got to it. `goals="frontier"` draws `frontier_candidates` go
 in the box and heads for the one whose nearest own sample is farthest away, up to
 `frontier_reach` metres; past that the score falls again (reach - (d - reach)), so candidates far
 beyond everything the robot has reached, which are likely out of reach, lose to the edges of
-what it knows (docs/results.md, Exploration: a large gain on the ten-link arm, a loss on the
-three-link one).
+what it knows (docs/results.md, Exploration: a large gain on the ten-link arm, neutral to
+slightly worse on the three-link one).
 
 Verification visits (`verify`, with a checked transfer, kin_learner.trust): while the model
 holds transferred samples that no own sample has tested yet, a share of the movements goes on
@@ -270,12 +270,12 @@ class GoalBabbler:
             return self._goal_rng.uniform(lo, hi)
         cand = self._goal_rng.uniform(lo, hi, size=(self.frontier_candidates, self.task_dim))
         db = self.model.database
-        own = db.x[db.origin == origins.OWN]
+        own = db.x[db.origin != origins.TRANSFERRED]  # measured on this robot (own, correspondence)
         if own.shape[0] == 0:
             return cand[0]
         # nearest own sample per candidate, once per movement (every T samples): n distances per
         # candidate, one candidate at a time to keep the memory at n (the database's index also
-        # holds transferred samples, which are not what the robot has reached)
+        # holds transferred samples, which are not where the robot has been)
         d = np.sqrt([((own - c) ** 2).sum(axis=1).min() for c in cand])
         reach = self.frontier_reach
         return cand[int(np.argmax(np.where(d <= reach, d, 2.0 * reach - d)))]

@@ -284,6 +284,8 @@ class LearnerNode(Node):
         return self._linked
 
     def _link_tick(self) -> None:
+        if self._link_wait is None:  # a tick queued before its timer was cancelled
+            return
         if self.state == BABBLING:
             self._next()
         else:  # paused while waiting: wait afresh (a new deadline) when babbling resumes
