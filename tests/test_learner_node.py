@@ -102,21 +102,42 @@ def test_the_first_command_waits_for_the_simulator_instead_of_its_resend(ros, tm
     assert learner.counters["timeouts"] == 0 and learner.own_count == 30
 
 
+def test_a_pause_during_the_link_wait_waits_afresh_when_babbling_resumes(ros, tmp_path):
+    from std_srvs.srv import Trigger
+
+    learner = ros.add(LearnerNode(context=ros.context, namespace="/arm", parameter_overrides=params(
+        arm=ARM, model="wnn", samples=30, autostart=True, reply_timeout_s=20.0, seed=1)))
+    assert ros.spin_until(lambda: learner._link_wait is not None, timeout=5.0)  # waiting for a simulator
+    learner._srv_pause(Trigger.Request(), Trigger.Response())
+    assert ros.spin_until(lambda: learner._link_wait is None, timeout=5.0)  # the wait and its timer dropped
+    assert learner.state == "paused" and not learner._linked and learner.own_count == 0
+    ros.add(SimulatorNode(context=ros.context, namespace="/arm", parameter_overrides=params(arm=ARM)))
+    learner.start()  # a new wait, which the simulator's link ends
+    assert ros.spin_until(lambda: learner.state == "done", timeout=10.0)
+    assert learner.counters["timeouts"] == 0 and learner.own_count == 30
+
+
 def test_an_evaluation_request_waits_for_a_learner_to_read_it(ros):
     # The checkpoint is latched and can reach the evaluator before its request writer has
     # matched the learner's reader; the request then waits for the reader instead of being lost
-    # (and sent again a reply timeout, here 30 s, later).
+    # (and sent again a reply timeout later).
     from std_msgs.msg import UInt64
 
+    # Held for most of its reply timeout (here 2 s), it gets the whole timeout once it is sent.
     ev = ros.add(EvaluatorNode(context=ros.context, namespace="/arm", parameter_overrides=params(
-        arm=ARM, grid_count=16, reply_timeout_s=30.0)))
+        arm=ARM, grid_count=16, reply_timeout_s=2.0)))
     fake = ros.node("fake_learner")
     fake.create_publisher(UInt64, "/arm/checkpoint", qos.LATCHED).publish(UInt64(data=10))
     assert ros.spin_until(lambda: ev._pending is not None, timeout=5)
+    held_since = ev._pending[2]
+    ros.spin_for(1.4)  # held, with no reader to send it to
+    assert ev._unsent is not None and ev.counters["request_timeouts"] == 0
     requests = []
     fake.create_subscription(PoseArray, "/arm/inverse/request", requests.append, qos.EVENTS)
     assert ros.spin_until(lambda: requests, timeout=5)
-    assert len(requests[0].poses) == len(ev.goals) and ev.counters["request_timeouts"] == 0
+    ros.spin_for(0.9)  # past 2 s from the first try, but within 2 s of the send: not sent again
+    assert len(requests) == 1 and len(requests[0].poses) == len(ev.goals)
+    assert ev.counters["request_timeouts"] == 0 and ev._pending[2] > held_since + 1.0
 
 
 def test_answer_parameters_change_the_answers_and_not_the_babbling(ros, tmp_path):
