@@ -22,7 +22,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
+from goal_choice_study import print_paired  # bench/, the script's own folder
 
 from kin_eval.grid import test_grid
 from kin_learner.babbling import GoalBabbler
@@ -88,17 +88,7 @@ def main() -> None:
                 err = np.linalg.norm(arm.fk(answer(model, goals, variant)) - goals, axis=1)
                 rates[v, s, c] = np.mean(err < 0.01)
     print(f"{args.arm}, sigma {args.sigma}, motor {args.motor}, seeds {args.seeds}; reaching rate at {checkpoints}")
-    for v, variant in enumerate(variants):
-        line = f"{variant:18s} " + " ".join(f"{r:.3f}" for r in rates[v].mean(axis=0))
-        if v:
-            d = rates[v] - rates[0]
-            cis = []
-            for c in range(len(checkpoints)):
-                m, se = d[:, c].mean(), stats.sem(d[:, c])
-                lo_, hi_ = (m, m) if se == 0 else stats.t.interval(0.95, len(seeds) - 1, loc=m, scale=se)
-                cis.append(f"{m:+.3f} [{lo_:+.3f}, {hi_:+.3f}]")
-            line += "   diff " + " ".join(cis)
-        print(line, flush=True)
+    print_paired(variants, rates, 18)
 
 
 if __name__ == "__main__":

@@ -24,9 +24,9 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 from kin_eval.grid import test_grid
+from kin_eval.paired import paired_point
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
 from kin_sim import load_arm
@@ -53,6 +53,22 @@ class _ReachableGoals:
             if np.linalg.norm(self.model.forward(self.model.inverse(g)) - g) < tol or self.rng.random() < keep:
                 return g
         return g
+
+
+def print_paired(names: list[str], rates: np.ndarray, width: int) -> None:
+    """One line per variant: mean rate per checkpoint, and for all but the first the paired
+    difference to it over the seeds, mean [95 % t interval] (kin_eval.paired, as summary.json);
+    rates is (variants, seeds, checkpoints)."""
+    for v, name in enumerate(names):
+        line = f"{name:{width}s} " + " ".join(f"{r:.3f}" for r in rates[v].mean(axis=0))
+        if v:
+            cis = []
+            for d in (rates[v] - rates[0]).T:
+                m, lo, hi, _ = paired_point(d)
+                lo, hi = (m, m) if np.isnan(lo) else (lo, hi)  # no spread: the interval is the mean
+                cis.append(f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}]")
+            line += "   diff " + " ".join(cis)
+        print(line, flush=True)
 
 
 def one_seed(arm, goals, args, variant: str, seed: int, checkpoints) -> list[float]:
@@ -99,17 +115,7 @@ def main() -> None:
             raise SystemExit(f"--variants: {v!r}; allowed: uniform, frontier:K:D, reachable:TOL:P")
     rates = np.array([[one_seed(arm, goals, args, v, s, checkpoints) for s in seeds] for v in variants])
     print(f"{args.arm}, sigma {args.sigma}, motor {args.motor}, seeds {args.seeds}; reaching rate at {checkpoints}")
-    for i, v in enumerate(variants):
-        line = f"{v:22s} " + " ".join(f"{r:.3f}" for r in rates[i].mean(axis=0))
-        if i:
-            d = rates[i] - rates[0]
-            cis = []
-            for c in range(len(checkpoints)):
-                m, se = d[:, c].mean(), stats.sem(d[:, c])
-                lo_, hi_ = (m, m) if se == 0 else stats.t.interval(0.95, len(seeds) - 1, loc=m, scale=se)
-                cis.append(f"{m:+.3f} [{lo_:+.3f}, {hi_:+.3f}]")
-            line += "   diff " + " ".join(cis)
-        print(line, flush=True)
+    print_paired(variants, rates, 22)
 
 
 if __name__ == "__main__":
