@@ -56,14 +56,16 @@ def arms(pair: str):
     raise SystemExit(f"--pair: got {pair!r}; allowed: three_link, ten_link")
 
 
-def source_data(src_arm, seed: int, n: int = 5000):
-    """The source's own database after n samples of WNN goal babbling (orchestrator's seed)."""
-    path = CACHE / f"source_{src_arm.name}_{seed}_{n}.npz"
+def source_data(src_arm, seed: int, n: int = 5000, model: str = "wnn", sigma: float = BABBLING["sigma"]):
+    """The source's own database after n samples of goal babbling with `model` (orchestrator's
+    seed; the source babbles with the experiment's babbling, as the orchestrator's does)."""
+    tag = "" if (model, sigma) == ("wnn", BABBLING["sigma"]) else f"_{model}_s{sigma:g}"
+    path = CACHE / f"source_{src_arm.name}_{seed}_{n}{tag}.npz"
     if path.exists():
         d = np.load(path)
         return d["q"], d["x"]
-    m = make_model("wnn", src_arm.dof, src_arm.limits)
-    GoalBabbler.for_arm(m, src_arm, seed=seed + 1_000_003, **BABBLING).run(src_arm.fk, n)
+    m = make_model(model, src_arm.dof, src_arm.limits)
+    GoalBabbler.for_arm(m, src_arm, seed=seed + 1_000_003, **{**BABBLING, "sigma": sigma}).run(src_arm.fk, n)
     CACHE.mkdir(parents=True, exist_ok=True)
     np.savez(path, q=m.database.q, x=m.database.x)
     return m.database.q.copy(), m.database.x.copy()
@@ -86,12 +88,12 @@ class Transfer:
         return support_mask(self.mapper, self.zs, join_joint(self.qs_src, self.xs_src), quantile)[0]
 
 
-def lpa_transfer(db, src_arm, seed: int, at: int, corruption=None) -> Transfer:
+def lpa_transfer(db, src_arm, seed: int, at: int, corruption=None, source=("wnn", BABBLING["sigma"])) -> Transfer:
     """The transfer at T_guided = `at`: the source replays the target's first `at` own commands,
     LPA with joint clustering fitted on the pairs maps the source's database (source_data), and
     with corruption = (fraction, kind, size) that share of the mapped points is perturbed
     (seed + 17, kin_transfer.corruption)."""
-    qs_src, xs_src = source_data(src_arm, seed)
+    qs_src, xs_src = source_data(src_arm, seed, model=source[0], sigma=source[1])
     own = db.origin == origins.OWN
     q_t, x_t = db.q[own][:at], db.x[own][:at]
     q_s = source_commands(q_t, src_arm.dof, lower=src_arm.lower, upper=src_arm.upper)
@@ -115,7 +117,7 @@ def parse(cond: str):
 
 
 def run(args) -> dict:
-    cond, seed, samples, every, at, corruption, pair = args
+    cond, seed, samples, every, at, corruption, pair, sigma, source_model, answer_params = args
     src_arm, arm = arms(pair)
     model_name, transfer, filt = parse(cond)
     grid = test_grid(arm, 100)
@@ -137,13 +139,17 @@ def run(args) -> dict:
         key, sep, value = part.partition("=")
         if sep and key in shares:
             shares[key] = float(value)
-    goals = "interest" if "interest" in filt.split("+") else "uniform"  # kin_learner.interest goals
-    bab = GoalBabbler.for_arm(model, arm, seed=seed, goals=goals, **shares, **BABBLING)
+    parts = filt.split("+")  # goals: interest (kin_learner.interest) or frontier (K 8, D 0.2)
+    goals = "interest" if "interest" in parts else "frontier" if "frontier" in parts else "uniform"
+    bab = GoalBabbler.for_arm(model, arm, seed=seed, goals=goals, **shares, **{**BABBLING, "sigma": sigma})
+    # the answers to the evaluation: a second model over the same database (its retirements
+    # included), as the learner's answer.<key> parameters make it
+    answerer = make_model(model_name, arm.dof, arm.limits, database=model.database, **answer_params) if answer_params else model
     out = {"cond": cond, "seed": seed, "samples": [], "rate": [], "err": []}
     t0 = time.process_time()
 
     def evaluate(n):
-        q = model.inverse_batch(grid)
+        q = answerer.inverse_batch(grid)
         e = np.linalg.norm(arm.fk(q) - grid, axis=1)
         out["samples"].append(n)
         out["rate"].append(float(np.mean(e < 0.01)))
@@ -154,11 +160,11 @@ def run(args) -> dict:
         bab.run(arm.fk, at)
         done = at
         evaluate(done)  # the "before" point, T_guided, without the transfer
-        t = lpa_transfer(model.database, src_arm, seed, at, corruption)
+        t = lpa_transfer(model.database, src_arm, seed, at, corruption, (source_model, sigma))
         qm, xm = t.qm, t.xm
         err_true = true_errors(qm, xm, arm)
         keep = np.ones(len(qm), bool)
-        if filt == "oracle":
+        if "oracle" in filt.split("+"):
             keep = err_true < 0.005
         elif filt == "onlyown":
             keep[:] = False
@@ -195,6 +201,11 @@ def run(args) -> dict:
     return out
 
 
+def _source(args) -> None:
+    pair, seed, model, sigma = args
+    source_data(arms(pair)[0], seed, model=model, sigma=sigma)
+
+
 def _vet_stats(retired, err_true):
     bad = err_true >= 0.005
     return {"retired": int(retired.sum()), "bad": int(bad.sum()),
@@ -223,6 +234,9 @@ def main(argv=None) -> int:
     ap.add_argument("--pair", default="three_link")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", default="", help="append raw per-run results to this file")
+    ap.add_argument("--sigma", type=float, default=BABBLING["sigma"], help="babbling noise of target and source")
+    ap.add_argument("--source-model", default="wnn", help="the source's model (ten_link.yaml: llm)")
+    ap.add_argument("--answer-params", default="", help="key=value,...: the answers' model parameters (answer_params)")
     a = ap.parse_args(argv)
     corruption = None
     if a.corrupt:
@@ -231,9 +245,11 @@ def main(argv=None) -> int:
     seeds = seeds_arg(a.seeds)
     conds = a.conditions.split(",")
     src_arm, _ = arms(a.pair)
-    for s in seeds:  # pre-train sources once, before the pool
-        source_data(src_arm, s)
-    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair) for c in conds for s in seeds]
+    answer = {k: float(v) for k, v in (kv.split("=") for kv in a.answer_params.split(",") if kv)}
+    with ProcessPoolExecutor(a.jobs) as ex:  # pre-train sources once, before the runs
+        list(ex.map(_source, [(a.pair, s, a.source_model, a.sigma) for s in seeds]))
+    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair, a.sigma, a.source_model, answer)
+            for c in conds for s in seeds]
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(run, jobs))
     if a.json:

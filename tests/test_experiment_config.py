@@ -91,9 +91,13 @@ def test_answer_params_are_checked_typed_and_kept_in_the_resolved_config():
         experiment_from_dict(with_("conditions.a", {"model": "wnn", "answer_params": {"spread_damping": 0.1}}),
                              Path("x.yaml").resolve())
     assert "conditions.a.answer_params" in str(e.value) and "spread_damping" in str(e.value)
-    with pytest.raises(ConfigError, match="conditions.b.answer_params.*transfer.trust"):
+    # with the checked transfer too (TrustedModel.answering), and still checked against the model
+    checked = experiment_from_dict(with_("conditions.b", {"model": "llm", "transfer": {"at": 100, "trust": {}},
+                                                          "answer_params": {"spread_damping": 0.1}}), Path("x.yaml").resolve())
+    assert checked.conditions["b"].answer_params == {"spread_damping": 0.1}
+    with pytest.raises(ConfigError, match="conditions.b.answer_params"):
         experiment_from_dict(with_("conditions.b", {"model": "llm", "transfer": {"at": 100, "trust": {}},
-                                                    "answer_params": {"spread_damping": 0.1}}), Path("x.yaml").resolve())
+                                                    "answer_params": {"spread_damping": -1}}), Path("x.yaml").resolve())
 
 
 def test_trust_verify_needs_the_probe_and_unknown_trust_keys_list_every_key():

@@ -18,6 +18,7 @@ from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
 from kin_learner.node import LearnerNode
 from kin_learner.store import SampleStore
+from kin_learner.trust import TrustedAnswers
 from kin_sim.arm import load_arm
 from kin_sim.node import SimulatorNode
 
@@ -144,12 +145,17 @@ def test_answer_parameters_change_the_answers_and_not_the_babbling(ros, tmp_path
     # answer.<key>: the evaluator's answers come from a model with those parameters over the
     # same database; babbling (which asks the learner's own model) is the same sample for sample.
     learners = []
-    for name, extra in (("plain", {}), ("held", {"answer.spread_damping": 0.5})):
+    for name, extra in (("plain", {}), ("held", {"answer.spread_damping": 0.5}),
+                        ("checked", {"answer.spread_damping": 0.5, "trust.enabled": True, "trust.fallback": "own"})):
         ros.add(SimulatorNode(context=ros.context, namespace=f"/{name}", parameter_overrides=params(arm=ARM)))
         learners.append(ros.add(LearnerNode(context=ros.context, namespace=f"/{name}", parameter_overrides=params(
             arm=ARM, model="llm", samples=200, autostart=True, seed=5, **extra))))
-    plain, held = learners
-    assert ros.spin_until(lambda: plain.state == held.state == "done", timeout=60)
+    plain, held, checked = learners
+    assert ros.spin_until(lambda: plain.state == held.state == checked.state == "done", timeout=60)
+    # with trust: the checks' answers (TrustedModel.answering), over the checked model's database
+    assert isinstance(checked.answer_model, TrustedAnswers) and checked.answer_model.database is checked.model.database
+    assert checked.answer_model.params()["spread_damping"] == 0.5 and checked.model.params()["spread_damping"] == 0.0
+    assert np.array_equal(checked.model.database.q, plain.model.database.q)
     assert plain.answer_model is plain.model and held.answer_model is not held.model
     assert held.answer_model.database is held.model.database
     assert held.answer_model.params()["spread_damping"] == 0.5 and held.model.params()["spread_damping"] == 0.0
@@ -157,7 +163,7 @@ def test_answer_parameters_change_the_answers_and_not_the_babbling(ros, tmp_path
     replies = {}
     client = ros.node("client")
     goals = np.array([[0.9, 0.4], [0.2, -0.8], [1.1, 0.0]])
-    for name in ("plain", "held"):
+    for name in ("plain", "held", "checked"):
         client.create_subscription(JointTrajectory, f"/{name}/inverse/reply", lambda m, n=name: replies.setdefault(n, m),
                                    qos.EVENTS)
         pub = client.create_publisher(PoseArray, f"/{name}/inverse/request", qos.EVENTS)
@@ -166,10 +172,11 @@ def test_answer_parameters_change_the_answers_and_not_the_babbling(ros, tmp_path
         for p, g in zip(req.poses, goals, strict=True):
             p.position.x, p.position.y = g
         pub.publish(req)
-    assert ros.spin_until(lambda: len(replies) == 2, timeout=10)
+    assert ros.spin_until(lambda: len(replies) == 3, timeout=10)
     got = {n: np.array([p.positions for p in m.points]) for n, m in replies.items()}
     assert np.array_equal(got["plain"], plain.model.inverse_batch(goals))
     assert np.array_equal(got["held"], held.answer_model.inverse_batch(goals))
+    assert np.array_equal(got["checked"], got["held"])  # no transfer: the checks change nothing
     assert not np.allclose(got["plain"], got["held"], atol=1e-6)
 
 

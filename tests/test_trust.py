@@ -472,6 +472,39 @@ def test_fallback_answers_a_wrongly_mapped_region_from_own_samples_and_elsewhere
     assert m.params()["trust"]["fallback"] == "own" and m.retired_count() == 0  # it retires nothing
 
 
+def test_answers_with_other_parameters_keep_the_checks_and_the_fallbacks_choice():
+    # TrustedModel.answering (a learner's answer.<key> with trust): models of the same kind over
+    # the same databases, so retirements hold at once, and the fallback picks the same model per goal
+    m, centre, rng = _region_transfer()
+    ans = m.answering(iterations=1)
+    assert ans.database is m.database and ans.params()["iterations"] == 1 and m.params()["iterations"] == 3
+    assert ans.params()["trust"]["fallback"] == "own"
+    inside = ARM.fk(centre + rng.uniform(-0.15, 0.15, (12, 2)))
+    outside = ARM.fk(np.array([[-1.0, 0.3], [0.2, -0.9], [-0.6, -0.6], [1.0, -0.2]]))
+    goals = np.r_[inside, outside]
+    before = m.answered_own
+    own = m._own_answers(goals)
+    assert own[:12].sum() >= 9 and not own[12:].any()
+    got = ans.inverse_batch(goals)
+    assert m.answered_own - before == own.sum()  # the choice is counted as the model's own answers are
+    like = lambda db: make_model("llm", 2, ARM.limits, database=db, iterations=1)  # noqa: E731
+    np.testing.assert_array_equal(got[own], like(m.own_model.database).inverse_batch(goals[own]))
+    np.testing.assert_array_equal(got[~own], like(m.database).inverse_batch(goals[~own]))
+    assert not np.allclose(got, m.inverse_batch(goals), atol=1e-6)  # the parameters matter
+    np.testing.assert_allclose(ans.inverse(goals[0]), got[0], rtol=0, atol=1e-12)  # stacked: to rounding
+    # retirements: a transferred point retired after answering() leaves the answers' searches too
+    t = TrustedModel(make_model("llm", 2, ARM.limits), consistency="off", contradiction="off", probe="off")
+    Q = ARM.sample_q(rng, 300)
+    t.update_batch(Q, ARM.fk(Q))
+    idx = t.insert_transferred(Q[:40] + 0.01, ARM.fk(Q[:40]) + 0.05)
+    a = t.answering(iterations=1)
+    t.database.retire(idx)
+    fresh = make_model("llm", 2, ARM.limits, iterations=1)
+    fresh.update_batch(Q, ARM.fk(Q))
+    g = ARM.fk(Q[:40] + 0.01)
+    np.testing.assert_allclose(a.inverse_batch(g), fresh.inverse_batch(g), rtol=0, atol=1e-12)
+
+
 def test_fallback_works_with_wnn_and_without_a_transfer_changes_nothing():
     # WNN: the same switch (whether it pays is measured in docs/results.md, not asserted: its
     # coarse averaging predicts a shifted region's own samples badly with or without the shift)

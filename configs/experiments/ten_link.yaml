@@ -30,3 +30,15 @@ conditions:
   llm_frontier_spread: {model: llm, babbling: {goals: frontier, frontier_candidates: 8, frontier_reach: 0.2},
                         answer_params: {spread_damping: 0.03}, baseline: llm_scratch_spread,
                         label: "llm, frontier goals, answers with spread damping"}
+  # The transfer with the same exploration and answers as llm_frontier_spread: plain LPA, and
+  # LPA checked by the target (support filter, batch consistency, probe, contradiction; the
+  # answers keep the checks' retirements: TrustedModel.answering). Compared per seed with
+  # llm_frontier_spread (docs/results.md, Exploration: the checked transfer on ten links).
+  llm_lpa_frontier_spread: {model: llm, babbling: {goals: frontier, frontier_candidates: 8, frontier_reach: 0.2},
+                            answer_params: {spread_damping: 0.03}, baseline: llm_frontier_spread,
+                            label: "llm, LPA, frontier goals, answers with spread damping",
+                            transfer: {method: lpa, params: {clustering: joint}, at: 900}}
+  llm_lpa_trust_frontier_spread: {model: llm, babbling: {goals: frontier, frontier_candidates: 8, frontier_reach: 0.2},
+                                  answer_params: {spread_damping: 0.03}, baseline: llm_frontier_spread,
+                                  label: "llm, LPA checked (trust), frontier goals, answers with spread damping",
+                                  transfer: {method: lpa, params: {clustering: joint}, at: 900, trust: {}}}

@@ -330,9 +330,6 @@ def experiment_from_dict(data: dict, path: Path, overrides: dict | None = None) 
                                       f"only with goals: frontier (this condition's goals: {merged['goals']})", src)
         answer = None
         if c["answer_params"]:
-            if transfer is not None and transfer["trust"] is not None:
-                raise ConfigError(f"{p}.answer_params", c["answer_params"],
-                                  "none with transfer.trust (the checks wrap the model the learner babbles with)", src)
             merged = _check_model(f"{p}.answer_params", c["model"], {**(c["params"] or {}), **c["answer_params"]},
                                   target_arm, src)
             answer = {k: merged[k] for k in c["answer_params"]}

@@ -35,7 +35,6 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from kin_common import origins, qos
 from kin_common.cloud import CloudError, SampleBatch, from_cloud, to_cloud
 from kin_common.diagnostics import Counters, DiagnosticsPublisher
-from kin_common.errors import ConfigError
 from kin_common.lockstep import MAX_ABS, LockstepClient
 from kin_common.params import declare
 from kin_common.runner import run_node
@@ -105,12 +104,11 @@ class LearnerNode(Node):
             self.model = TrustedModel(self.model, **self._declare_params("trust", TRUST_PARAMS))
         self.answer_model = self.model
         if answer_params != model_params:
-            if trusted:
-                raise ConfigError("answer", answer_params, "the model's own parameters with trust.enabled "
-                                  "(the checks wrap the model the learner babbles with)")
-            # same database: the answers see every sample the babbling model has
-            self.answer_model = make_model(model_name, self.arm.dof, self.arm.limits,
-                                           database=self.model.database, **answer_params)
+            # same database: the answers see every sample (and, with trust, every retirement and
+            # the fallback's choice of model) the babbling model has
+            self.answer_model = (self.model.answering(**answer_params) if trusted else
+                                 make_model(model_name, self.arm.dof, self.arm.limits,
+                                            database=self.model.database, **answer_params))
         self.model_name = model_name
         self.counters = Counters("samples", "transferred_inserted", "transfer_batches", "rejected_transferred_rows",
                                  "rejected_transfer_batches", "rejected_requests", "inverse_requests",

@@ -55,7 +55,7 @@ from kin_common.errors import ConfigError
 from kin_common.validate import finite_rows
 from kin_learner.models import _RCOND, EmptyModelError, MemoryModel, Param
 
-__all__ = ["TRUST_MODELS", "TRUST_PARAMS", "TrustedModel", "own_evidence", "validate_params"]
+__all__ = ["TRUST_MODELS", "TRUST_PARAMS", "TrustedAnswers", "TrustedModel", "own_evidence", "validate_params"]
 
 TRUST_MODELS = ("nn", "wnn", "nswnn", "llm")
 _CONSISTENCY_ROUNDS = 3
@@ -102,6 +102,27 @@ TRUST_PARAMS: dict[str, Param] = {
     "fallback_radius": Param(float, 0.05, low=0.0, low_open=True,
                              doc="only judged own samples this close to the goal vote (m)"),
 }
+
+
+class TrustedAnswers:
+    """inverse / inverse_batch of a TrustedModel answered by models with other parameters
+    (TrustedModel.answering); updates go to the TrustedModel, never here."""
+
+    def __init__(self, trusted: TrustedModel, model: MemoryModel, own: MemoryModel | None):
+        self._trusted, self.model, self._own = trusted, model, own
+
+    @property
+    def database(self):
+        return self.model.database
+
+    def params(self) -> dict:
+        return {**self.model.params(), "trust": self._trusted.params()["trust"]}
+
+    def inverse(self, x):
+        return self.inverse_batch(np.asarray(x, dtype=float).reshape(1, -1))[0]
+
+    def inverse_batch(self, X):
+        return self._trusted._inverse_batch(X, self.model, self._own)
 
 
 def validate_params(params: dict) -> dict:
@@ -223,18 +244,29 @@ class TrustedModel:
         return self.model.inverse(x)
 
     def inverse_batch(self, X):
+        return self._inverse_batch(X, self.model, self._own)
+
+    def _inverse_batch(self, X, model: MemoryModel, own_model: MemoryModel | None):
         if self._own is None:
-            return self.model.inverse_batch(X)
+            return model.inverse_batch(X)
         X = finite_rows(X, self.task_dim, "X")
         own = self._own_answers(X)
         if not own.any():
-            return self.model.inverse_batch(X)
+            return model.inverse_batch(X)
         self.answered_own += int(own.sum())
         out = np.empty((X.shape[0], self.dof))
-        out[own] = self._own.inverse_batch(X[own])
+        out[own] = own_model.inverse_batch(X[own])
         if not own.all():
-            out[~own] = self.model.inverse_batch(X[~own])
+            out[~own] = model.inverse_batch(X[~own])
         return out
+
+    def answering(self, **params) -> TrustedAnswers:
+        """The same answers with other model parameters (a learner's answer.<key>): models of the
+        same kind over the same databases, so they see every sample and every retirement as they
+        happen, and, with the fallback, the same choice of model per goal."""
+        def like(m: MemoryModel) -> MemoryModel:
+            return type(m)(m.dof, m.limits, m.task_dim, database=m.database, **{**m._params, **params})
+        return TrustedAnswers(self, like(self.model), None if self._own is None else like(self._own))
 
     def forward(self, q):
         return self.model.forward(q)
