@@ -22,7 +22,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from goal_choice_study import print_paired  # bench/, the script's own folder
+from paired_diff import print_paired  # bench/, the script's own folder
 
 from kin_eval.grid import test_grid
 from kin_learner.babbling import GoalBabbler

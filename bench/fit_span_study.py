@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
+from paired_diff import cells  # bench/, the script's own folder
 
 from kin_eval.grid import test_grid
 from kin_learner import models
@@ -129,8 +129,7 @@ def main() -> None:
             base = r
         else:
             d = r - base
-            hw = stats.t.ppf(0.975, len(d) - 1) * d.std(0, ddof=1) / np.sqrt(len(d))
-            line += "   diff " + " ".join(f"{m:+.3f} [{m - h:+.3f}, {m + h:+.3f}]" for m, h in zip(d.mean(0), hw, strict=True))
+            line += "   diff " + cells(d)
         print(line, flush=True)
 
 

@@ -24,9 +24,9 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from paired_diff import print_paired  # bench/, the script's own folder
 
 from kin_eval.grid import test_grid
-from kin_eval.paired import paired_point
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
 from kin_sim import load_arm
@@ -53,22 +53,6 @@ class _ReachableGoals:
             if np.linalg.norm(self.model.forward(self.model.inverse(g)) - g) < tol or self.rng.random() < keep:
                 return g
         return g
-
-
-def print_paired(names: list[str], rates: np.ndarray, width: int) -> None:
-    """One line per variant: mean rate per checkpoint, and for all but the first the paired
-    difference to it over the seeds, mean [95 % t interval] (kin_eval.paired, as summary.json);
-    rates is (variants, seeds, checkpoints)."""
-    for v, name in enumerate(names):
-        line = f"{name:{width}s} " + " ".join(f"{r:.3f}" for r in rates[v].mean(axis=0))
-        if v:
-            cis = []
-            for d in (rates[v] - rates[0]).T:
-                m, lo, hi, _ = paired_point(d)
-                lo, hi = (m, m) if np.isnan(lo) else (lo, hi)  # no spread: the interval is the mean
-                cis.append(f"{m:+.3f} [{lo:+.3f}, {hi:+.3f}]")
-            line += "   diff " + " ".join(cis)
-        print(line, flush=True)
 
 
 def one_seed(arm, goals, args, variant: str, seed: int, checkpoints) -> list[float]:

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
+from paired_diff import paired_ci  # bench/, the script's own folder
 
 from kin_common import origins
 from kin_eval.grid import test_grid
@@ -278,7 +278,7 @@ def main(argv=None) -> int:
                     ib = len(b["samples"]) - 1 - b["samples"][::-1].index(n)
                     bv.append(r["rate"][i] - b["rate"][ib])
             if c != conds[0] and len(bv) > 1 and np.std(bv) > 0:
-                lo, hi = stats.t.interval(0.95, len(bv) - 1, loc=np.mean(bv), scale=stats.sem(bv))
+                _, lo, hi = paired_ci(bv)
                 line += f"{m:7.3f} {np.mean(bv):+.3f}[{lo:+.2f},{hi:+.2f}]"
             elif c != conds[0] and bv:
                 line += f"{m:7.3f} {np.mean(bv):+.3f}{'':12}"
