@@ -13,7 +13,9 @@ samples; the grid never reaches the learner.
 A condition is `<model>_<transfer>[_<filter>]` with transfer in scratch|lpa, filter in
 oracle|support[=quantile]|trust|trust:<key>=<value>:... (kin_learner.trust parameters)|verify=<share>
 (babbling visits untested transferred postures, with trust)|interest (interest-driven goals)|motor=<share>
-(that share of the goal movements motor babbling: random postures, motor_path jump), joined with
+(that share of the goal movements motor babbling: random postures, motor_path jump)|frontier (frontier
+goals)|resid=<share> (after the support filter, drop the points mapped by LPA components whose pair
+residual is worse than all but that share of the pairs'; measured no gain), joined with
 + (support=0.05+trust+verify=0.3); a scratch condition takes them too (llm_scratch_interest). Prints per-condition means
 and the mean paired difference to the first condition with a 95 % t interval.
 """
@@ -86,6 +88,14 @@ class Transfer:
     def support(self, quantile: float = 0.05) -> np.ndarray:
         """The transfer node's support filter (kin_transfer.support): which mapped points go."""
         return support_mask(self.mapper, self.zs, join_joint(self.qs_src, self.xs_src), quantile)[0]
+
+    def residual(self, share: float) -> np.ndarray:
+        """Exploration: keep a mapped point if the LPA components it is mapped by fitted their
+        pairs as well as those of all but `share` of the pairs (responsibility-weighted RMS)."""
+        errs = np.asarray(self.mapper.component_errors_)
+        score = self.mapper.responsibilities(join_joint(self.qs_src, self.xs_src)) @ errs
+        pairs = self.mapper.responsibilities(self.zs) @ errs
+        return score <= np.quantile(pairs, 1.0 - share)
 
 
 def lpa_transfer(db, src_arm, seed: int, at: int, corruption=None, source=("wnn", BABBLING["sigma"])) -> Transfer:
@@ -174,6 +184,9 @@ def run(args) -> dict:
                 if part.startswith("support="):
                     qv = float(part.split("=")[1])
             keep = t.support(qv)
+            for part in filt.split("+"):
+                if part.startswith("resid="):
+                    keep &= t.residual(float(part.split("=")[1]))
             out["support_kept"] = float(keep.mean())
             out["support_bad_kept"] = float((err_true[keep] >= 0.005).mean())
         if trusted is not None:
