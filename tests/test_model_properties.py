@@ -37,6 +37,8 @@ VARIANTS = [
     ("llm", {"spread_damping": 10.0, "damping": 0.0}),  # a penalty that dominates, without lambda
     ("llm", {"trim": "transferred"}),
     ("llm", {"trim": "transferred", "trim_score": "loo"}),
+    ("llm", {"degree": 2}),  # local quadratic fits (a linear one while fewer samples are near)
+    ("llm", {"degree": 2, "damping": 0.0, "spread_damping": 0.03}),
 ]
 
 

@@ -574,3 +574,51 @@ def test_llm_refuses_a_neighbourhood_too_small_for_a_fit():
     with pytest.raises(ConfigError, match=r"llm.k: got 3; allowed: an integer >= dof \+ 1 = 4"):
         make_model("llm", 3, np.array([[-1.0, 1.0]] * 3), k=3)
     assert make_model("llm", 3, np.array([[-1.0, 1.0]] * 3), k=4).params()["k_effective"] == 4
+
+
+def test_llm_degree_2_fits_a_quadratic_map_exactly_and_a_linear_fit_does_not():
+    # x = A q + (q^T B_i q)_i: the quadratic fit's b and J at any q_c are the map's own value and
+    # Jacobian, so its inverse is exact; a linear fit of the same neighbours bends off
+    rng = np.random.default_rng(2)
+    A = np.array([[1.0, 0.5, -0.2], [0.3, -1.0, 0.4]])
+    B = 0.3 * rng.normal(size=(2, 3, 3))  # curved, but one posture branch over the goals
+    f = lambda q: q @ A.T + np.einsum("nd,mde,ne->nm", q, B, q)  # noqa: E731
+    Q = rng.uniform(-1, 1, (400, 3))
+    quad = make_model("llm", 3, [[-2, 2]] * 3, damping=0.0, degree=2, iterations=10)
+    lin = make_model("llm", 3, [[-2, 2]] * 3, damping=0.0, iterations=10)
+    for m in (quad, lin):
+        m.update_batch(Q, f(Q))
+    assert quad.params()["k_effective"] == 12 and lin.params()["k_effective"] == 5
+    q = np.array([[0.1, 0.2, 0.3], [-0.4, 0.5, 0.0]])
+    np.testing.assert_allclose(quad.forward_batch(q), f(q), rtol=0, atol=1e-9)
+    assert np.abs(lin.forward_batch(q) - f(q)).max() > 1e-3
+    goals = f(rng.uniform(-0.5, 0.5, (10, 3)))
+    miss = lambda m: np.linalg.norm(f(m.inverse_batch(goals)) - goals, axis=1)  # noqa: E731
+    assert miss(quad).max() < 1e-7 and miss(lin).max() > 1e-4
+    # goal by goal (degree 2 is not stacked): the batch is inverse() row for row, to the bit
+    assert np.array_equal(quad.inverse_batch(goals), np.stack([quad.inverse(g) for g in goals]))
+
+
+def test_llm_degree_2_on_the_thesis_arms_and_its_checks():
+    arm = load_arm(ROOT / "configs/arms/three_link_target.yaml")
+    rng = np.random.default_rng(1)
+    q = arm.sample_q(rng, 1500)
+    goals = arm.fk(arm.sample_q(rng, 100))
+    rates = {}
+    for degree in (1, 2):
+        m = make_model("llm", arm.dof, arm.limits, degree=degree)
+        m.update_batch(q, arm.fk(q))
+        rates[degree] = np.mean(np.linalg.norm(arm.fk(m.inverse_batch(goals)) - goals, axis=1) < 0.01)
+    assert rates[2] > 0.95 and rates[2] > rates[1] + 0.1, rates  # the curvature is what the linear fit misses
+    # too few samples for a quadratic: the linear fit (dof + 1 to k - 1 neighbours), as degree 1
+    few = q[:8]
+    a, b = (make_model("llm", 3, arm.limits, degree=d, k=12 if d == 2 else 8) for d in (2, 1))
+    for m in (a, b):
+        m.update_batch(few, arm.fk(few))
+    assert np.array_equal(a.inverse(goals[0]), b.inverse(goals[0]))
+    with pytest.raises(ConfigError, match=r"llm.k: got 9; allowed: an integer >= \(dof \+ 1\)\(dof \+ 2\) / 2 = 10"):
+        make_model("llm", 3, arm.limits, degree=2, k=9)
+    with pytest.raises(ConfigError, match="llm.trim.*off with degree 2"):
+        make_model("llm", 3, arm.limits, degree=2, trim="transferred")
+    with pytest.raises(ConfigError, match="llm.degree"):
+        make_model("llm", 3, arm.limits, degree=3)

@@ -145,7 +145,14 @@ MODEL_PARAMS: dict[str, dict[str, Param]] = {
         ),
     },
     "llm": {
-        "k": Param(int, None, low=2, nullable=True, doc="motor neighbours per local fit; None: dof+2"),
+        "k": Param(int, None, low=2, nullable=True,
+                   doc="motor neighbours per local fit; None: dof + 2 (degree 1), or the quadratic's "
+                   "coefficients + 2 = (dof + 1)(dof + 2) / 2 + 2 (degree 2)"),
+        "degree": Param(int, 1, low=1, high=2,
+                        doc="of the local fit x(q) around q_c: 1, b + J (q - q_c); 2, with every "
+                        "(q - q_c)_i (q - q_c)_j term too, so the fit bends with the arm and b, J at q_c "
+                        "are right where a linear fit's curvature error is largest (near a straight "
+                        "arm). Degree 2 is answered goal by goal (not stacked), and not with trim"),
         "damping": Param(float, 0.03, low=0.0, doc="damped-least-squares lambda (m)"),
         "iterations": Param(int, 3, low=1, high=20, doc="local fit + step rounds, re-centred each time"),
         "max_step": Param(float, 0.3, low=0.0, low_open=True, doc="largest joint step per round (rad, 2-norm)"),
@@ -623,7 +630,8 @@ class LocalLinearModel(MemoryModel):
     dq = J^T (J J^T + lambda^2 I)^-1 (x* - b), shorten it to max_step, clip to the limits and
     re-centre. Stops early when the step is negligible. With fewer than dof + 1 samples (no local
     fit possible) it answers like NN. K defaults to dof + 2. Forward of q*: b of the local fit at q* (LWLR), or WNN
-    when too few samples.
+    when too few samples. With degree 2 the local fit is quadratic in q - q_c (K defaults to its
+    (dof + 1)(dof + 2) / 2 coefficients + 2; a linear fit while fewer samples are near).
     """
 
     name = "llm"
@@ -633,11 +641,20 @@ class LocalLinearModel(MemoryModel):
         # dof + 2: one more than a fit needs. On exact (noise-free) kinematics a tighter
         # neighbourhood wins: the linearisation error grows with its radius squared (bench:
         # 2*dof+2 gave 0.0063 m vs 0.0047 m on the two-link arm).
-        self._k = self._params["k"] or self.dof + 2
-        if self._k < self.dof + 1:  # every fit would fail and the model answer like NN
+        self._quadratic = self._params["degree"] == 2
+        # coefficients per output of the local fit: intercept, slopes, and with degree 2 the
+        # d (d + 1) / 2 second-order terms
+        self._n_coef = (self.dof + 1) * (self.dof + 2) // 2 if self._quadratic else self.dof + 1
+        self._k = self._params["k"] or self._n_coef + (2 if self._quadratic else 1)
+        if self._k < self._n_coef:  # every fit would fail and the model answer like NN (degree 1)
+            if self._quadratic:
+                raise ConfigError("llm.k", self._k, f"an integer >= (dof + 1)(dof + 2) / 2 = {self._n_coef} (a local "
+                                  f"quadratic fit's coefficients) with degree 2, or null for {self._n_coef + 2}")
             raise ConfigError("llm.k", self._k, f"an integer >= dof + 1 = {self.dof + 1} (a local linear "
                               "fit needs dof + 1 neighbours), or null for dof + 2")
         self._trim = self._params["trim"] == "transferred"
+        if self._trim and self._quadratic:
+            raise ConfigError("llm.trim", self._params["trim"], "off with degree 2 (the trimmed fits are linear)")
         self._trim_loo = self._params["trim_score"] == "loo"
 
     def params(self) -> dict:
@@ -701,6 +718,8 @@ class LocalLinearModel(MemoryModel):
         """(b, J) of the weighted fit to neighbours idx, with each neighbour's |x - fit| if
         `residuals`, and each one's leverage (the hat matrix's diagonal, lstsq's rank cut) and
         square-root weight if `leverage` too; None if it overflows."""
+        if self._quadratic and idx.size >= self._n_coef:
+            return self._quadratic_fit(q_c, dist, idx)
         db = self.database
         sw = _fit_weights(dist)
         q_nb = db.q[idx]
@@ -726,9 +745,26 @@ class LocalLinearModel(MemoryModel):
         kept = sv > _RCOND * sv[0] if sv.size and sv[0] > 0 else np.zeros(sv.shape, dtype=bool)
         return b, J, miss, (u[:, kept] ** 2).sum(axis=1), sw
 
+    def _quadratic_fit(self, q_c, dist, idx):
+        """(b, J) at q_c of the weighted local quadratic x ~ c0 + C1 u + C2 (u_i u_j, i <= j) with
+        u = (q - q_c) / h, h the farthest neighbour's distance: scaled so that the slopes and the
+        curvature terms are of one size for lstsq's rank cut. b = c0 and J = C1 / h, exact at
+        q_c; directions the neighbours do not span get the min-norm 0. None if it overflows."""
+        db = self.database
+        sw = _fit_weights(dist)
+        h = dist[-1] if dist[-1] > 0 else 1.0
+        u = (db.q[idx] - q_c) / h
+        iu, ju = np.triu_indices(self.dof)
+        design = np.hstack([np.ones((idx.size, 1)), u, u[:, iu] * u[:, ju]]) * sw[:, None]
+        coef, *_ = np.linalg.lstsq(design, db.x[idx] * sw[:, None], rcond=_RCOND)
+        b, J = coef[0], coef[1 : 1 + self.dof].T / h
+        if not (np.isfinite(b).all() and np.isfinite(J).all()):
+            return None
+        return b, J
+
     def _inverse(self, X):
         _, near = self._knn("x", X, self._params["starts"])
-        if X.shape[0] < _BATCH_MIN or self._params["spread_damping"] > 0:
+        if X.shape[0] < _BATCH_MIN or self._params["spread_damping"] > 0 or self._quadratic:
             rows = range(X.shape[0])
             out = np.empty((X.shape[0], self.dof))
         else:
