@@ -127,11 +127,11 @@ def parse(cond: str):
 
 
 def run(args) -> dict:
-    cond, seed, samples, every, at, corruption, pair, sigma, source_model, answer_params = args
+    cond, seed, samples, every, at, corruption, pair, sigma, source_model, answer_params, model_params = args
     src_arm, arm = arms(pair)
     model_name, transfer, filt = parse(cond)
     grid = test_grid(arm, 100)
-    model = make_model(model_name, arm.dof, arm.limits)
+    model = make_model(model_name, arm.dof, arm.limits, **model_params)
     trusted = None
     if "trust" in filt:
         from kin_learner.trust import TrustedModel
@@ -154,7 +154,8 @@ def run(args) -> dict:
     bab = GoalBabbler.for_arm(model, arm, seed=seed, goals=goals, **shares, **{**BABBLING, "sigma": sigma})
     # the answers to the evaluation: a second model over the same database (its retirements
     # included), as the learner's answer.<key> parameters make it
-    answerer = make_model(model_name, arm.dof, arm.limits, database=model.database, **answer_params) if answer_params else model
+    answerer = (make_model(model_name, arm.dof, arm.limits, database=model.database, **{**model_params, **answer_params})
+                if answer_params else model)
     out = {"cond": cond, "seed": seed, "samples": [], "rate": [], "err": []}
     t0 = time.process_time()
 
@@ -250,6 +251,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sigma", type=float, default=BABBLING["sigma"], help="babbling noise of target and source")
     ap.add_argument("--source-model", default="wnn", help="the source's model (ten_link.yaml: llm)")
     ap.add_argument("--answer-params", default="", help="key=value,...: the answers' model parameters (answer_params)")
+    ap.add_argument("--params", default="", help="key=value,...: the target model's parameters (e.g. degree=2)")
     a = ap.parse_args(argv)
     corruption = None
     if a.corrupt:
@@ -258,10 +260,12 @@ def main(argv=None) -> int:
     seeds = seeds_arg(a.seeds)
     conds = a.conditions.split(",")
     src_arm, _ = arms(a.pair)
-    answer = {k: float(v) for k, v in (kv.split("=") for kv in a.answer_params.split(",") if kv)}
+    def kv(text):
+        return {k: int(v) if v.isdigit() else float(v) for k, v in (p.split("=") for p in text.split(",") if p)}
+    answer, params = kv(a.answer_params), kv(a.params)
     with ProcessPoolExecutor(a.jobs) as ex:  # pre-train sources once, before the runs
         list(ex.map(_source, [(a.pair, s, a.source_model, a.sigma) for s in seeds]))
-    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair, a.sigma, a.source_model, answer)
+    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair, a.sigma, a.source_model, answer, params)
             for c in conds for s in seeds]
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(run, jobs))

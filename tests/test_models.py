@@ -286,13 +286,13 @@ def _awkward_databases():
     yield "at the limits", 3, lim, at_limits, fk(at_limits)
 
 
-@pytest.mark.parametrize(("starts", "trim", "score"),
-                         [(1, "off", "residual"), (3, "off", "residual"), (1, "transferred", "residual"),
-                          (1, "transferred", "loo")])
-def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(starts, trim, score):
+@pytest.mark.parametrize(("starts", "trim", "score", "degree"),
+                         [(1, "off", "residual", 1), (3, "off", "residual", 1), (1, "transferred", "residual", 1),
+                          (1, "transferred", "loo", 1), (1, "off", "residual", 2), (3, "off", "residual", 2)])
+def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(starts, trim, score, degree):
     rng = np.random.default_rng(12)
     for name, dof, lim, Q, X in _awkward_databases():
-        m = make_model("llm", dof, lim, starts=starts, trim=trim, trim_score=score)
+        m = make_model("llm", dof, lim, starts=starts, trim=trim, trim_score=score, degree=degree)
         # every third row transferred (with trim: trimmed and plain fits side by side)
         m.update_batch(Q, X, origin=np.where(np.arange(len(Q)) % 3 == 1, origins.TRANSFERRED, origins.OWN))
         if name == "smooth":  # retired rows (contradicted transferred points) are not neighbours
@@ -302,8 +302,9 @@ def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(start
         single = np.stack([m.inverse(g) for g in goals])
         assert np.isfinite(stacked).all(), name
         # to rounding, which rank-deficient fits amplify: a collinear neighbourhood's minimum-norm
-        # solution to 1e-10, a 1e-7 spread (J ~1e7) to 1e-8 rad
-        atol = {"collinear": 1e-9, "tiny spread": 1e-6}.get(name, 1e-12)
+        # solution to 1e-10, a 1e-7 spread (J ~1e7) to 1e-8 rad; a quadratic fit of 12 neighbours
+        # that are 2 postures 6 times over (rank 3 of 10) to 3e-7
+        atol = {"collinear": 1e-9, "tiny spread": 1e-6, "duplicates": 1e-6 if degree == 2 else 1e-12}.get(name, 1e-12)
         np.testing.assert_allclose(stacked, single, rtol=0, atol=atol, err_msg=name)
 
 
@@ -595,8 +596,8 @@ def test_llm_degree_2_fits_a_quadratic_map_exactly_and_a_linear_fit_does_not():
     goals = f(rng.uniform(-0.5, 0.5, (10, 3)))
     miss = lambda m: np.linalg.norm(f(m.inverse_batch(goals)) - goals, axis=1)  # noqa: E731
     assert miss(quad).max() < 1e-7 and miss(lin).max() > 1e-4
-    # goal by goal (degree 2 is not stacked): the batch is inverse() row for row, to the bit
-    assert np.array_equal(quad.inverse_batch(goals), np.stack([quad.inverse(g) for g in goals]))
+    # stacked from 8 goals on, as degree 1: inverse() row for row, to rounding
+    np.testing.assert_allclose(quad.inverse_batch(goals), np.stack([quad.inverse(g) for g in goals]), rtol=0, atol=1e-12)
 
 
 def test_llm_degree_2_on_the_thesis_arms_and_its_checks():

@@ -152,7 +152,7 @@ MODEL_PARAMS: dict[str, dict[str, Param]] = {
                         doc="of the local fit x(q) around q_c: 1, b + J (q - q_c); 2, with every "
                         "(q - q_c)_i (q - q_c)_j term too, so the fit bends with the arm and b, J at q_c "
                         "are right where a linear fit's curvature error is largest (near a straight "
-                        "arm). Degree 2 is answered goal by goal (not stacked), and not with trim"),
+                        "arm). Not with trim"),
         "damping": Param(float, 0.03, low=0.0, doc="damped-least-squares lambda (m)"),
         "iterations": Param(int, 3, low=1, high=20, doc="local fit + step rounds, re-centred each time"),
         "max_step": Param(float, 0.3, low=0.0, low_open=True, doc="largest joint step per round (rad, 2-norm)"),
@@ -764,7 +764,7 @@ class LocalLinearModel(MemoryModel):
 
     def _inverse(self, X):
         _, near = self._knn("x", X, self._params["starts"])
-        if X.shape[0] < _BATCH_MIN or self._params["spread_damping"] > 0 or self._quadratic:
+        if X.shape[0] < _BATCH_MIN or self._params["spread_damping"] > 0:
             rows = range(X.shape[0])
             out = np.empty((X.shape[0], self.dof))
         else:
@@ -900,6 +900,16 @@ class LocalLinearModel(MemoryModel):
         h = np.where(dist[:, -1] > 0, dist[:, -1], 1.0)
         sw = np.exp(-0.25 * (dist / h[:, None]) ** 2)
         q_nb = self.database.q[idx]  # (n, k, d)
+        if self._quadratic and idx.shape[1] >= self._n_coef:  # _quadratic_fit, stacked
+            u = (q_nb - Qc[:, None, :]) / h[:, None, None]
+            iu, ju = np.triu_indices(d)
+            design = np.concatenate([np.ones(idx.shape + (1,)), u, u[:, :, iu] * u[:, :, ju]], axis=2) * sw[:, :, None]
+            with np.errstate(all="ignore"):
+                coef = _lstsq_batch(design, self.database.x[idx] * sw[:, :, None])  # (n, n_coef, m)
+                b = coef[:, 0, :]
+                J = np.swapaxes(coef[:, 1 : 1 + d, :], 1, 2) / h[:, None, None]
+            ok = np.isfinite(b).all(axis=1) & np.isfinite(J).all(axis=(1, 2))
+            return b, J, ok
         w2 = sw**2
         q_mean = np.einsum("nk,nkd->nd", w2, q_nb) / w2.sum(axis=1)[:, None]
         design = np.concatenate([np.ones(idx.shape + (1,)), q_nb - q_mean[:, None, :]], axis=2) * sw[:, :, None]
