@@ -1,7 +1,9 @@
 # The README's main job: a short three_link_transfer.yaml with every node kind in play (two
-# simulators, two learners, the transfer node, the evaluator) in about two minutes: the most
-# accurate model (llm) from scratch, with plain LPA, and with the transfer checked by the target
-# (transfer.trust); the transfer conditions are compared per seed with scratch.
+# simulators, two learners, the transfer node, the evaluator) in about two minutes: llm from
+# scratch, with plain LPA, and with the transfer checked by the target (transfer.trust), the
+# transfer conditions compared per seed with scratch; and beside them llm with local quadratic
+# fits (degree 2), the most accurate model from scratch, which these transfers do not improve
+# (docs/results.md section 8).
 name: quick
 description: Short three-link LPA transfer, plain and checked (README main job)
 target_arm: configs/arms/three_link_target.yaml
@@ -21,3 +23,4 @@ conditions:
   llm_lpa: {model: llm, transfer: {method: lpa, params: {clustering: joint}, at: 600}}
   llm_lpa_trust: {model: llm, label: "llm, LPA checked (trust)",
                   transfer: {method: lpa, params: {clustering: joint}, at: 600, trust: {}}}
+  llm_quad_scratch: {model: llm, params: {degree: 2}, label: "llm (degree 2: local quadratic fits)"}
