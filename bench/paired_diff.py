@@ -12,10 +12,12 @@ from kin_eval.paired import paired_point
 
 
 def paired_ci(diffs) -> tuple[float, float, float]:
-    """(mean, low, high) of per-seed differences, 95 % t interval; with no spread (or one seed)
-    the interval is the mean itself."""
+    """(mean, low, high) of per-seed differences, 95 % t interval; with no spread the interval
+    is the mean itself (every seed the same difference), with one seed NaN (no interval)."""
     m, lo, hi, _ = paired_point(diffs)
-    return (m, m, m) if np.isnan(lo) else (m, lo, hi)
+    if np.isnan(lo) and np.asarray(diffs).size > 1:
+        return m, m, m
+    return m, lo, hi
 
 
 def cells(d: np.ndarray) -> str:

@@ -154,8 +154,12 @@ def run(args) -> dict:
     bab = GoalBabbler.for_arm(model, arm, seed=seed, goals=goals, **shares, **{**BABBLING, "sigma": sigma})
     # the answers to the evaluation: a second model over the same database (its retirements
     # included), as the learner's answer.<key> parameters make it
-    answerer = (make_model(model_name, arm.dof, arm.limits, database=model.database, **{**model_params, **answer_params})
-                if answer_params else model)
+    if not answer_params:
+        answerer = model
+    elif trusted is not None:  # the checks' answers, with the fallback's choice (as the learner node)
+        answerer = trusted.answering(**answer_params)
+    else:
+        answerer = make_model(model_name, arm.dof, arm.limits, database=model.database, **{**model_params, **answer_params})
     out = {"cond": cond, "seed": seed, "samples": [], "rate": [], "err": []}
     t0 = time.process_time()
 
@@ -175,10 +179,15 @@ def run(args) -> dict:
         qm, xm = t.qm, t.xm
         err_true = true_errors(qm, xm, arm)
         keep = np.ones(len(qm), bool)
+        tokens = filt.replace(":", "+").split("+")
         if "oracle" in filt.split("+"):
+            if any(t.startswith(("support", "resid=")) for t in tokens):
+                raise SystemExit(f"{cond}: the oracle filter replaces the support and residual filters; use one")
             keep = err_true < 0.005
         elif filt == "onlyown":
             keep[:] = False
+        if any(t.startswith("resid=") for t in tokens) and not any(t.startswith("support") for t in tokens):
+            raise SystemExit(f"{cond}: resid=<share> comes after the support filter: add support")
         if "support" in filt:  # support[=quantile]
             qv = 0.05
             for part in filt.replace(":", "+").split("+"):
@@ -213,6 +222,13 @@ def run(args) -> dict:
         out["vet_final"] = _vet_stats(trusted.retired_transferred_mask(), err_true)
     out["cpu_s"] = time.process_time() - t0
     return out
+
+
+def _number_or_text(value: str):
+    try:
+        return float(value)
+    except ValueError:
+        return value
 
 
 def _source(args) -> None:
@@ -260,8 +276,14 @@ def main(argv=None) -> int:
     seeds = seeds_arg(a.seeds)
     conds = a.conditions.split(",")
     src_arm, _ = arms(a.pair)
-    def kv(text):
-        return {k: int(v) if v.isdigit() else float(v) for k, v in (p.split("=") for p in text.split(",") if p)}
+    def kv(text):  # key=value,...: ints, floats, null, else the string (the model checks them)
+        out = {}
+        for part in filter(None, text.split(",")):
+            key, sep, value = part.partition("=")
+            if not sep:
+                raise SystemExit(f"--params / --answer-params: got {part!r}; allowed: key=value")
+            out[key] = None if value == "null" else int(value) if value.lstrip("-").isdigit() else _number_or_text(value)
+        return out
     answer, params = kv(a.answer_params), kv(a.params)
     with ProcessPoolExecutor(a.jobs) as ex:  # pre-train sources once, before the runs
         list(ex.map(_source, [(a.pair, s, a.source_model, a.sigma) for s in seeds]))

@@ -302,9 +302,8 @@ def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(start
         single = np.stack([m.inverse(g) for g in goals])
         assert np.isfinite(stacked).all(), name
         # to rounding, which rank-deficient fits amplify: a collinear neighbourhood's minimum-norm
-        # solution to 1e-10, a 1e-7 spread (J ~1e7) to 1e-8 rad; a quadratic fit of 12 neighbours
-        # that are 2 postures 6 times over (rank 3 of 10) to 3e-7
-        atol = {"collinear": 1e-9, "tiny spread": 1e-6, "duplicates": 1e-6 if degree == 2 else 1e-12}.get(name, 1e-12)
+        # solution to 1e-10, a 1e-7 spread (J ~1e7) to 1e-8 rad
+        atol = {"collinear": 1e-9, "tiny spread": 1e-6}.get(name, 1e-12)
         np.testing.assert_allclose(stacked, single, rtol=0, atol=atol, err_msg=name)
 
 
@@ -623,3 +622,28 @@ def test_llm_degree_2_on_the_thesis_arms_and_its_checks():
         make_model("llm", 3, arm.limits, degree=2, trim="transferred")
     with pytest.raises(ConfigError, match="llm.degree"):
         make_model("llm", 3, arm.limits, degree=3)
+
+
+def test_llm_degree_2_leaves_directions_its_neighbours_do_not_span_at_zero():
+    # neighbours all clipped to one joint limit (q3 = 1), the query off it: the fit is centred on
+    # the neighbours' mean, so that joint gets slope 0 and b is the fit at the projection, as with
+    # degree 1 (centred on q_c, the intercept leaked into the q3 terms: b off by 0.18 here)
+    rng = np.random.default_rng(0)
+    Q = rng.uniform(-1, 1, (300, 3))
+    Q[:, 2] = 1.0
+    f = lambda q: np.c_[np.cos(q.sum(1)) + q[:, 0], np.sin(q[:, 1]) - 0.3 * q[:, 2]]  # noqa: E731
+    fits = {}
+    for degree in (1, 2):
+        m = make_model("llm", 3, [[-2, 2]] * 3, degree=degree)
+        m.update_batch(Q, f(Q))
+        qc = np.array([[0.1, 0.2, 0.7], [0.3, -0.2, 0.6]] * 5)
+        b, J, ok = m._fit_batch(qc)  # stacked, and one at a time
+        single = [m._fit(q) for q in qc]
+        np.testing.assert_allclose(b, [s[0] for s in single], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(J, [s[1] for s in single], rtol=0, atol=1e-12)
+        assert ok.all() and np.abs(J[:, :, 2]).max() < 1e-9
+        fits[degree] = b
+    on_plane = f(np.array([[0.1, 0.2, 1.0]]))[0]
+    assert np.abs(fits[2][0] - on_plane).max() < 2e-3 and np.abs(fits[2] - fits[1]).max() < 5e-3
+    with pytest.raises(ValueError, match="linear fit"):  # trim's residuals are the linear fit's
+        m._local_fit(qc[0], *m._nearest_q(qc[0], 12), residuals=True)

@@ -5,7 +5,7 @@
 # fits (degree 2), the most accurate model from scratch, which these transfers do not improve
 # (docs/results.md section 8).
 name: quick
-description: Short three-link LPA transfer, plain and checked (README main job)
+description: Short three-link LPA transfer, plain and checked, and llm with local quadratic fits from scratch (README main job)
 target_arm: configs/arms/three_link_target.yaml
 source_arm: configs/arms/three_link_source.yaml
 samples: 1500

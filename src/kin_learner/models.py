@@ -719,6 +719,8 @@ class LocalLinearModel(MemoryModel):
         `residuals`, and each one's leverage (the hat matrix's diagonal, lstsq's rank cut) and
         square-root weight if `leverage` too; None if it overflows."""
         if self._quadratic and idx.size >= self._n_coef:
+            if residuals or leverage:  # only trim asks, and trim is refused with degree 2
+                raise ValueError("llm: residuals and leverage are those of the linear fit (degree 1)")
             return self._quadratic_fit(q_c, dist, idx)
         db = self.database
         sw = _fit_weights(dist)
@@ -747,17 +749,23 @@ class LocalLinearModel(MemoryModel):
 
     def _quadratic_fit(self, q_c, dist, idx):
         """(b, J) at q_c of the weighted local quadratic x ~ c0 + C1 u + C2 (u_i u_j, i <= j) with
-        u = (q - q_c) / h, h the farthest neighbour's distance: scaled so that the slopes and the
-        curvature terms are of one size for lstsq's rank cut. b = c0 and J = C1 / h, exact at
-        q_c; directions the neighbours do not span get the min-norm 0. None if it overflows."""
+        u = (q - q_mean) / h: centred on the neighbours' weighted mean as the linear fit is (so
+        directions they do not span get the min-norm 0 instead of leaking into the intercept,
+        e.g. neighbours all clipped to one joint limit) and scaled by h, the farthest neighbour's
+        distance, so that lstsq's rank cut sees slopes and curvature at one size. b and J are the
+        polynomial's value and gradient at v = (q_c - q_mean) / h (J divided by h). None if it
+        overflows."""
         db = self.database
         sw = _fit_weights(dist)
         h = dist[-1] if dist[-1] > 0 else 1.0
-        u = (db.q[idx] - q_c) / h
+        q_nb = db.q[idx]
+        q_mean = (sw**2) @ q_nb / (sw**2).sum()
+        u = (q_nb - q_mean) / h
         iu, ju = np.triu_indices(self.dof)
         design = np.hstack([np.ones((idx.size, 1)), u, u[:, iu] * u[:, ju]]) * sw[:, None]
         coef, *_ = np.linalg.lstsq(design, db.x[idx] * sw[:, None], rcond=_RCOND)
-        b, J = coef[0], coef[1 : 1 + self.dof].T / h
+        b, J = _quadratic_at(coef[None], ((q_c - q_mean) / h)[None], self.dof, h)
+        b, J = b[0], J[0]
         if not (np.isfinite(b).all() and np.isfinite(J).all()):
             return None
         return b, J
@@ -900,17 +908,17 @@ class LocalLinearModel(MemoryModel):
         h = np.where(dist[:, -1] > 0, dist[:, -1], 1.0)
         sw = np.exp(-0.25 * (dist / h[:, None]) ** 2)
         q_nb = self.database.q[idx]  # (n, k, d)
+        w2 = sw**2
         if self._quadratic and idx.shape[1] >= self._n_coef:  # _quadratic_fit, stacked
-            u = (q_nb - Qc[:, None, :]) / h[:, None, None]
+            q_mean = np.einsum("nk,nkd->nd", w2, q_nb) / w2.sum(axis=1)[:, None]
+            u = (q_nb - q_mean[:, None, :]) / h[:, None, None]
             iu, ju = np.triu_indices(d)
             design = np.concatenate([np.ones(idx.shape + (1,)), u, u[:, :, iu] * u[:, :, ju]], axis=2) * sw[:, :, None]
             with np.errstate(all="ignore"):
                 coef = _lstsq_batch(design, self.database.x[idx] * sw[:, :, None])  # (n, n_coef, m)
-                b = coef[:, 0, :]
-                J = np.swapaxes(coef[:, 1 : 1 + d, :], 1, 2) / h[:, None, None]
+                b, J = _quadratic_at(coef, (Qc - q_mean) / h[:, None], d, h)
             ok = np.isfinite(b).all(axis=1) & np.isfinite(J).all(axis=(1, 2))
             return b, J, ok
-        w2 = sw**2
         q_mean = np.einsum("nk,nkd->nd", w2, q_nb) / w2.sum(axis=1)[:, None]
         design = np.concatenate([np.ones(idx.shape + (1,)), q_nb - q_mean[:, None, :]], axis=2) * sw[:, :, None]
         rhs = self.database.x[idx] * sw[:, :, None]
@@ -1047,6 +1055,20 @@ def _within_rounding(a, b) -> np.ndarray:
     """|a - b| within 1e-12 relative (an infinite miss, no fit, is exact in both paths)."""
     with np.errstate(invalid="ignore"):
         return np.abs(np.asarray(a) - b) <= 1e-12 * np.maximum(1.0, np.abs(b))
+
+
+def _quadratic_at(coef: np.ndarray, v: np.ndarray, d: int, h) -> tuple[np.ndarray, np.ndarray]:
+    """Value (n, m) and Jacobian (n, m, d) at v (n, d) of the stacked local quadratics
+    coef (n, 1 + d + d (d + 1) / 2, m) = [c0, C1, C2 by np.triu_indices(d)] in u = (q - q_mean) / h;
+    the Jacobian is per unit q (divided by h, a scalar or (n,))."""
+    iu, ju = np.triu_indices(d)
+    c0, c1, c2 = coef[:, 0, :], coef[:, 1 : 1 + d, :], coef[:, 1 + d :, :]
+    value = c0 + np.einsum("nd,ndm->nm", v, c1) + np.einsum("np,npm->nm", v[:, iu] * v[:, ju], c2)
+    grad = c1.copy()  # d/dv_k of c_ij v_i v_j: c_ij v_j at k = i, c_ij v_i at k = j (2 c_kk v_k at i = j)
+    np.add.at(grad, (slice(None), iu), c2 * v[:, ju, None])
+    np.add.at(grad, (slice(None), ju), c2 * v[:, iu, None])
+    J = np.swapaxes(grad, 1, 2) / np.reshape(h, (-1, 1, 1))
+    return value, J
 
 
 def _lstsq_batch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
