@@ -126,6 +126,16 @@ def parse(cond: str):
     return model, transfer, filt
 
 
+def check_condition(cond: str) -> None:
+    """Refuse filter tokens that cannot be combined, before anything runs."""
+    filt = parse(cond)[2]
+    tokens = filt.replace(":", "+").split("+")
+    if "oracle" in filt.split("+") and any(t.startswith(("support", "resid=")) for t in tokens):
+        raise SystemExit(f"{cond}: the oracle filter replaces the support and residual filters; use one")
+    if any(t.startswith("resid=") for t in tokens) and not any(t.startswith("support") for t in tokens):
+        raise SystemExit(f"{cond}: resid=<share> comes after the support filter: add support")
+
+
 def run(args) -> dict:
     cond, seed, samples, every, at, corruption, pair, sigma, source_model, answer_params, model_params = args
     src_arm, arm = arms(pair)
@@ -179,15 +189,10 @@ def run(args) -> dict:
         qm, xm = t.qm, t.xm
         err_true = true_errors(qm, xm, arm)
         keep = np.ones(len(qm), bool)
-        tokens = filt.replace(":", "+").split("+")
         if "oracle" in filt.split("+"):
-            if any(t.startswith(("support", "resid=")) for t in tokens):
-                raise SystemExit(f"{cond}: the oracle filter replaces the support and residual filters; use one")
             keep = err_true < 0.005
         elif filt == "onlyown":
             keep[:] = False
-        if any(t.startswith("resid=") for t in tokens) and not any(t.startswith("support") for t in tokens):
-            raise SystemExit(f"{cond}: resid=<share> comes after the support filter: add support")
         if "support" in filt:  # support[=quantile]
             qv = 0.05
             for part in filt.replace(":", "+").split("+"):
@@ -275,6 +280,8 @@ def main(argv=None) -> int:
         corruption = (float(p[0]), p[1] if len(p) > 1 else "gaussian_x", float(p[2]) if len(p) > 2 else 0.05)
     seeds = seeds_arg(a.seeds)
     conds = a.conditions.split(",")
+    for c in conds:
+        check_condition(c)
     src_arm, _ = arms(a.pair)
     def kv(text):  # key=value,...: ints, floats, null, else the string (the model checks them)
         out = {}

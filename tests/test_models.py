@@ -610,14 +610,14 @@ def test_llm_degree_2_on_the_thesis_arms_and_its_checks():
         m.update_batch(q, arm.fk(q))
         rates[degree] = np.mean(np.linalg.norm(arm.fk(m.inverse_batch(goals)) - goals, axis=1) < 0.01)
     assert rates[2] > 0.95 and rates[2] > rates[1] + 0.1, rates  # the curvature is what the linear fit misses
-    # too few samples for a quadratic: the linear fit (dof + 1 to k - 1 neighbours), as degree 1
-    few = q[:8]
-    a, b = (make_model("llm", 3, arm.limits, degree=d, k=12 if d == 2 else 8) for d in (2, 1))
+    # too few samples for a quadratic (no more than its 10 coefficients): the linear fit, as degree 1
+    few = q[:10]
+    a, b = (make_model("llm", 3, arm.limits, degree=d, k=12) for d in (2, 1))
     for m in (a, b):
         m.update_batch(few, arm.fk(few))
     assert np.array_equal(a.inverse(goals[0]), b.inverse(goals[0]))
-    with pytest.raises(ConfigError, match=r"llm.k: got 9; allowed: an integer >= \(dof \+ 1\)\(dof \+ 2\) / 2 = 10"):
-        make_model("llm", 3, arm.limits, degree=2, k=9)
+    with pytest.raises(ConfigError, match=r"llm.k: got 10; allowed: an integer >= \(dof \+ 1\)\(dof \+ 2\) / 2 \+ 1 = 11"):
+        make_model("llm", 3, arm.limits, degree=2, k=10)  # 10 coefficients: an exact interpolation
     with pytest.raises(ConfigError, match="llm.trim.*off with degree 2"):
         make_model("llm", 3, arm.limits, degree=2, trim="transferred")
     with pytest.raises(ConfigError, match="llm.degree"):

@@ -27,7 +27,7 @@ conditions:
                          babbling: {goals: interest, sigma: 0.1}}
   # half of the movements motor babbling (random postures; chosen on tuning seeds, docs/results.md)
   llm_motor_half: {model: llm, baseline: llm, label: "llm, half motor babbling", babbling: {motor: 0.5}}
-  # llm's local fit quadratic in q - q_c (degree 2; docs/results.md, "A local quadratic fit"):
+  # llm's local fit quadratic in the joints (degree 2; docs/results.md, "A local quadratic fit"):
   # with goal babbling, and with half motor babbling; compared per seed with the same babbling
   llm_quad: {model: llm, params: {degree: 2}, baseline: llm, label: "llm, local quadratic fits"}
   llm_motor_half_quad: {model: llm, params: {degree: 2}, baseline: llm_motor_half,

@@ -30,7 +30,7 @@ conditions:
   # llm's inverse from up to 3 start postures (the nearest task-space samples' q, tried until the
   # last local fit predicts a miss below 2 mm); compared per seed with llm_motor
   llm_motor_starts: {model: llm, params: {starts: 3}, baseline: llm_motor, label: "llm (3 starts), motor babbling", babbling: {motor: 1.0}}
-  # llm's local fit quadratic in q - q_c (degree 2; docs/results.md, "A local quadratic fit"),
+  # llm's local fit quadratic in the joints (degree 2; docs/results.md, "A local quadratic fit"),
   # compared per seed with the same babbling
   llm_quad: {model: llm, params: {degree: 2}, baseline: llm, label: "llm, local quadratic fits"}
   llm_motor_quad: {model: llm, params: {degree: 2}, baseline: llm_motor, label: "llm, local quadratic fits, motor babbling",

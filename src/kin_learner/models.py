@@ -147,12 +147,12 @@ MODEL_PARAMS: dict[str, dict[str, Param]] = {
     "llm": {
         "k": Param(int, None, low=2, nullable=True,
                    doc="motor neighbours per local fit; None: dof + 2 (degree 1), or the quadratic's "
-                   "coefficients + 2 = (dof + 1)(dof + 2) / 2 + 2 (degree 2)"),
+                   "coefficients + 2 = (dof + 1)(dof + 2) / 2 + 2 (degree 2; at least its coefficients + 1)"),
         "degree": Param(int, 1, low=1, high=2,
-                        doc="of the local fit x(q) around q_c: 1, b + J (q - q_c); 2, with every "
-                        "(q - q_c)_i (q - q_c)_j term too, so the fit bends with the arm and b, J at q_c "
-                        "are right where a linear fit's curvature error is largest (near a straight "
-                        "arm). Not with trim"),
+                        doc="of the local fit x(q): 1, linear; 2, with every second-order term of the "
+                        "joints too (centred on the neighbours' mean, as the linear fit), so the fit bends "
+                        "with the arm and b, J at q_c are right where a linear fit's curvature error is "
+                        "largest (near a straight arm). Not with trim"),
         "damping": Param(float, 0.03, low=0.0, doc="damped-least-squares lambda (m)"),
         "iterations": Param(int, 3, low=1, high=20, doc="local fit + step rounds, re-centred each time"),
         "max_step": Param(float, 0.3, low=0.0, low_open=True, doc="largest joint step per round (rad, 2-norm)"),
@@ -630,8 +630,9 @@ class LocalLinearModel(MemoryModel):
     dq = J^T (J J^T + lambda^2 I)^-1 (x* - b), shorten it to max_step, clip to the limits and
     re-centre. Stops early when the step is negligible. With fewer than dof + 1 samples (no local
     fit possible) it answers like NN. K defaults to dof + 2. Forward of q*: b of the local fit at q* (LWLR), or WNN
-    when too few samples. With degree 2 the local fit is quadratic in q - q_c (K defaults to its
-    (dof + 1)(dof + 2) / 2 coefficients + 2; a linear fit while fewer samples are near).
+    when too few samples. With degree 2 the local fit is quadratic in the joints (K defaults to
+    its (dof + 1)(dof + 2) / 2 coefficients + 2; a linear fit while no more samples than
+    coefficients are near, where a quadratic would interpolate them exactly).
     """
 
     name = "llm"
@@ -646,10 +647,10 @@ class LocalLinearModel(MemoryModel):
         # d (d + 1) / 2 second-order terms
         self._n_coef = (self.dof + 1) * (self.dof + 2) // 2 if self._quadratic else self.dof + 1
         self._k = self._params["k"] or self._n_coef + (2 if self._quadratic else 1)
-        if self._k < self._n_coef:  # every fit would fail and the model answer like NN (degree 1)
-            if self._quadratic:
-                raise ConfigError("llm.k", self._k, f"an integer >= (dof + 1)(dof + 2) / 2 = {self._n_coef} (a local "
-                                  f"quadratic fit's coefficients) with degree 2, or null for {self._n_coef + 2}")
+        if self._quadratic and self._k <= self._n_coef:  # an exact interpolation: |J| in the 1000s
+            raise ConfigError("llm.k", self._k, f"an integer >= (dof + 1)(dof + 2) / 2 + 1 = {self._n_coef + 1} (a "
+                              f"local quadratic fit's coefficients, and one more) with degree 2, or null for {self._n_coef + 2}")
+        if self._k < self._n_coef:  # every fit would fail and the model answer like NN
             raise ConfigError("llm.k", self._k, f"an integer >= dof + 1 = {self.dof + 1} (a local linear "
                               "fit needs dof + 1 neighbours), or null for dof + 2")
         self._trim = self._params["trim"] == "transferred"
@@ -718,7 +719,7 @@ class LocalLinearModel(MemoryModel):
         """(b, J) of the weighted fit to neighbours idx, with each neighbour's |x - fit| if
         `residuals`, and each one's leverage (the hat matrix's diagonal, lstsq's rank cut) and
         square-root weight if `leverage` too; None if it overflows."""
-        if self._quadratic and idx.size >= self._n_coef:
+        if self._quadratic and idx.size > self._n_coef:
             if residuals or leverage:  # only trim asks, and trim is refused with degree 2
                 raise ValueError("llm: residuals and leverage are those of the linear fit (degree 1)")
             return self._quadratic_fit(q_c, dist, idx)
@@ -909,7 +910,7 @@ class LocalLinearModel(MemoryModel):
         sw = np.exp(-0.25 * (dist / h[:, None]) ** 2)
         q_nb = self.database.q[idx]  # (n, k, d)
         w2 = sw**2
-        if self._quadratic and idx.shape[1] >= self._n_coef:  # _quadratic_fit, stacked
+        if self._quadratic and idx.shape[1] > self._n_coef:  # _quadratic_fit, stacked
             q_mean = np.einsum("nk,nkd->nd", w2, q_nb) / w2.sum(axis=1)[:, None]
             u = (q_nb - q_mean[:, None, :]) / h[:, None, None]
             iu, ju = np.triu_indices(d)
