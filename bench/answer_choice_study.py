@@ -22,7 +22,12 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from paired_diff import print_paired  # bench/, the script's own folder
+from study import (  # bench/, the script's own folder
+    THRESHOLD_M,
+    babbled_to,
+    print_paired,
+    seed_range,
+)
 
 from kin_eval.grid import test_grid
 from kin_learner.babbling import GoalBabbler
@@ -73,20 +78,16 @@ def main() -> None:
     arm = load_arm(ROOT / f"configs/arms/{args.arm}.yaml")
     goals = test_grid(arm, 100)
     checkpoints = [int(c) for c in args.checkpoints.split(",")]
-    lo, _, hi = args.seeds.partition("-")
-    seeds = range(int(lo), int(hi or lo) + 1)
+    seeds = seed_range(args.seeds)
     rates = np.zeros((len(variants), len(seeds), len(checkpoints)))
     for s, seed in enumerate(seeds):  # one babbling per seed; every rule answers from its database
         model = make_model("llm", arm.dof, arm.limits)
         babbler = GoalBabbler.for_arm(model, arm, seed=seed, sigma=args.sigma, sigma_delta_ratio=1.0,
                                       n_subtargets=10, motor=args.motor)
-        done = 0
-        for c, n in enumerate(checkpoints):
-            babbler.run(arm.fk, n - done)
-            done = n
+        for c, _ in babbled_to(babbler, arm.fk, checkpoints):
             for v, variant in enumerate(variants):
                 err = np.linalg.norm(arm.fk(answer(model, goals, variant)) - goals, axis=1)
-                rates[v, s, c] = np.mean(err < 0.01)
+                rates[v, s, c] = np.mean(err < THRESHOLD_M)
     print(f"{args.arm}, sigma {args.sigma}, motor {args.motor}, seeds {args.seeds}; reaching rate at {checkpoints}")
     print_paired(variants, rates, 18)
 

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
+from study import THRESHOLD_M, paired_ci, reach, seed_range  # bench/, the script's own folder
 
 from kin_eval.coverage import coverage, coverage_cells
 from kin_eval.grid import test_grid
@@ -30,7 +30,6 @@ from kin_learner.models import make_model
 from kin_sim import load_arm
 
 ROOT = Path(__file__).resolve().parents[1]
-THRESHOLD_M = 0.01
 BASE = {"sigma": 0.2, "sigma_delta_ratio": 1.0, "n_subtargets": 10}
 
 
@@ -67,21 +66,11 @@ def one_run(arm, goals, cells, checkpoints, babbling: dict, model_params: dict, 
         babbler.run(arm.fk, n - done)
         cpu += time.process_time() - t0
         done = n
-        err = np.linalg.norm(arm.fk(model.inverse_batch(goals)) - goals, axis=1)
-        rates.append(float(np.mean(err < THRESHOLD_M)))
-        errors.append(float(err.mean()))
+        rate, error = reach(model, arm, goals)
+        rates.append(rate)
+        errors.append(error)
         covered.append(coverage(cells, model.database.x))
     return np.array(rates), np.array(errors), np.array(covered), cpu
-
-
-def ci95(values: np.ndarray) -> float:
-    n = len(values)
-    return float(stats.t.ppf(0.975, n - 1) * values.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
-
-
-def seeds_of(text: str) -> list[int]:
-    lo, _, hi = text.partition("-")
-    return list(range(int(lo), int(hi or lo) + 1))
 
 
 def main() -> None:
@@ -95,7 +84,7 @@ def main() -> None:
     goals = test_grid(arm, 100)
     cells = coverage_cells(arm)
     checkpoints = [int(c) for c in args.checkpoints.split(",")]
-    seeds = seeds_of(args.seeds)
+    seeds = seed_range(args.seeds)
     conds = [parse_condition(c) for c in args.cond]
     print(f"{arm.name}: llm, {len(goals)} grid goals, seeds {args.seeds}, threshold {THRESHOLD_M} m")
     results = {}
@@ -115,8 +104,8 @@ def main() -> None:
         print(f"{'':<14} mean error (mm) {err_text}", flush=True)
         if name != conds[0][0]:
             diff = rate - results[conds[0][0]]
-            text = "  ".join(f"{n}: {diff[:, i].mean():+.3f} [{diff[:, i].mean() - ci95(diff[:, i]):+.3f},"
-                              f" {diff[:, i].mean() + ci95(diff[:, i]):+.3f}]" for i, n in enumerate(checkpoints))
+            text = "  ".join("{}: {:+.3f} [{:+.3f}, {:+.3f}]".format(n, *paired_ci(diff[:, i]))
+                              for i, n in enumerate(checkpoints))
             print(f"{'  - ' + conds[0][0]:<14} diff {text}", flush=True)
 
 

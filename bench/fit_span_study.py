@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from paired_diff import cells  # bench/, the script's own folder
+from study import babbled_to, cells, reach, seed_range  # bench/, the script's own folder
 
 from kin_eval.grid import test_grid
 from kin_learner import models
@@ -64,13 +64,7 @@ class SpanCutLLM(models.LocalLinearModel):
 def one_run(arm, goals, checkpoints, seed, motor, tau):
     model = SpanCutLLM(arm.dof, arm.limits, tau=tau)
     babbler = GoalBabbler.for_arm(model, arm, seed=seed, sigma=0.2, sigma_delta_ratio=1.0, n_subtargets=10, motor=motor)
-    rates, done = [], 0
-    for n in checkpoints:
-        babbler.run(arm.fk, n - done)
-        done = n
-        err = np.linalg.norm(arm.fk(model.inverse_batch(goals)) - goals, axis=1)
-        rates.append(float(np.mean(err < 0.01)))
-    return np.array(rates)
+    return np.array([reach(model, arm, goals)[0] for _ in babbled_to(babbler, arm.fk, checkpoints)])
 
 
 def diagnose(arm, goals, n: int, seeds, motor: float) -> None:
@@ -114,8 +108,7 @@ def main() -> None:
     arm = load_arm(ROOT / f"configs/arms/{args.arm}.yaml")
     goals = test_grid(arm, 100)
     checkpoints = [int(c) for c in args.checkpoints.split(",")]
-    lo, _, hi = args.seeds.partition("-")
-    seeds = range(int(lo), int(hi or lo) + 1)
+    seeds = seed_range(args.seeds)
     if args.diagnose:
         diagnose(arm, goals, checkpoints[-1], seeds, args.motor)
         return

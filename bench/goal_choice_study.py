@@ -24,7 +24,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from paired_diff import print_paired  # bench/, the script's own folder
+from study import babbled_to, print_paired, reach, seed_range  # bench/, the script's own folder
 
 from kin_eval.grid import test_grid
 from kin_learner.babbling import GoalBabbler
@@ -68,13 +68,7 @@ def one_seed(arm, goals, args, variant: str, seed: int, checkpoints) -> list[flo
     answers = model
     if args.spread_damping:
         answers = make_model("llm", arm.dof, arm.limits, database=model.database, spread_damping=args.spread_damping)
-    out, done = [], 0
-    for n in checkpoints:
-        babbler.run(arm.fk, n - done)
-        done = n
-        err = np.linalg.norm(arm.fk(answers.inverse_batch(goals)) - goals, axis=1)
-        out.append(float(np.mean(err < 0.01)))
-    return out
+    return [reach(answers, arm, goals)[0] for _ in babbled_to(babbler, arm.fk, checkpoints)]
 
 
 def main() -> None:
@@ -91,8 +85,7 @@ def main() -> None:
     arm = load_arm(ROOT / f"configs/arms/{args.arm}.yaml")
     goals = test_grid(arm, 100)
     checkpoints = [int(c) for c in args.checkpoints.split(",")]
-    lo, _, hi = args.seeds.partition("-")
-    seeds = range(int(lo), int(hi or lo) + 1)
+    seeds = seed_range(args.seeds)
     variants = args.variants.split(";")
     for v in variants:
         if v.split(":")[0] not in ("uniform", "frontier", "reachable"):

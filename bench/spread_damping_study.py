@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from paired_diff import cells  # bench/, the script's own folder
+from study import babbled_to, cells, reach, seed_range  # bench/, the script's own folder
 
 from kin_eval.grid import test_grid
 from kin_learner import models
@@ -67,32 +67,21 @@ def parse_variants(text: str) -> list[dict]:
     return out
 
 
-def rates(model, arm, goals):
-    err = np.linalg.norm(arm.fk(model.inverse_batch(goals)) - goals, axis=1)
-    return float(np.mean(err < 0.01)), float(err.mean())
-
-
 def one_seed(arm, goals, args, seed, variants, checkpoints):
     """(variants, checkpoints) reaching rates and mean errors for one seed."""
     rate, err = np.zeros((len(variants), len(checkpoints))), np.zeros((len(variants), len(checkpoints)))
     kw = dict(seed=seed, sigma=args.sigma, sigma_delta_ratio=1.0, n_subtargets=10, motor=args.motor)
     if args.babble:  # every variant babbles its own database
         for g, variant in enumerate(variants):
-            model, done = make(arm, variant, args.absolute, args.starts), 0
-            babbler = GoalBabbler.for_arm(model, arm, **kw)
-            for c, n in enumerate(checkpoints):
-                babbler.run(arm.fk, n - done)
-                done = n
-                rate[g, c], err[g, c] = rates(model, arm, goals)
+            model = make(arm, variant, args.absolute, args.starts)
+            for c, _ in babbled_to(GoalBabbler.for_arm(model, arm, **kw), arm.fk, checkpoints):
+                rate[g, c], err[g, c] = reach(model, arm, goals)
         return rate, err
-    model, done = make(arm, {}, False, args.starts), 0
-    babbler = GoalBabbler.for_arm(model, arm, **kw)
+    model = make(arm, {}, False, args.starts)
     answerers = [make(arm, variant, args.absolute, args.starts, model.database) for variant in variants]
-    for c, n in enumerate(checkpoints):
-        babbler.run(arm.fk, n - done)
-        done = n
+    for c, _ in babbled_to(GoalBabbler.for_arm(model, arm, **kw), arm.fk, checkpoints):
         for g, answer in enumerate(answerers):
-            rate[g, c], err[g, c] = rates(answer, arm, goals)
+            rate[g, c], err[g, c] = reach(answer, arm, goals)
     return rate, err
 
 
@@ -115,8 +104,7 @@ def main() -> None:
     checkpoints = [int(c) for c in args.checkpoints.split(",")]
     variants = (parse_variants(args.variants) if args.variants
                 else [{"spread_damping": float(g)} for g in args.gamma.split(",")])
-    lo, _, hi = args.seeds.partition("-")
-    seeds = range(int(lo), int(hi or lo) + 1)
+    seeds = seed_range(args.seeds)
     t0 = time.process_time()
     runs = [one_seed(arm, goals, args, s, variants, checkpoints) for s in seeds]
     rate, err = np.array([r for r, _ in runs]), np.array([e for _, e in runs])  # (seeds, gammas, checkpoints)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from paired_diff import paired_ci  # bench/, the script's own folder
+from study import paired_ci  # bench/, the script's own folder
 
 from kin_common import origins
 from kin_eval.grid import test_grid
