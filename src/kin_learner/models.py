@@ -761,9 +761,7 @@ class LocalLinearModel(MemoryModel):
         h = dist[-1] if dist[-1] > 0 else 1.0
         q_nb = db.q[idx]
         q_mean = (sw**2) @ q_nb / (sw**2).sum()
-        u = (q_nb - q_mean) / h
-        iu, ju = np.triu_indices(self.dof)
-        design = np.hstack([np.ones((idx.size, 1)), u, u[:, iu] * u[:, ju]]) * sw[:, None]
+        design = _quadratic_design((q_nb - q_mean) / h, sw)
         coef, *_ = np.linalg.lstsq(design, db.x[idx] * sw[:, None], rcond=_RCOND)
         b, J = _quadratic_at(coef[None], ((q_c - q_mean) / h)[None], self.dof, h)
         b, J = b[0], J[0]
@@ -910,17 +908,14 @@ class LocalLinearModel(MemoryModel):
         sw = np.exp(-0.25 * (dist / h[:, None]) ** 2)
         q_nb = self.database.q[idx]  # (n, k, d)
         w2 = sw**2
+        q_mean = np.einsum("nk,nkd->nd", w2, q_nb) / w2.sum(axis=1)[:, None]
         if self._quadratic and idx.shape[1] > self._n_coef:  # _quadratic_fit, stacked
-            q_mean = np.einsum("nk,nkd->nd", w2, q_nb) / w2.sum(axis=1)[:, None]
-            u = (q_nb - q_mean[:, None, :]) / h[:, None, None]
-            iu, ju = np.triu_indices(d)
-            design = np.concatenate([np.ones(idx.shape + (1,)), u, u[:, :, iu] * u[:, :, ju]], axis=2) * sw[:, :, None]
+            design = _quadratic_design((q_nb - q_mean[:, None, :]) / h[:, None, None], sw)
             with np.errstate(all="ignore"):
                 coef = _lstsq_batch(design, self.database.x[idx] * sw[:, :, None])  # (n, n_coef, m)
                 b, J = _quadratic_at(coef, (Qc - q_mean) / h[:, None], d, h)
             ok = np.isfinite(b).all(axis=1) & np.isfinite(J).all(axis=(1, 2))
             return b, J, ok
-        q_mean = np.einsum("nk,nkd->nd", w2, q_nb) / w2.sum(axis=1)[:, None]
         design = np.concatenate([np.ones(idx.shape + (1,)), q_nb - q_mean[:, None, :]], axis=2) * sw[:, :, None]
         rhs = self.database.x[idx] * sw[:, :, None]
         with np.errstate(all="ignore"):
@@ -1056,6 +1051,14 @@ def _within_rounding(a, b) -> np.ndarray:
     """|a - b| within 1e-12 relative (an infinite miss, no fit, is exact in both paths)."""
     with np.errstate(invalid="ignore"):
         return np.abs(np.asarray(a) - b) <= 1e-12 * np.maximum(1.0, np.abs(b))
+
+
+def _quadratic_design(u: np.ndarray, sw: np.ndarray) -> np.ndarray:
+    """The weighted design [1, u, u_i u_j (i <= j, np.triu_indices)] of a local quadratic, for
+    one neighbourhood (k, d) or a stack (n, k, d), with square-root weights sw (k,) or (n, k)."""
+    iu, ju = np.triu_indices(u.shape[-1])
+    ones = np.ones(u.shape[:-1] + (1,))
+    return np.concatenate([ones, u, u[..., iu] * u[..., ju]], axis=-1) * sw[..., None]
 
 
 def _quadratic_at(coef: np.ndarray, v: np.ndarray, d: int, h) -> tuple[np.ndarray, np.ndarray]:
