@@ -6,7 +6,7 @@ neighbourhoods, tiny and huge spreads, joints with lo == hi, and goals far outsi
 At least 1000 databases per model (issue "Robust transfer", item 1): each model's defaults get
 1000; every further variant of it 300, to keep the suite's time (each still meets every kind
 of degenerate database many times over); the transfer-vetting wrapper 1000 per inner model
-with the own-model fallback and 500 without.
+with the own-model fallback and 500 without, 300 with the agreed answers (fallback: agree).
 """
 
 from __future__ import annotations
@@ -139,6 +139,16 @@ def test_trusted_models_answer_every_finite_database(name, db, own_first):
 @given(db=databases(), own_first=st.integers(0, 10))
 def test_trusted_models_without_the_fallback_answer_every_finite_database(name, db, own_first):
     _trusted_answers_every_finite_database(name, "off", db, own_first)
+
+
+@pytest.mark.parametrize("name", TRUST_MODELS)
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(db=databases(), own_first=st.integers(0, 10))
+def test_trusted_models_with_agreed_answers_answer_every_finite_database(name, db, own_first):
+    """fallback: agree scores both models' answers by both models' forward predictions: on
+    these databases those can overflow or come out NaN, and an answer must still be one of the
+    two, finite and inside the limits."""
+    _trusted_answers_every_finite_database(name, "agree", db, own_first)
 
 
 def _trusted_answers_every_finite_database(name, fallback, db, own_first):

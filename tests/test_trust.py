@@ -430,13 +430,13 @@ def test_forward_leaving_out_is_the_forward_of_the_others(name):
         one.forward_leaving_out(Q[0], 0)
 
 
-def _region_transfer(name="llm", fallback="own", own_in_region=40, seed=41, shift=0.03):
+def _region_transfer(name="llm", fallback="own", own_in_region=40, seed=41, shift=0.03, **trust):
     """Own samples everywhere but a patch, a transferred grid over the arm whose points in one
     region are shifted `shift` m (locally consistent: the batch check and the contradiction check
     off, so only the fallback and the probe act), then own samples arriving in that region."""
     rng = np.random.default_rng(seed)
     m = TrustedModel(make_model(name, 2, ARM.limits), fallback=fallback, consistency="off", contradiction="off",
-                     probe="off")
+                     probe="off", **trust)
     centre = np.array([0.5, 0.5])
     Q = ARM.sample_q(rng, 1500)
     Q = Q[np.linalg.norm(Q - centre, axis=1) > 0.35]
@@ -600,3 +600,86 @@ def test_an_own_sample_is_judged_before_the_probe_retires_the_points_it_contradi
                     - np.linalg.norm(with_probe.own_model.forward_leaving_out(q, j) - x))
     assert judged_after < gain - 0.005  # judged after the probe, q would have counted for less
     assert TrustedModel(make_model("llm", 2, ARM.limits)).judgements()[1].shape == (0,)  # no fallback
+
+
+# -- fallback: agree ---------------------------------------------------------------------------
+def _agreement_score(model, Q, X):
+    """The worse of the two models' predicted misses of postures Q for goals X."""
+    return np.maximum(np.linalg.norm(model.model.forward_batch(Q) - X, axis=1),
+                      np.linalg.norm(model.own_model.forward_batch(Q) - X, axis=1))
+
+
+def test_agreement_answers_a_wrongly_mapped_region_from_own_samples_and_picks_the_lower_score():
+    m, centre, rng = _region_transfer(fallback="agree")
+    plain, _, _ = _region_transfer(fallback="off")
+    inside = ARM.fk(centre + rng.uniform(-0.15, 0.15, (30, 2)))
+    miss = lambda model, goals: np.linalg.norm(ARM.fk(model.inverse_batch(goals)) - goals, axis=1)  # noqa: E731
+    assert np.mean(miss(plain, inside) < 0.01) < 0.7  # many answered from the shifted points
+    # 0.57 without a fallback, 0.87 with agreement (0.97 with the votes of fallback: own, which
+    # here have 40 own samples in the region to judge)
+    assert np.mean(miss(m, inside) < 0.01) > 0.8
+    assert m.judgements()[1].shape == (0,) and m.retired_count() == 0  # no votes, nothing retired
+    # per goal: the own-only answer or all samples' answer, whichever scores lower (own on ties)
+    goals = np.r_[inside, ARM.fk(ARM.sample_q(rng, 30))]
+    q_all, q_own = m.model.inverse_batch(goals), m.own_model.inverse_batch(goals)
+    own = _agreement_score(m, q_own, goals) <= _agreement_score(m, q_all, goals)
+    assert 0 < own.sum() < goals.shape[0]  # both models answer some goals
+    before = m.answered_own
+    np.testing.assert_array_equal(m.inverse_batch(goals), np.where(own[:, None], q_own, q_all))
+    assert m.answered_own - before == own.sum()
+    # a goal's answer is the same alone or in a batch (llm's stacked path: to rounding)
+    np.testing.assert_allclose(m.inverse_batch(goals[:12]), np.stack([m.inverse(g) for g in goals[:12]]),
+                               rtol=0, atol=1e-12)
+
+
+def test_agreement_without_a_live_transfer_is_the_models_own_answers_and_works_with_wnn():
+    rng = np.random.default_rng(44)
+    Q = ARM.sample_q(rng, 500)
+    a = TrustedModel(make_model("llm", 2, ARM.limits), fallback="agree")
+    b = TrustedModel(make_model("llm", 2, ARM.limits))
+    for model in (a, b):
+        model.update_batch(Q[:400], ARM.fk(Q[:400]))
+        for q in Q[400:]:
+            model.update(q, ARM.fk(q))
+    goals = ARM.fk(ARM.sample_q(rng, 20))
+    np.testing.assert_array_equal(a.inverse_batch(goals), b.inverse_batch(goals))
+    np.testing.assert_array_equal(a.inverse(goals[0]), b.inverse(goals[0]))
+    assert a.answered_own == 0
+    idx = a.insert_transferred(Q[:30] + 0.02, ARM.fk(Q[:30]) + 0.04)
+    a.database.retire(idx)  # every transferred point retired: nothing to disagree about again
+    np.testing.assert_array_equal(a.inverse_batch(goals), b.inverse_batch(goals))
+    m, centre, rng = _region_transfer("wnn", fallback="agree", own_in_region=80, shift=0.1)
+    inside = ARM.fk(centre + rng.uniform(-0.15, 0.15, (20, 2)))
+    got = m.inverse_batch(inside)
+    assert np.isfinite(got).all() and m.answered_own > 0
+    np.testing.assert_allclose(got, np.stack([m.inverse(g) for g in inside]), rtol=0, atol=1e-12)
+
+
+def test_agreement_answers_with_other_parameters_score_with_the_answering_models():
+    m, centre, rng = _region_transfer(fallback="agree")
+    ans = m.answering(iterations=1)
+    goals = np.r_[ARM.fk(centre + rng.uniform(-0.15, 0.15, (12, 2))), ARM.fk(ARM.sample_q(rng, 8))]
+    like = lambda db: make_model("llm", 2, ARM.limits, database=db, iterations=1)  # noqa: E731
+    a_all, a_own = like(m.database), like(m.own_model.database)
+    q_all, q_own = a_all.inverse_batch(goals), a_own.inverse_batch(goals)
+    score = lambda Q: np.maximum(np.linalg.norm(a_all.forward_batch(Q) - goals, axis=1),  # noqa: E731
+                                 np.linalg.norm(a_own.forward_batch(Q) - goals, axis=1))
+    own = score(q_own) <= score(q_all)
+    np.testing.assert_array_equal(ans.inverse_batch(goals), np.where(own[:, None], q_own, q_all))
+    with pytest.raises(ConfigError, match="trust.fallback: got 'both'; allowed: one of 'off', 'own', 'agree'"):
+        validate_params({"fallback": "both"})
+
+
+def test_agreement_takes_the_own_answer_outright_where_the_own_model_predicts_it_within_agree_own_m():
+    m, centre, rng = _region_transfer(fallback="agree")
+    goals = np.r_[ARM.fk(centre + rng.uniform(-0.15, 0.15, (12, 2))), ARM.fk(ARM.sample_q(rng, 20))]
+    q_all, q_own = m.model.inverse_batch(goals), m.own_model.inverse_batch(goals)
+    agreed = _agreement_score(m, q_own, goals) <= _agreement_score(m, q_all, goals)
+    own_miss = np.linalg.norm(m.own_model.forward_batch(q_own) - goals, axis=1)
+    tol = float(np.median(own_miss))  # half the goals pass the test
+    h, _, _ = _region_transfer(fallback="agree", agree_own_m=tol)  # built alike: the same answers to rounding
+    own = agreed | (own_miss < tol)
+    assert own.sum() > agreed.sum()  # the threshold adds goals agreement alone gives to all samples
+    np.testing.assert_allclose(h.inverse_batch(goals), np.where(own[:, None], q_own, q_all), rtol=0, atol=1e-12)
+    with pytest.raises(ConfigError, match="trust.agree_own_m: got -0.001"):
+        validate_params({"agree_own_m": -0.001})

@@ -64,7 +64,8 @@ GOAL_CHOICE_KEYS = {"frontier": ("frontier_candidates", "frontier_reach")}
 # its off value, and the keys that only count with it on (with tolerance_growth off neither it
 # nor its quantile changes a run; with fallback off, neither do its neighbours and radius).
 LATER_TRUST_SWITCHES = {"tolerance_growth": ("off", ("growth_quantile",)),
-                        "fallback": ("off", ("fallback_neighbours", "fallback_radius"))}
+                        "fallback": ("off", ("fallback_neighbours", "fallback_radius")),
+                        "agree_own_m": (0.0, ())}
 
 
 def _without_later_defaults(babbling):

@@ -34,6 +34,13 @@ its own data there. Judgements are made once and not revised as the checks retir
 newer ones, made as own data grows, take over a goal's vote as they come nearer. The own
 samples from before the transfer are judged at the first goal after it; a restarted learner
 (load) judges every own sample again, as its database then stands.
+With `fallback: agree` the robot keeps the same own-only model, but every goal is answered by
+both models and each answer is scored by the worse of the two models' predicted misses (how far
+from the goal each model says the posture puts the hand); the answer with the lower score is
+taken (the own-only one on ties). An answer is believed only as far as both the robot's own data
+and the transferred data agree that it reaches: the own model is right where own samples are, the
+transferred data where they are not, and where one of them is wrong the two disagree about that
+posture. No judgements, no votes: it costs a second inverse and four forward predictions per goal.
 The tolerances assume noise-free measurements (the simulator's default): with measurement
 noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
 tolerance_m accordingly (tolerance_growth does not replace that: noise above tolerance_m,
@@ -94,9 +101,14 @@ TRUST_PARAMS: dict[str, Param] = {
     "consistency_m": Param(float, 0.02, low=0.0, low_open=True, doc="(m)"),
     "consistency_radius": Param(float, 0.4, low=0.0, low_open=True,
                                 doc="the batch check counts only if the k-th neighbour is this close (rad)"),
-    "fallback": Param(str, "off", choices=("off", "own"),
+    "fallback": Param(str, "off", choices=("off", "own", "agree"),
                       doc="own: answer each goal from the robot's own samples alone where they have been "
-                      "predicting its own samples near the goal better than all live samples (module doc)"),
+                      "predicting its own samples near the goal better than all live samples; agree: "
+                      "answer from both and take the answer whose worse predicted miss of the two "
+                      "models is smaller (module doc)"),
+    "agree_own_m": Param(float, 0.0, low=0.0,
+                         doc="with fallback: agree, take the own-only answer outright where the own-only "
+                         "model predicts it within this (m); 0: off, agreement decides every goal"),
     "fallback_neighbours": Param(int, 10, low=_FALLBACK_MIN_VOTES,
                                  doc="judged own samples nearest to a goal that vote (at least 3 must be within fallback_radius)"),
     "fallback_radius": Param(float, 0.05, low=0.0, low_open=True,
@@ -210,7 +222,7 @@ class TrustedModel:
         # and gains (all live samples' miss minus the own-only miss)
         self._own: MemoryModel | None = None
         self.answered_own = 0  # goals answered by the own-only model (diagnostics)
-        if self._p["fallback"] == "own":
+        if self._p["fallback"] != "off":
             self._own = type(model)(model.dof, model.limits, model.task_dim, **model._params)
             self._own_row = np.zeros(0, dtype=np.int64)
             self._judged = np.zeros(0, dtype=bool)
@@ -219,7 +231,7 @@ class TrustedModel:
             self._n_judged = 0
             self._judge_pending = False
             self._add_own(np.arange(len(model.database)))
-            self._judge_pending = self._n_transferred > 0  # a database filled before it was wrapped
+            self._judge_pending = self._votes and self._n_transferred > 0  # a database filled before it was wrapped
 
     # -- the wrapped model's API ---------------------------------------------------------------
     name = property(lambda self: self.model.name)
@@ -237,7 +249,13 @@ class TrustedModel:
     def params(self) -> dict:
         return {**self.model.params(), "trust": dict(self._p)}
 
+    @property
+    def _votes(self) -> bool:
+        return self._p["fallback"] == "own"
+
     def inverse(self, x):
+        if self._p["fallback"] == "agree":
+            return self._inverse_batch(finite_rows(x, self.task_dim, "x", single=True), self.model, self._own)[0]
         if self._own is not None and self._own_answers(finite_rows(x, self.task_dim, "x", single=True))[0]:
             self.answered_own += 1
             return self._own.inverse(x)
@@ -250,6 +268,8 @@ class TrustedModel:
         if self._own is None:
             return model.inverse_batch(X)
         X = finite_rows(X, self.task_dim, "X")
+        if self._p["fallback"] == "agree":
+            return self._agreed(X, model, own_model)
         own = self._own_answers(X)
         if not own.any():
             return model.inverse_batch(X)
@@ -259,6 +279,24 @@ class TrustedModel:
         if not own.all():
             out[~own] = model.inverse_batch(X[~own])
         return out
+
+    def _agreed(self, X: np.ndarray, model: MemoryModel, own_model: MemoryModel) -> np.ndarray:
+        """fallback: agree (module doc): per goal, the answer of `model` or of `own_model` whose
+        worse predicted miss under the two models is smaller (own_model's on ties)."""
+        q_all = model.inverse_batch(X)
+        if not self._transferred_live or len(own_model) == 0:  # nothing to disagree about
+            return q_all
+        q_own = own_model.inverse_batch(X)
+
+        def score(Q):  # the worse of the two models' predicted misses of postures Q
+            return np.maximum(np.linalg.norm(model.forward_batch(Q) - X, axis=1),
+                              np.linalg.norm(own_model.forward_batch(Q) - X, axis=1))
+
+        own = score(q_own) <= score(q_all)
+        if self._p["agree_own_m"] > 0:
+            own |= np.linalg.norm(own_model.forward_batch(q_own) - X, axis=1) < self._p["agree_own_m"]
+        self.answered_own += int(own.sum())
+        return np.where(own[:, None], q_own, q_all)
 
     def answering(self, **params) -> TrustedAnswers:
         """The same answers with other model parameters (a learner's answer.<key>): models of the
@@ -283,7 +321,7 @@ class TrustedModel:
         i = self.model.update(q, x, origin)
         if self._own is not None:
             self._add_own(np.array([i]))
-            if self._transferred_live:  # judged as it arrives, before the probe acts on it
+            if self._votes and self._transferred_live:  # judged as it arrives, before the probe acts on it
                 self._judge(np.array([i]))
         if self._p["probe"] == "on" and self._transferred_live:
             self._probe(np.asarray(q, float).reshape(-1), np.asarray(x, float).reshape(-1))
@@ -296,7 +334,7 @@ class TrustedModel:
         self._n_transferred += int(np.count_nonzero(org == origins.TRANSFERRED))
         if self._own is not None:
             self._add_own(idx)
-            self._judge_pending = self._n_transferred > 0  # at the next goal: after the checks below
+            self._judge_pending = self._votes and self._n_transferred > 0  # at the next goal: after the checks below
         if np.any(org == origins.TRANSFERRED):
             if self._p["consistency"] == "on":
                 self._check_batch(idx[org == origins.TRANSFERRED])
@@ -317,7 +355,7 @@ class TrustedModel:
         db.retire(r[ok])
         if self._own is not None:  # the judgements are not stored: judged again, as they stand now
             self._add_own(idx)
-            self._judge_pending = self._n_transferred > 0
+            self._judge_pending = self._votes and self._n_transferred > 0
         return int(np.count_nonzero(~ok))
 
     @property
