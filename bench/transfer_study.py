@@ -179,6 +179,10 @@ def run(args) -> dict:
         out["samples"].append(n)
         out["rate"].append(float(np.mean(e < 0.01)))
         out["err"].append(float(np.mean(e)))
+        own = trusted.own_model if trusted is not None else None
+        if own is not None and len(own):  # fallback: own: how the robot's own samples alone answer
+            e_own = np.linalg.norm(arm.fk(own.inverse_batch(grid)) - grid, axis=1)
+            out.setdefault("rate_own", []).append(float(np.mean(e_own < 0.01)))
 
     done = 0
     if transfer == "lpa":
@@ -204,6 +208,7 @@ def run(args) -> dict:
                     keep &= t.residual(float(part.split("=")[1]))
             out["support_kept"] = float(keep.mean())
             out["support_bad_kept"] = float((err_true[keep] >= 0.005).mean())
+        out["share_bad"] = float(np.mean(err_true >= 0.005))  # among all mapped points
         if trusted is not None:
             trusted.insert_transferred(qm[keep], xm[keep])
             err_true = err_true[keep]
@@ -211,8 +216,6 @@ def run(args) -> dict:
             out["vet"] = _vet_stats(retired, err_true)
         else:
             model.update_batch(qm[keep], xm[keep], origin=origins.TRANSFERRED)
-        bad_truth = err_true
-        out["share_bad"] = float(np.mean(bad_truth >= 0.005))
         evaluate(done)
     else:
         bab.run(arm.fk, 1)
@@ -338,6 +341,9 @@ def main(argv=None) -> int:
         if "support_kept" in rows[0]:
             print(f"{'':34}support kept {np.mean([r['support_kept'] for r in rows]):.3f}, bad among kept "
                   f"{np.mean([r['support_bad_kept'] for r in rows]):.3f} (all: {np.mean([r['share_bad'] for r in rows]):.3f})")
+        if "rate_own" in rows[0]:  # the same runs' own samples alone (evaluated after the transfer)
+            own = np.array([r["rate_own"][1:] for r in rows]).mean(axis=0)  # from just after the transfer
+            print(f"{'':34}own samples alone, from T on: " + " ".join(f"{v:.3f}" for v in own))
         print(f"{'':34}cpu {np.mean([r['cpu_s'] for r in rows]):.1f} s/run")
     return 0
 
