@@ -34,6 +34,7 @@ its own data there. Judgements are made once and not revised as the checks retir
 newer ones, made as own data grows, take over a goal's vote as they come nearer. The own
 samples from before the transfer are judged at the first goal after it; a restarted learner
 (load) judges every own sample again, as its database then stands.
+
 With `fallback: agree` the robot keeps the same own-only model, but every goal is answered by
 both models and each answer is scored by the worse of the two models' predicted misses (how far
 from the goal each model says the posture puts the hand); the answer with the lower score is
@@ -41,6 +42,12 @@ taken (the own-only one on ties). An answer is believed only as far as both the 
 and the transferred data agree that it reaches: the own model is right where own samples are, the
 transferred data where they are not, and where one of them is wrong the two disagree about that
 posture. No judgements, no votes: it costs a second inverse and four forward predictions per goal.
+With `agree_own_m` > 0 the own-only answer is also taken outright wherever the own-only model
+predicts it within that distance: corrupted points the checks leave live then no longer win
+goals the robot's own data answers, at the price of part of an early transfer's lead
+(docs/results.md section 8). Meant for models whose own predictions are accurate (llm with
+degree 2); with linear fits the votes of `fallback: own` measured better.
+
 The tolerances assume noise-free measurements (the simulator's default): with measurement
 noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
 tolerance_m accordingly (tolerance_growth does not replace that: noise above tolerance_m,
