@@ -53,3 +53,8 @@ conditions:
                                            babbling: {motor: 0.5},
                                            transfer: {method: lpa, params: {clustering: joint}, at: 300,
                                                       trust: {fallback: agree, agree_own_m: 0.005}}}
+  llm_quad_lpa_trust_motor_agree_own: {model: llm, params: {degree: 2}, baseline: llm_quad_scratch_motor,
+                                       label: "llm (degree 2), LPA checked + agreed answers, own within 5 mm, half motor babbling",
+                                       babbling: {motor: 0.5},
+                                       transfer: {method: lpa, params: {clustering: joint}, at: 900,
+                                                  trust: {fallback: agree, agree_own_m: 0.005}}}
