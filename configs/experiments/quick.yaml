@@ -1,11 +1,12 @@
-# The README's main job: a short three_link_transfer.yaml with every node kind in play (two
+# The README's main job: a short three_link_transfer_quad.yaml with every node kind in play (two
 # simulators, two learners, the transfer node, the evaluator) in about two minutes. The most
-# accurate model (llm with local quadratic fits, degree 2) from scratch, with plain LPA, and with
-# the transfer checked by the target with agreed answers (transfer.trust, fallback: agree), the
-# transfers made early (at 300 own samples) and compared per seed with the same model from
-# scratch; beside them llm with linear fits from scratch (docs/results.md section 8).
+# accurate model (llm with local quadratic fits, degree 2, half of the movements motor babbling)
+# from scratch, with plain LPA, and with the transfer checked by the target (transfer.trust) in
+# the design that never hurt in docs/results.md section 8 (agreed answers, the own answer taken
+# outright within 5 mm); the transfers early, at 300 own samples, and compared per seed with the
+# same model from scratch; beside them llm with linear fits from scratch.
 name: quick
-description: Short three-link LPA transfer with local quadratic fits, plain and checked with agreed answers, and llm with linear fits from scratch (README main job)
+description: Short three-link LPA transfer with local quadratic fits, plain and checked (agreed answers), and llm with linear fits from scratch (README main job)
 target_arm: configs/arms/three_link_target.yaml
 source_arm: configs/arms/three_link_source.yaml
 samples: 1500
@@ -19,9 +20,12 @@ source: {samples: 3000, model: wnn}
 babbling: {T: 10, sigma: 0.2, sigma_delta_ratio: 1.0}
 # LPA clusters in the joint (q, x) space here (docs/results.md); the library default stays the paper's.
 conditions:
-  llm_quad_scratch: {model: llm, params: {degree: 2}, label: "llm (degree 2: local quadratic fits)"}
-  llm_quad_lpa: {model: llm, params: {degree: 2}, label: "llm (degree 2), LPA",
+  llm_quad_scratch: {model: llm, params: {degree: 2}, label: "llm (degree 2: local quadratic fits)",
+                     babbling: {motor: 0.5}}
+  llm_quad_lpa: {model: llm, params: {degree: 2}, label: "llm (degree 2), LPA", babbling: {motor: 0.5},
                  transfer: {method: lpa, params: {clustering: joint}, at: 300}}
-  llm_quad_lpa_agree: {model: llm, params: {degree: 2}, label: "llm (degree 2), LPA checked + agreed answers",
-                       transfer: {method: lpa, params: {clustering: joint}, at: 300, trust: {fallback: agree}}}
-  llm_scratch: {model: llm, label: "llm (linear fits)"}
+  llm_quad_lpa_checked: {model: llm, params: {degree: 2}, label: "llm (degree 2), LPA checked + agreed answers",
+                         babbling: {motor: 0.5},
+                         transfer: {method: lpa, params: {clustering: joint}, at: 300,
+                                    trust: {fallback: agree, agree_own_m: 0.005}}}
+  llm_scratch: {model: llm, label: "llm (linear fits)", babbling: {motor: 0.5}}
