@@ -342,8 +342,9 @@ def main(argv=None) -> int:
             print(f"{'':34}support kept {np.mean([r['support_kept'] for r in rows]):.3f}, bad among kept "
                   f"{np.mean([r['support_bad_kept'] for r in rows]):.3f} (all: {np.mean([r['share_bad'] for r in rows]):.3f})")
         if "rate_own" in rows[0]:  # the same runs' own samples alone (evaluated after the transfer)
-            own = np.array([r["rate_own"][1:] for r in rows]).mean(axis=0)  # from just after the transfer
-            print(f"{'':34}own samples alone, from T on: " + " ".join(f"{v:.3f}" for v in own))
+            first = 1 if parse(c)[1] == "lpa" else 0  # a transfer's first evaluation is before it
+            own = np.array([r["rate_own"][first:] for r in rows]).mean(axis=0)
+            print(f"{'':34}own samples alone{', from T on' if first else ''}: " + " ".join(f"{v:.3f}" for v in own))
         print(f"{'':34}cpu {np.mean([r['cpu_s'] for r in rows]):.1f} s/run")
     return 0
 

@@ -146,8 +146,8 @@ def test_trusted_models_without_the_fallback_answer_every_finite_database(name, 
 @given(db=databases(), own_first=st.integers(0, 10))
 def test_trusted_models_with_agreed_answers_answer_every_finite_database(name, db, own_first):
     """fallback: agree scores both models' answers by both models' forward predictions: on
-    these databases those can overflow or come out NaN, and an answer must still be one of the
-    two, finite and inside the limits."""
+    these databases those can overflow or come out NaN, and the answers must still be finite
+    and inside the limits."""
     _trusted_answers_every_finite_database(name, "agree", db, own_first)
 
 

@@ -648,6 +648,7 @@ def test_agreement_without_a_live_transfer_is_the_models_own_answers_and_works_w
     idx = a.insert_transferred(Q[:30] + 0.02, ARM.fk(Q[:30]) + 0.04)
     a.database.retire(idx)  # every transferred point retired: nothing to disagree about again
     np.testing.assert_array_equal(a.inverse_batch(goals), b.inverse_batch(goals))
+    assert a.answered_own == 0  # the own-only model was not even asked
     m, centre, rng = _region_transfer("wnn", fallback="agree", own_in_region=80, shift=0.1)
     inside = ARM.fk(centre + rng.uniform(-0.15, 0.15, (20, 2)))
     got = m.inverse_batch(inside)
@@ -683,3 +684,21 @@ def test_agreement_takes_the_own_answer_outright_where_the_own_model_predicts_it
     np.testing.assert_allclose(h.inverse_batch(goals), np.where(own[:, None], q_own, q_all), rtol=0, atol=1e-12)
     with pytest.raises(ConfigError, match="trust.agree_own_m: got -0.001"):
         validate_params({"agree_own_m": -0.001})
+    with pytest.raises(ConfigError, match="trust.agree_own_m: got 0.005; allowed: 0 unless trust.fallback is agree"):
+        validate_params({"agree_own_m": 0.005, "fallback": "own"})
+
+
+def test_agreement_treats_a_nan_prediction_as_the_worst_miss():
+    # a NaN predicted miss must not win: the answer it belongs to loses, both NaN is a tie (own)
+    m, centre, rng = _region_transfer(fallback="agree")
+    goals = ARM.fk(centre + rng.uniform(-0.15, 0.15, (6, 2)))
+    q_all, q_own = m.model.inverse_batch(goals), m.own_model.inverse_batch(goals)
+    real = m.model.forward_batch
+
+    def nan_at_all_answers(Q):  # the all-samples model predicts NaN at its own answers
+        out = real(Q)
+        out[np.all(np.isclose(Q, q_all, rtol=0, atol=1e-12), axis=1)] = np.nan
+        return out
+
+    m.model.forward_batch = nan_at_all_answers
+    np.testing.assert_array_equal(m.inverse_batch(goals), q_own)

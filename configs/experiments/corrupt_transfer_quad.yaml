@@ -4,7 +4,8 @@
 # fits) with corrupt_transfer_motor's corruptions: 30 and 50 % of the mapped points perturbed in
 # task space (Gaussian, 5 cm), and 30 % in one region shifted by 3 cm. The checked transfer with
 # the own-model fallback is three_link_transfer_quad's design, unchanged; plain LPA with 30 %
-# shows what the checks protect from; the same checks with agreed answers (fallback: agree). Every condition is compared per seed with the same model
+# shows what the checks protect from; the same checks with agreed answers (fallback: agree), and
+# with the own answer also taken outright within 5 mm (agree_own_m: 0.005). Every condition is compared per seed with the same model
 # from scratch (baseline). docs/results.md section 8.
 name: corrupt_transfer_quad
 description: Corrupted LPA transfer on the three-link pair with local quadratic fits, checked + own fallback, half motor babbling

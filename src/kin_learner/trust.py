@@ -153,7 +153,10 @@ def validate_params(params: dict) -> dict:
     for key in params:
         if key not in TRUST_PARAMS:
             raise ConfigError(f"trust.{key}", params[key], "a parameter of trust: " + ", ".join(TRUST_PARAMS))
-    return {k: p.validate(f"trust.{k}", params.get(k, p.default)) for k, p in TRUST_PARAMS.items()}
+    out = {k: p.validate(f"trust.{k}", params.get(k, p.default)) for k, p in TRUST_PARAMS.items()}
+    if out["agree_own_m"] > 0 and out["fallback"] != "agree":
+        raise ConfigError("trust.agree_own_m", out["agree_own_m"], "0 unless trust.fallback is agree")
+    return out
 
 
 def own_evidence(q_own: np.ndarray, x_own: np.ndarray, q: np.ndarray, k: int,
@@ -295,13 +298,15 @@ class TrustedModel:
             return q_all
         q_own = own_model.inverse_batch(X)
 
-        def score(Q):  # the worse of the two models' predicted misses of postures Q
-            return np.maximum(np.linalg.norm(model.forward_batch(Q) - X, axis=1),
-                              np.linalg.norm(own_model.forward_batch(Q) - X, axis=1))
+        def miss(m: MemoryModel, Q: np.ndarray) -> np.ndarray:  # predicted; NaN counts as the worst
+            d = np.linalg.norm(m.forward_batch(Q) - X, axis=1)
+            return np.where(np.isnan(d), np.inf, d)
 
-        own = score(q_own) <= score(q_all)
+        own_of_own = miss(own_model, q_own)
+        # the worse of the two models' predicted misses of each answer; own on ties
+        own = np.maximum(miss(model, q_own), own_of_own) <= np.maximum(miss(model, q_all), miss(own_model, q_all))
         if self._p["agree_own_m"] > 0:
-            own |= np.linalg.norm(own_model.forward_batch(q_own) - X, axis=1) < self._p["agree_own_m"]
+            own |= own_of_own < self._p["agree_own_m"]
         self.answered_own += int(own.sum())
         return np.where(own[:, None], q_own, q_all)
 
