@@ -4,7 +4,8 @@
 # quadratic fits (degree 2; docs/results.md, "A local quadratic fit"). Every transfer condition
 # is compared per seed with the same model from scratch. Does the transfer still pay when the
 # robot's own 900 samples already reach 0.96? (docs/results.md section 7) And the answers agreed by
-# both models (trust: {fallback: agree}), at 900 and early, at 300 and 200 own samples (section 8).
+# both models (trust: {fallback: agree}), at 900 and early, at 300 and 200 own samples, and with the
+# own answer also taken outright within 5 mm (agree_own_m: 0.005) at 900 and 300 (section 8).
 name: three_link_transfer_quad
 description: LPA transfer on the three-link pair with local quadratic fits and half motor babbling
 target_arm: configs/arms/three_link_target.yaml
