@@ -54,12 +54,12 @@ def evaluate(m: TrustedModel, arm, grid) -> np.ndarray:
         return np.linalg.norm(model.forward_batch(Q) - grid, axis=1)
 
     own_of_own, own_of_all = miss(own_m, q_own), miss(own_m, q_all)
-    agree_own = np.maximum(own_of_own, miss(m.model, q_own))
-    agree_all = np.maximum(own_of_all, miss(m.model, q_all))
+    all_of_own, all_of_all = miss(m.model, q_own), miss(m.model, q_all)
+    agree_own, agree_all = np.maximum(own_of_own, all_of_own), np.maximum(own_of_all, all_of_all)
     picks = [ok_all, ok_own, ok_all | ok_own, np.where(m._own_answers(grid), ok_own, ok_all),
              np.where(own_of_own < 0.005, ok_own, ok_all), np.where(own_of_own <= own_of_all, ok_own, ok_all),
              np.where(agree_own <= agree_all, ok_own, ok_all),
-             np.where(own_of_own + miss(m.model, q_own) <= own_of_all + miss(m.model, q_all), ok_own, ok_all),
+             np.where(own_of_own + all_of_own <= own_of_all + all_of_all, ok_own, ok_all),
              np.where((own_of_own < 0.005) | (agree_own <= agree_all), ok_own, ok_all)]
     return np.array([p.mean() for p in picks])
 

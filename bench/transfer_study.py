@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from study import paired_ci  # bench/, the script's own folder
+from study import paired_ci, reach  # bench/, the script's own folder
 
 from kin_common import origins
 from kin_eval.grid import test_grid
@@ -180,9 +180,8 @@ def run(args) -> dict:
         out["rate"].append(float(np.mean(e < 0.01)))
         out["err"].append(float(np.mean(e)))
         own = trusted.own_model if trusted is not None else None
-        if own is not None and len(own):  # fallback: own: how the robot's own samples alone answer
-            e_own = np.linalg.norm(arm.fk(own.inverse_batch(grid)) - grid, axis=1)
-            out.setdefault("rate_own", []).append(float(np.mean(e_own < 0.01)))
+        if own is not None and len(own):  # with a fallback: how the robot's own samples alone answer
+            out.setdefault("rate_own", []).append(reach(own, arm, grid)[0])
 
     done = 0
     if transfer == "lpa":

@@ -505,6 +505,19 @@ def test_answers_with_other_parameters_keep_the_checks_and_the_fallbacks_choice(
     np.testing.assert_allclose(a.inverse_batch(g), fresh.inverse_batch(g), rtol=0, atol=1e-12)
 
 
+def _own_samples_only(fallback, rng):
+    """(with the fallback, without it, the postures): two llm TrustedModels fed the same 500 own
+    samples, 400 as a batch and 100 one at a time (rechecks and probes run, no transfer)."""
+    Q = ARM.sample_q(rng, 500)
+    a = TrustedModel(make_model("llm", 2, ARM.limits), fallback=fallback)
+    b = TrustedModel(make_model("llm", 2, ARM.limits))
+    for model in (a, b):
+        model.update_batch(Q[:400], ARM.fk(Q[:400]))
+        for q in Q[400:]:
+            model.update(q, ARM.fk(q))
+    return a, b, Q
+
+
 def test_fallback_works_with_wnn_and_without_a_transfer_changes_nothing():
     # WNN: the same switch (whether it pays is measured in docs/results.md, not asserted: its
     # coarse averaging predicts a shifted region's own samples badly with or without the shift)
@@ -513,13 +526,7 @@ def test_fallback_works_with_wnn_and_without_a_transfer_changes_nothing():
     np.testing.assert_allclose(m.inverse_batch(inside), np.stack([m.inverse(g) for g in inside]), rtol=0, atol=1e-12)
     assert m.answered_own >= 2 * 5  # some of the 20 goals, twice
     # no transfer: no judgement, the model's own answers to the bit
-    Q = ARM.sample_q(rng, 500)
-    a = TrustedModel(make_model("llm", 2, ARM.limits), fallback="own")
-    b = TrustedModel(make_model("llm", 2, ARM.limits))
-    for model in (a, b):
-        model.update_batch(Q[:400], ARM.fk(Q[:400]))
-        for q in Q[400:]:
-            model.update(q, ARM.fk(q))
+    a, b, _ = _own_samples_only("own", rng)
     goals = ARM.fk(ARM.sample_q(rng, 20))
     np.testing.assert_array_equal(a.inverse_batch(goals), b.inverse_batch(goals))
     assert a.answered_own == 0
@@ -634,13 +641,7 @@ def test_agreement_answers_a_wrongly_mapped_region_from_own_samples_and_picks_th
 
 def test_agreement_without_a_live_transfer_is_the_models_own_answers_and_works_with_wnn():
     rng = np.random.default_rng(44)
-    Q = ARM.sample_q(rng, 500)
-    a = TrustedModel(make_model("llm", 2, ARM.limits), fallback="agree")
-    b = TrustedModel(make_model("llm", 2, ARM.limits))
-    for model in (a, b):
-        model.update_batch(Q[:400], ARM.fk(Q[:400]))
-        for q in Q[400:]:
-            model.update(q, ARM.fk(q))
+    a, b, Q = _own_samples_only("agree", rng)
     goals = ARM.fk(ARM.sample_q(rng, 20))
     np.testing.assert_array_equal(a.inverse_batch(goals), b.inverse_batch(goals))
     np.testing.assert_array_equal(a.inverse(goals[0]), b.inverse(goals[0]))
