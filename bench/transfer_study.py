@@ -98,9 +98,11 @@ class Transfer:
         return score <= np.quantile(pairs, 1.0 - share)
 
 
-def lpa_transfer(db, src_arm, seed: int, at: int, corruption=None, source=("wnn", BABBLING["sigma"])) -> Transfer:
+def lpa_transfer(db, src_arm, seed: int, at: int, corruption=None, source=("wnn", BABBLING["sigma"]),
+                 method: str = "lpa") -> Transfer:
     """The transfer at T_guided = `at`: the source replays the target's first `at` own commands,
-    LPA with joint clustering fitted on the pairs maps the source's database (source_data), and
+    LPA with joint clustering (or `method`: displacement, kin_transfer.displacement) fitted on
+    the pairs maps the source's database (source_data), and
     with corruption = (fraction, kind, size) that share of the mapped points is perturbed
     (seed + 17, kin_transfer.corruption)."""
     qs_src, xs_src = source_data(src_arm, seed, model=source[0], sigma=source[1])
@@ -108,7 +110,7 @@ def lpa_transfer(db, src_arm, seed: int, at: int, corruption=None, source=("wnn"
     q_t, x_t = db.q[own][:at], db.x[own][:at]
     q_s = source_commands(q_t, src_arm.dof, lower=src_arm.lower, upper=src_arm.upper)
     zs, zt = build_pairs(q_t, x_t, src_arm.fk(q_s), q_source=q_s)
-    mapper = make_mapper("lpa", clustering="joint")
+    mapper = make_mapper("lpa", clustering="joint") if method == "lpa" else make_mapper(method)
     mapper.fit(zs, zt)
     qm, xm = mapper.transform_qx(qs_src, xs_src)
     corrupted = np.zeros(len(qm), dtype=bool)
@@ -137,7 +139,7 @@ def check_condition(cond: str) -> None:
 
 
 def run(args) -> dict:
-    cond, seed, samples, every, at, corruption, pair, sigma, source_model, answer_params, model_params = args
+    cond, seed, samples, every, at, corruption, pair, sigma, source_model, answer_params, model_params, method = args
     src_arm, arm = arms(pair)
     model_name, transfer, filt = parse(cond)
     grid = test_grid(arm, 100)
@@ -188,7 +190,7 @@ def run(args) -> dict:
         bab.run(arm.fk, at)
         done = at
         evaluate(done)  # the "before" point, T_guided, without the transfer
-        t = lpa_transfer(model.database, src_arm, seed, at, corruption, (source_model, sigma))
+        t = lpa_transfer(model.database, src_arm, seed, at, corruption, (source_model, sigma), method)
         qm, xm = t.qm, t.xm
         err_true = true_errors(qm, xm, arm)
         keep = np.ones(len(qm), bool)
@@ -274,6 +276,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sigma", type=float, default=BABBLING["sigma"], help="babbling noise of target and source")
     ap.add_argument("--source-model", default="wnn", help="the source's model (ten_link.yaml: llm)")
     ap.add_argument("--answer-params", default="", help="key=value,...: the answers' model parameters (answer_params)")
+    ap.add_argument("--method", default="lpa", choices=("lpa", "displacement"),
+                    help="the mapping of the transfer conditions (support filters need lpa)")
     ap.add_argument("--params", default="", help="key=value,...: the target model's parameters (e.g. degree=2)")
     a = ap.parse_args(argv)
     corruption = None
@@ -296,7 +300,7 @@ def main(argv=None) -> int:
     answer, params = kv(a.answer_params), kv(a.params)
     with ProcessPoolExecutor(a.jobs) as ex:  # pre-train sources once, before the runs
         list(ex.map(_source, [(a.pair, s, a.source_model, a.sigma) for s in seeds]))
-    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair, a.sigma, a.source_model, answer, params)
+    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair, a.sigma, a.source_model, answer, params, a.method)
             for c in conds for s in seeds]
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(run, jobs))
@@ -307,7 +311,7 @@ def main(argv=None) -> int:
     by = {c: [r for r in res if r["cond"] == c] for c in conds}
     base = by[conds[0]]
     samples = base[0]["samples"]
-    print(f"pair {a.pair}, seeds {a.seeds}, corruption {a.corrupt or 'none'}; reaching rate (mean; paired diff to {conds[0]} [95% CI])")
+    print(f"pair {a.pair}, mapping {a.method}, seeds {a.seeds}, corruption {a.corrupt or 'none'}; reaching rate (mean; paired diff to {conds[0]} [95% CI])")
     print("condition".ljust(34) + "".join(f"{n:>22}" for n in samples))
     for c in conds:
         rows = by[c]

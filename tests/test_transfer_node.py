@@ -57,6 +57,27 @@ def test_lpa_transfer_through_the_graph(ros, tmp_path):
     assert np.array_equal(src.model.database.q, source_before) and len(src.model) == 400
 
 
+def test_displacement_transfer_through_the_graph(ros, tmp_path):
+    """method displacement: the commands arrive as the source executed them, the positions
+    moved by the field fitted on the same 60 pairs, and more of them within 1 cm than LPA's
+    bound above."""
+    src, tgt = robots(ros, tmp_path)
+    assert ros.spin_until(lambda: src.state == "done", timeout=60)
+    report = tmp_path / "transfer.json"
+    tr = ros.add(TransferNode(context=ros.context, parameter_overrides=P(
+        source_arm=SRC, target_arm=TGT, at=60, report=str(report), method="displacement",
+        mapping_params="{fit_pairs: 60}")))
+    tgt.start()
+    assert ros.spin_until(lambda: tgt.state == "done", timeout=90), (tr.state, tr.reason, tgt.state)
+    db = tgt.model.database
+    moved = db.origin == origins.TRANSFERRED
+    assert tr.state == "done" and np.count_nonzero(moved) == 400
+    np.testing.assert_array_equal(np.sort(db.q[moved], axis=0), np.sort(src.model.database.q, axis=0))
+    rep = json.loads(report.read_text())
+    assert rep["method"] == "displacement" and rep["pairs"] == 60 and rep["mapped_points"] == 400
+    assert rep["share_within_0_01_m"] > 0.6
+
+
 def test_empty_source_database_abandons_and_target_learns_on(ros, tmp_path):
     # no source simulator: the source learner never collects a sample, its database stays empty
     src, tgt = robots(ros, tmp_path, source_samples=1, with_source_sim=False)

@@ -120,7 +120,7 @@ CONDITION = {
 }
 ARMS = {"target": Field(dict, None, nullable=True), "source": Field(dict, None, nullable=True)}
 TRANSFER = {
-    "method": Field(str, "lpa", choices=("lpa", "pa")),
+    "method": Field(str, "lpa", choices=("lpa", "pa", "displacement")),
     "at": Field(int, 900, lo=1, hi=10_000_000, help="T_guided: target samples used as correspondences"),
     "source_samples": Field(int, None, lo=1, hi=10_000_000, nullable=True, help="how many source samples to map (all if null)"),
     "params": Field(dict, None, nullable=True, help="mapping hyper-parameters (c_min, n_min, ...)"),
@@ -259,7 +259,7 @@ def _check_trust(path: str, trust, method: str, source: str) -> dict:
     if isinstance(sq, bool) or not isinstance(sq, int | float) or not 0.0 <= sq <= 0.999:
         raise ConfigError(f"{path}.support_quantile", sq, "a number in [0, 0.999]", source)
     if sq and method != "lpa":
-        raise ConfigError(f"{path}.support_quantile", sq, "0 with method pa (no mixture to judge the support by)", source)
+        raise ConfigError(f"{path}.support_quantile", sq, f"0 with method {method} (no mixture to judge the support by)", source)
     verify = body.pop("verify", 0.0)  # the target learner's babbler: visits to untested transferred points
     if isinstance(verify, bool) or not isinstance(verify, int | float) or not 0.0 <= verify <= 1.0:
         raise ConfigError(f"{path}.verify", verify, "a probability in [0, 1]", source)

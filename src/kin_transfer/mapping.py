@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 from kin_common.errors import ConfigError
+from kin_transfer.displacement import MotorDisplacement
 from kin_transfer.lpa import LocalProcrustesAnalysis
 from kin_transfer.procrustes import ProcrustesAnalysis
 
-MAPPERS = {"lpa": LocalProcrustesAnalysis, "pa": ProcrustesAnalysis}
+MAPPERS = {"lpa": LocalProcrustesAnalysis, "pa": ProcrustesAnalysis, "displacement": MotorDisplacement}
 
 
 def make_mapper(method: str, **params):
-    """An unfitted PA or LPA estimator; unknown methods or parameters raise ConfigError."""
+    """An unfitted PA, LPA or displacement-field estimator; unknown methods or parameters raise ConfigError."""
     if method not in MAPPERS:
         raise ConfigError("method", method, " | ".join(MAPPERS))
     cls = MAPPERS[method]
