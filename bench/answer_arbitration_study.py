@@ -13,7 +13,15 @@ reaches) and bounds what any rule can get; the others use only the two models:
 * agreement: both answers predicted by both models, the answer whose worse predicted miss is
   smaller (fallback: agree);
 * the sum of the two predicted misses instead of the worse;
-* the own model's answer where it predicts it reaches within 5 mm, elsewhere agreement.
+* the own model's answer where it predicts it reaches within 5 mm, elsewhere agreement;
+* discounted agreement: agreement with each model's predicted misses reduced by that model's
+  typical error, the median leave-one-out forward error over the robot's last 100 own samples
+  (a model is believed only beyond what it usually gets wrong; a screening of an idea, not in
+  kin_learner.trust);
+* agreement where the own model has evidence: the own model's predicted miss of an answer counts
+  only where its k-th nearest own sample (k = dof + 2, trust's k) lies within r of the answer's
+  posture (r = 0.1 rad, trust's `radius`, and 0.2); elsewhere its guess is an extrapolation
+  and the all-samples model's prediction alone scores the answer (a screening too).
 The babbling follows fallback: own's choices, so a rule's own data would differ if it chose
 during babbling too; the figures compare the answers on one database.
 
@@ -30,9 +38,11 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
+from scipy.spatial import cKDTree
 from study import THRESHOLD_M, babbled_to, seed_range  # bench/, the script's own folder
 from transfer_study import BABBLING, arms, lpa_transfer
 
+from kin_common import origins
 from kin_eval.grid import test_grid
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
@@ -40,7 +50,17 @@ from kin_learner.trust import TrustedModel
 
 RULES = ("all samples", "own samples", "best of both (ground truth)", "votes (fallback: own)",
          "own if its predicted miss < 5 mm", "smaller own-predicted miss", "agreement (fallback: agree)",
-         "smaller sum of the two predicted misses", "own if its predicted miss < 5 mm, else agreement")
+         "smaller sum of the two predicted misses", "own if its predicted miss < 5 mm, else agreement",
+         "discounted agreement (each model's miss less its typical error)",
+         "agreement where own evidence (k-th own neighbour within 0.1 rad)",
+         "agreement where own evidence (0.2 rad)")
+RECENT = 100  # own samples whose leave-one-out error sets a model's typical error
+
+
+def typical_error(model, rows) -> float:
+    """Median leave-one-out forward error of `model` over its database rows `rows`."""
+    db = model.database
+    return float(np.median([np.linalg.norm(model.forward_leaving_out(db.q[i], int(i)) - db.x[i]) for i in rows]))
 
 
 def evaluate(m: TrustedModel, arm, grid) -> np.ndarray:
@@ -56,24 +76,37 @@ def evaluate(m: TrustedModel, arm, grid) -> np.ndarray:
     own_of_own, own_of_all = miss(own_m, q_own), miss(own_m, q_all)
     all_of_own, all_of_all = miss(m.model, q_own), miss(m.model, q_all)
     agree_own, agree_all = np.maximum(own_of_own, all_of_own), np.maximum(own_of_all, all_of_all)
+    own_rows = np.flatnonzero(m.database.origin == origins.OWN)[-RECENT:]
+    e_all, e_own = typical_error(m.model, own_rows), typical_error(own_m, np.arange(len(own_m))[-RECENT:])
+    d_own = np.maximum(own_of_own - e_own, all_of_own - e_all)
+    d_all = np.maximum(own_of_all - e_own, all_of_all - e_all)
+    k = own_m.dof + 2
+    h_own = cKDTree(own_m.database.q).query(q_own, k)[0][:, -1]  # own evidence around each answer
+    h_all = cKDTree(own_m.database.q).query(q_all, k)[0][:, -1]
+
+    def evidenced(r):
+        s_own = np.maximum(np.where(h_own <= r, own_of_own, 0.0), all_of_own)
+        s_all = np.maximum(np.where(h_all <= r, own_of_all, 0.0), all_of_all)
+        return np.where(s_own <= s_all, ok_own, ok_all)
     picks = [ok_all, ok_own, ok_all | ok_own, np.where(m._own_answers(grid), ok_own, ok_all),
              np.where(own_of_own < 0.005, ok_own, ok_all), np.where(own_of_own <= own_of_all, ok_own, ok_all),
              np.where(agree_own <= agree_all, ok_own, ok_all),
              np.where(own_of_own + all_of_own <= own_of_all + all_of_all, ok_own, ok_all),
-             np.where((own_of_own < 0.005) | (agree_own <= agree_all), ok_own, ok_all)]
+             np.where((own_of_own < 0.005) | (agree_own <= agree_all), ok_own, ok_all),
+             np.where(d_own <= d_all, ok_own, ok_all), evidenced(0.1), evidenced(0.2)]
     return np.array([p.mean() for p in picks])
 
 
 def run_seed(args) -> np.ndarray:
     """(checkpoints, rules) reaching rates of one seed: babbling on to each checkpoint."""
-    seed, at, checkpoints, degree, motor, corruption = args
+    seed, at, checkpoints, degree, motor, corruption, method = args
     src, arm = arms("three_link")
     grid = test_grid(arm, 100)
     m = TrustedModel(make_model("llm", arm.dof, arm.limits, degree=degree), fallback="own")
     bab = GoalBabbler.for_arm(m, arm, seed=seed, motor=motor, **BABBLING)
     bab.run(arm.fk, at)
-    t = lpa_transfer(m.database, src, seed, at, corruption)
-    keep = t.support(0.05)
+    t = lpa_transfer(m.database, src, seed, at, corruption, method=method)
+    keep = t.support(0.05) if method == "lpa" else np.ones(len(t.qm), bool)
     m.insert_transferred(t.qm[keep], t.xm[keep])
     out = np.zeros((len(checkpoints), len(RULES)))
     for c, _ in babbled_to(bab, arm.fk, [n - at for n in checkpoints]):
@@ -89,6 +122,7 @@ def main(argv=None) -> int:
     ap.add_argument("--degree", type=int, default=2, choices=(1, 2), help="llm's fit degree")
     ap.add_argument("--motor", type=float, default=0.5, help="share of motor babbling")
     ap.add_argument("--corrupt", default="", help="fraction,kind,size of mapped points corrupted, e.g. 0.3,gaussian_x,0.05")
+    ap.add_argument("--method", default="lpa", choices=("lpa", "displacement"), help="the transfer's mapping")
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args(argv)
     checkpoints = [int(v) for v in a.checkpoints.split(",")]
@@ -103,8 +137,8 @@ def main(argv=None) -> int:
         except ValueError:
             raise SystemExit(f"--corrupt: got {a.corrupt!r}; allowed: fraction,kind,size (0.3,gaussian_x,0.05)") from None
     with ProcessPoolExecutor(a.jobs) as ex:
-        res = np.array(list(ex.map(run_seed, [(s, a.at, checkpoints, a.degree, a.motor, corruption) for s in seeds])))
-    print(f"three-link pair, llm degree {a.degree}, motor {a.motor}, transfer at {a.at}, corruption "
+        res = np.array(list(ex.map(run_seed, [(s, a.at, checkpoints, a.degree, a.motor, corruption, a.method) for s in seeds])))
+    print(f"three-link pair, {a.method} mapping, llm degree {a.degree}, motor {a.motor}, transfer at {a.at}, corruption "
           f"{a.corrupt or 'none'}, seeds {a.seeds}: "
           "reaching rate if the rule chose (mean over seeds)")
     width = max(map(len, RULES))

@@ -62,6 +62,20 @@ def test_predictive_spread_grows_away_from_the_pairs():
     assert m.predict_std(np.zeros((0, 3))).shape == (0,)
 
 
+def test_noisy_pairs_fit_the_noise_and_restarts_are_deterministic():
+    src, tgt = load_arm(SRC), load_arm(TGT)
+    rng = np.random.default_rng(8)
+    q = src.sample_q(rng, 200)
+    zs, zt = pairs(src, tgt, q)
+    zs[:, 3:] += rng.normal(0, 0.001, (200, 2))
+    zt[:, 3:] += rng.normal(0, 0.001, (200, 2))
+    a, b = MotorDisplacement(restarts=2).fit(zs, zt), MotorDisplacement(restarts=2).fit(zs, zt)
+    assert a.kernel_ == b.kernel_
+    q2 = src.sample_q(rng, 500)
+    e = errors(tgt, *a.transform_qx(q2, src.fk(q2)))
+    assert 2e-4 < np.median(e) < 3e-3  # the noise is fitted, not interpolated, and not exceeded much
+
+
 def test_subsets_are_deterministic_and_capped():
     src, tgt = load_arm(SRC), load_arm(TGT)
     zs, zt = pairs(src, tgt, src.sample_q(np.random.default_rng(3), 250))
@@ -74,7 +88,8 @@ def test_subsets_are_deterministic_and_capped():
 
 @pytest.mark.parametrize("kw, key", [({"fit_pairs": 1}, "fit_pairs"), ({"max_pairs": 1.5}, "max_pairs"),
                                      ({"noise_floor": 0.0}, "noise_floor"), ({"noise_floor": float("nan")}, "noise_floor"),
-                                     ({"random_state": -1}, "random_state"), ({"task_dim": 0}, "task_dim")])
+                                     ({"random_state": -1}, "random_state"), ({"task_dim": 0}, "task_dim"),
+                                     ({"restarts": -1}, "restarts")])
 def test_parameters_are_validated_on_construction(kw, key):
     with pytest.raises(ConfigError, match=key):
         MotorDisplacement(**kw)

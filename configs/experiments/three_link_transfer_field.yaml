@@ -8,6 +8,9 @@
 # (agree_own_m: 0.005); and linear fits with the checks. Every condition is compared per seed
 # with the same model from scratch (its baseline); the LPA transfers of the same seeds are in
 # three_link_transfer_quad.
+# The field's kernel is fitted without restarts (params: {restarts: 0}): these runs measure
+# noise-free positions, where the first fit was right on every tuning seed; the default of two
+# restarts is for noisy measurements (kin_transfer.displacement).
 name: three_link_transfer_field
 description: Displacement-field transfer at 300 on the three-link pair, llm with quadratic and linear fits, half motor babbling
 target_arm: configs/arms/three_link_target.yaml
@@ -21,14 +24,14 @@ babbling: {T: 10, sigma: 0.2, sigma_delta_ratio: 1.0, motor: 0.5}
 conditions:
   llm_quad_scratch_motor: {model: llm, params: {degree: 2}, label: "llm (degree 2), half motor babbling"}
   llm_quad_field_300: {model: llm, params: {degree: 2}, baseline: llm_quad_scratch_motor, label: "llm (degree 2), field transfer at 300",
-                       transfer: {method: displacement, at: 300}}
+                       transfer: {method: displacement, params: {restarts: 0}, at: 300}}
   llm_quad_field_trust_300: {model: llm, params: {degree: 2}, baseline: llm_quad_scratch_motor, label: "llm (degree 2), field transfer at 300, checked",
-                             transfer: {method: displacement, at: 300, trust: {}}}
+                             transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {}}}
   llm_quad_field_agree_300: {model: llm, params: {degree: 2}, baseline: llm_quad_scratch_motor, label: "llm (degree 2), field transfer at 300, checked + agreed answers",
-                             transfer: {method: displacement, at: 300, trust: {fallback: agree}}}
+                             transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {fallback: agree}}}
   llm_quad_field_agree_own_300: {model: llm, params: {degree: 2}, baseline: llm_quad_scratch_motor,
                                  label: "llm (degree 2), field transfer at 300, checked + agreed answers, own within 5 mm",
-                                 transfer: {method: displacement, at: 300, trust: {fallback: agree, agree_own_m: 0.005}}}
+                                 transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {fallback: agree, agree_own_m: 0.005}}}
   llm_scratch_motor: {model: llm, label: "llm (linear), half motor babbling"}
   llm_field_trust_300: {model: llm, label: "llm (linear), field transfer at 300, checked", baseline: llm_scratch_motor,
-                        transfer: {method: displacement, at: 300, trust: {}}}
+                        transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {}}}

@@ -71,8 +71,13 @@ class MotorDisplacement(_TransferBase):
         a bound L-BFGS-B often ends "abnormally" in its line search; the optimiser's warnings
         are kept in fit_warnings_ rather than raised on every transfer, and train_rmse_ says
         whether the fit is good.
+    restarts : further kernel fits from random starting points (scikit-learn's
+        n_restarts_optimizer; the best marginal likelihood wins). With 1 mm measurement noise
+        one of eight tuning seeds' fits at 300 pairs ended in a local optimum (length scales of
+        0.04-0.3 rad, median error 53 mm against 1.5-1.8 mm); two restarts found the right one
+        (bench/mapping_error_study.py --noise 0.001). Noise-free pairs needed none.
     source_dof, target_dof, task_dim : as LPA's; source and target dof must be equal.
-    random_state : kept for a common mapper signature (the fit has no random part).
+    random_state : seed of the restarts' starting points.
 
     Attributes after fit: gp_ (GaussianProcessRegressor), kernel_ (fitted), n_pairs_,
     pairs_used_, fit_warnings_, source_dof_, target_dof_, n_features_in_, n_features_out_,
@@ -82,11 +87,12 @@ class MotorDisplacement(_TransferBase):
     method = "displacement"
 
     def __init__(self, *, fit_pairs: int = 400, max_pairs: int = 3000, noise_floor: float = 1e-10,
-                 source_dof: int | None = None, target_dof: int | None = None, task_dim: int = TASK_DIM,
-                 random_state: int | None = 0):
+                 restarts: int = 2, source_dof: int | None = None, target_dof: int | None = None,
+                 task_dim: int = TASK_DIM, random_state: int | None = 0):
         self.fit_pairs = _int("fit_pairs", fit_pairs, 2)
         self.max_pairs = _int("max_pairs", max_pairs, 2)
         self.noise_floor = _positive("noise_floor", noise_floor)
+        self.restarts = _int("restarts", restarts, 0)
         self.source_dof = check_dof(source_dof, "source_dof")
         self.target_dof = check_dof(target_dof, "target_dof")
         self.task_dim = check_task_dim(task_dim)
@@ -117,7 +123,8 @@ class MotorDisplacement(_TransferBase):
         # pairs), and a fixed thread count keeps the fitted numbers the same on every machine.
         with warnings.catch_warnings(record=True) as caught, threadpool_limits(1):
             warnings.simplefilter("always", ConvergenceWarning)
-            gp = GaussianProcessRegressor(kernel, normalize_y=True).fit(q_t[hyper], disp[hyper])
+            gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=self.restarts,
+                                          random_state=self.random_state).fit(q_t[hyper], disp[hyper])
         self.fit_warnings_ = [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)]
         for w in caught:
             if not issubclass(w.category, ConvergenceWarning):

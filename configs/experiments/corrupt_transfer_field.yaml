@@ -1,0 +1,39 @@
+# The corrupted transfer mapped by a displacement field (issue "Robust transfer"; docs/results.md
+# section 8, "A transfer mapped by a displacement field"): three_link_transfer_field's pair,
+# source, babbling, model and schedule (kin_transfer.displacement at 300 own samples, llm with
+# local quadratic fits, half of the target's movements motor babbling) with corrupt_transfer_quad's
+# corruptions: 30 and 50 % of the mapped points perturbed in task space (Gaussian, 5 cm), and 30 %
+# in one region shifted by 3 cm. Plain with 30 % shows what the checks protect from; then the
+# checks with agreed answers (fallback: agree), and with the own answer also taken outright
+# within 5 mm (agree_own_m: 0.005). Every condition is compared per seed with the same model
+# from scratch (baseline).
+# The field's kernel is fitted without restarts (params: {restarts: 0}): these runs measure
+# noise-free positions, where the first fit was right on every tuning seed; the default of two
+# restarts is for noisy measurements (kin_transfer.displacement).
+name: corrupt_transfer_field
+description: Corrupted displacement-field transfer at 300 on the three-link pair, llm with quadratic fits, half motor babbling
+target_arm: configs/arms/three_link_target.yaml
+source_arm: configs/arms/three_link_source.yaml
+samples: 5000
+eval_every: 100
+runs: 10
+seed: 0
+baseline: llm_quad_scratch_motor
+source: {samples: 5000, model: wnn}
+babbling: {T: 10, sigma: 0.2, sigma_delta_ratio: 1.0, motor: 0.5}
+conditions:
+  llm_quad_scratch_motor: {model: llm, params: {degree: 2}, label: "llm (degree 2), half motor babbling"}
+  llm_quad_field_30: {model: llm, params: {degree: 2}, label: "llm (degree 2), field transfer at 300, 30 % corrupted",
+                      transfer: {method: displacement, params: {restarts: 0}, at: 300, corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_agree_own_30: {model: llm, params: {degree: 2},
+                                label: "llm (degree 2), field transfer at 300, checked + agreed answers, own within 5 mm, 30 % corrupted",
+                                transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {fallback: agree, agree_own_m: 0.005},
+                                           corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_agree_region: {model: llm, params: {degree: 2},
+                                label: "llm (degree 2), field transfer at 300, checked + agreed answers, 30 % in one region shifted 3 cm",
+                                transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {fallback: agree},
+                                           corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  llm_quad_field_agree_own_region: {model: llm, params: {degree: 2},
+                                    label: "llm (degree 2), field transfer at 300, checked + agreed answers, own within 5 mm, 30 % in one region shifted 3 cm",
+                                    transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {fallback: agree, agree_own_m: 0.005},
+                                               corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
