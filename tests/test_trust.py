@@ -98,6 +98,22 @@ def test_own_evidence_fits_a_local_linear_map():
     assert np.all(h1 > 0)
 
 
+def test_own_evidence_of_degree_2_is_exact_on_a_quadratic_map():
+    rng = np.random.default_rng(4)
+    q_own = rng.uniform(-1, 1, (400, 3))
+
+    def f(q):
+        return np.column_stack([q[:, 0] ** 2 + q[:, 1] * q[:, 2] + 0.3 * q[:, 2], q[:, 1] ** 2 - q[:, 0]])
+    q = rng.uniform(-0.5, 0.5, (30, 3))
+    _, lin = own_evidence(q_own, f(q_own), q, 12)
+    h, quad = own_evidence(q_own, f(q_own), q, 12, degree=2)
+    np.testing.assert_allclose(quad, f(q), atol=1e-10)
+    assert np.median(np.linalg.norm(lin - f(q), axis=1)) > 1e-3  # the linear fit bends off
+    assert np.all(np.isfinite(h))
+    h, quad = own_evidence(q_own[:10], f(q_own[:10]), q, 12, degree=2)  # too few: nothing decided
+    assert np.all(np.isinf(h)) and np.all(np.isnan(quad))
+
+
 def _trusted(**params):
     m = TrustedModel(make_model("llm", 2, ARM.limits), **params)
     rng = np.random.default_rng(3)
@@ -171,6 +187,28 @@ def test_batch_consistency_retires_scattered_corruption():
     big = np.linalg.norm(c.x - ARM.fk(c.q), axis=1) > 0.02
     assert r[big].mean() > 0.9 and r[~c.mask].mean() < 0.15
     assert m.retired_inconsistent == r.sum()
+
+
+def test_a_quadratic_batch_check_takes_a_tight_tolerance_on_an_exact_map():
+    """On exactly mapped points (the displacement field's case), the quadratic check at 5 mm
+    finds the points 5 mm or more off as well as the 2 cm linear check, and retires a third as
+    many clean ones; the linear check at 5 mm would retire most clean points (its curvature
+    error)."""
+    Qt = load_arm("configs/arms/three_link_target.yaml")
+    rng = np.random.default_rng(6)
+    q = Qt.sample_q(rng, 4000)
+    c = corrupt(q, Qt.fk(q), 0.3, 1, kind="gaussian_x", size=0.05)
+    off = np.linalg.norm(c.x - Qt.fk(c.q), axis=1)
+    share = {}
+    for deg, tol in ((1, 0.02), (1, 0.005), (2, 0.005)):
+        m = TrustedModel(make_model("llm", 3, Qt.limits), radius=1e-9, consistency_m=tol, consistency_degree=deg)
+        m.update_batch(q[:5], Qt.fk(q[:5]))
+        m.insert_transferred(c.q, c.x)
+        r = m.retired_transferred_mask()
+        share[deg, tol] = (r[off > 0.005].mean(), r[~c.mask].mean())
+    # measured: (0.93, 0.16) linear at 2 cm, (0.99, 0.89) linear at 5 mm, (0.94, 0.05) quadratic
+    assert share[2, 0.005][0] > 0.9 and share[2, 0.005][0] >= share[1, 0.02][0]  # points 5 mm or more off
+    assert share[2, 0.005][1] < share[1, 0.02][1] / 2 and share[1, 0.005][1] > 0.5  # clean points
 
 
 def test_own_data_supersedes_transferred_points_it_covers():

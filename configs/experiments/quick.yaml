@@ -1,12 +1,13 @@
 # The README's main job: a short three_link_transfer_quad.yaml with every node kind in play (two
 # simulators, two learners, the transfer node, the evaluator) in about two minutes. The most
 # accurate model (llm with local quadratic fits, degree 2, half of the movements motor babbling)
-# from scratch, with plain LPA, and with the transfer checked by the target (transfer.trust) in
+# from scratch, with plain LPA, with the LPA transfer checked by the target (transfer.trust) in
 # the design that never hurt in docs/results.md section 8 (agreed answers, the own answer taken
-# outright within 5 mm); the transfers early, at 300 own samples, and compared per seed with the
-# same model from scratch; beside them llm with linear fits from scratch.
+# outright within 5 mm), and with the source's samples mapped by the displacement field instead
+# of LPA (kin_transfer.displacement) and checked; the transfers early, at 300 own samples, and
+# compared per seed with the same model from scratch; beside them llm with linear fits from scratch.
 name: quick
-description: Short three-link LPA transfer with local quadratic fits, plain and checked (agreed answers), and llm with linear fits from scratch (README main job)
+description: Short three-link transfer with local quadratic fits, plain LPA, checked LPA (agreed answers) and the checked displacement field, and llm with linear fits from scratch (README main job)
 target_arm: configs/arms/three_link_target.yaml
 source_arm: configs/arms/three_link_source.yaml
 samples: 1500
@@ -28,4 +29,6 @@ conditions:
                          babbling: {motor: 0.5},
                          transfer: {method: lpa, params: {clustering: joint}, at: 300,
                                     trust: {fallback: agree, agree_own_m: 0.005}}}
+  llm_quad_field_checked: {model: llm, params: {degree: 2}, label: "llm (degree 2), displacement field checked",
+                           babbling: {motor: 0.5}, transfer: {method: displacement, at: 300, trust: {}}}
   llm_scratch: {model: llm, label: "llm (linear fits)", babbling: {motor: 0.5}}

@@ -65,7 +65,8 @@ GOAL_CHOICE_KEYS = {"frontier": ("frontier_candidates", "frontier_reach")}
 # nor its quantile changes a run; with fallback off, neither do its neighbours and radius).
 LATER_TRUST_SWITCHES = {"tolerance_growth": ("off", ("growth_quantile",)),
                         "fallback": ("off", ("fallback_neighbours", "fallback_radius")),
-                        "agree_own_m": (0.0, ())}
+                        "agree_own_m": (0.0, ()),
+                        "consistency_degree": (1, ())}
 
 
 def _without_later_defaults(babbling):

@@ -67,7 +67,14 @@ from scipy.spatial import cKDTree
 from kin_common import origins
 from kin_common.errors import ConfigError
 from kin_common.validate import finite_rows
-from kin_learner.models import _RCOND, EmptyModelError, MemoryModel, Param
+from kin_learner.models import (
+    _RCOND,
+    EmptyModelError,
+    MemoryModel,
+    Param,
+    _quadratic_at,
+    _quadratic_design,
+)
 
 __all__ = ["TRUST_MODELS", "TRUST_PARAMS", "TrustedAnswers", "TrustedModel", "own_evidence", "validate_params"]
 
@@ -106,6 +113,12 @@ TRUST_PARAMS: dict[str, Param] = {
                          doc="on: on arrival, retire transferred points that a local fit of their "
                          "transferred neighbours (leaving them out) misses by more than consistency_m"),
     "consistency_m": Param(float, 0.02, low=0.0, low_open=True, doc="(m)"),
+    "consistency_degree": Param(int, 1, low=1, high=2,
+                                doc="of the batch check's local fit: 1, linear; 2, quadratic (with "
+                                "(dof + 1)(dof + 2) / 2 + 2 neighbours; its tolerance starts at 8 x "
+                                "consistency_m and halves each round), whose curvature error allows a "
+                                "tighter consistency_m. Measured worse with the displacement field and 30 % "
+                                "corrupted points at 5 mm: more corrupted points stay (docs/results.md section 8)"),
     "consistency_radius": Param(float, 0.4, low=0.0, low_open=True,
                                 doc="the batch check counts only if the k-th neighbour is this close (rad)"),
     "fallback": Param(str, "off", choices=("off", "own", "agree"),
@@ -160,13 +173,14 @@ def validate_params(params: dict) -> dict:
 
 
 def own_evidence(q_own: np.ndarray, x_own: np.ndarray, q: np.ndarray, k: int,
-                 tree: cKDTree | None = None, leave_out: np.ndarray | None = None
+                 tree: cKDTree | None = None, leave_out: np.ndarray | None = None, degree: int = 1
                  ) -> tuple[np.ndarray, np.ndarray]:
     """For each row of q: (h, x_hat), the distance to its k-th nearest reference sample
     (q_own, x_own) and the position a Gaussian-weighted local linear fit of those k samples
-    predicts at q (as the llm model fits them). leave_out[i]: a reference row that row i must
-    not use (itself, for a leave-one-out check of a batch against itself). Rows with fewer than
-    k usable samples get h = inf, x_hat = NaN."""
+    predicts at q (as the llm model fits them; degree 2: a local quadratic, in the offsets from
+    the neighbours' weighted mean scaled by h, as llm's degree 2). leave_out[i]: a reference row
+    that row i must not use (itself, for a leave-one-out check of a batch against itself). Rows
+    with fewer than k usable samples get h = inf, x_hat = NaN."""
     n, d = q.shape
     m = x_own.shape[1]
     h = np.full(n, np.inf)
@@ -189,14 +203,20 @@ def own_evidence(q_own: np.ndarray, x_own: np.ndarray, q: np.ndarray, k: int,
     w2 = sw**2
     q_nb, x_nb = q_own[idx], x_own[idx]
     q_mean = np.einsum("nk,nkd->nd", w2, q_nb) / w2.sum(axis=1)[:, None]
-    design = np.concatenate([np.ones((n, k, 1)), q_nb - q_mean[:, None, :]], axis=2) * sw[:, :, None]
+    if degree == 2:
+        design = _quadratic_design((q_nb - q_mean[:, None, :]) / scale[:, :, None], sw)
+    else:
+        design = np.concatenate([np.ones((n, k, 1)), q_nb - q_mean[:, None, :]], axis=2) * sw[:, :, None]
     rhs = x_nb * sw[:, :, None]
-    # lstsq per row through the SVD of the (k, d+1) design: small directions cut as in llm
+    # lstsq per row through the SVD of the (k, columns) design: small directions cut as in llm
     u, s, vt = np.linalg.svd(design, full_matrices=False)
     keep = s > _RCOND * s[:, :1]
     inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
-    coef = np.einsum("nji,nj,nkj,nkm->nim", vt, inv, u, rhs)  # (n, d+1, m)
-    pred = coef[:, 0, :] + np.einsum("nd,ndm->nm", q - q_mean, coef[:, 1:, :])
+    coef = np.einsum("nji,nj,nkj,nkm->nim", vt, inv, u, rhs)  # (n, columns, m)
+    if degree == 2:
+        pred = _quadratic_at(coef, (q - q_mean) / scale, d, scale[:, 0])[0]
+    else:
+        pred = coef[:, 0, :] + np.einsum("nd,ndm->nm", q - q_mean, coef[:, 1:, :])
     ok = np.isfinite(pred).all(axis=1)
     x_hat[ok] = pred[ok]
     h[~ok] = np.inf
@@ -217,6 +237,9 @@ class TrustedModel:
         self.model = model
         self._p = validate_params(params)
         self._k = self._p["k"] or model.dof + 2
+        # the quadratic batch check needs more neighbours than its coefficients (as llm's k)
+        d = model.dof
+        self._consistency_k = self._k if self._p["consistency_degree"] == 1 else max(self._k, (d + 1) * (d + 2) // 2 + 2)
         self._since_check = 0
         self._tree_key: tuple | None = None
         self._tree: tuple[cKDTree, np.ndarray] | None = None
@@ -546,16 +569,21 @@ class TrustedModel:
         bad = np.zeros(idx.size, dtype=bool)
         # Trimmed rounds: a fit among corrupted neighbours misses clean points too, so each
         # round judges every point against the points the last round kept (itself left out).
-        for _ in range(_CONSISTENCY_ROUNDS):
+        # The quadratic check is meant for a tolerance a few times tighter, where a first round
+        # among all neighbours would condemn nearly every clean point next to a corrupted one:
+        # its tolerance starts 8x wider and halves each round down to consistency_m.
+        tol, degree = self._p["consistency_m"], self._p["consistency_degree"]
+        tolerances = [tol] * _CONSISTENCY_ROUNDS if degree == 1 else [8 * tol, 4 * tol, 2 * tol] + [tol] * _CONSISTENCY_ROUNDS
+        for t in tolerances:
             ref = np.flatnonzero(~bad)
             pos = np.full(idx.size, -1)
             pos[ref] = np.arange(ref.size)
-            h, x_hat = own_evidence(q[ref], x[ref], q, self._k, leave_out=pos)
+            h, x_hat = own_evidence(q[ref], x[ref], q, self._consistency_k, leave_out=pos, degree=degree)
             checkable = h <= self._p["consistency_radius"]
             err = np.full(idx.size, 0.0)
             err[checkable] = np.linalg.norm(x_hat[checkable] - x[checkable], axis=1)
-            now = err > self._p["consistency_m"]
-            if np.array_equal(now, bad):
+            now = err > t
+            if np.array_equal(now, bad) and t == tol:
                 break
             bad = now
         self.retired_inconsistent += int(bad.sum())
