@@ -99,13 +99,13 @@ def evaluate(m: TrustedModel, arm, grid) -> np.ndarray:
 
 def run_seed(args) -> np.ndarray:
     """(checkpoints, rules) reaching rates of one seed: babbling on to each checkpoint."""
-    seed, at, checkpoints, degree, motor, corruption, method = args
+    seed, at, checkpoints, degree, motor, corruption, method, mapping = args
     src, arm = arms("three_link")
     grid = test_grid(arm, 100)
     m = TrustedModel(make_model("llm", arm.dof, arm.limits, degree=degree), fallback="own")
     bab = GoalBabbler.for_arm(m, arm, seed=seed, motor=motor, **BABBLING)
     bab.run(arm.fk, at)
-    t = lpa_transfer(m.database, src, seed, at, corruption, method=method)
+    t = lpa_transfer(m.database, src, seed, at, corruption, method=method, mapping_params=mapping)
     keep = t.support(0.05) if method == "lpa" else np.ones(len(t.qm), bool)
     m.insert_transferred(t.qm[keep], t.xm[keep])
     out = np.zeros((len(checkpoints), len(RULES)))
@@ -123,12 +123,19 @@ def main(argv=None) -> int:
     ap.add_argument("--motor", type=float, default=0.5, help="share of motor babbling")
     ap.add_argument("--corrupt", default="", help="fraction,kind,size of mapped points corrupted, e.g. 0.3,gaussian_x,0.05")
     ap.add_argument("--method", default="lpa", choices=("lpa", "displacement"), help="the transfer's mapping")
+    ap.add_argument("--mapping-params", default="", help="key=value,...: the displacement field's parameters (restarts=0)")
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args(argv)
     checkpoints = [int(v) for v in a.checkpoints.split(",")]
     if any(n < a.at for n in checkpoints) or checkpoints != sorted(checkpoints):
         raise SystemExit(f"--checkpoints: got {a.checkpoints!r}; allowed: increasing counts, each >= --at ({a.at})")
     seeds = list(seed_range(a.seeds))
+    mapping = {}
+    for part in filter(None, a.mapping_params.split(",")):
+        key, sep, value = part.partition("=")
+        if not sep:
+            raise SystemExit(f"--mapping-params: got {part!r}; allowed: key=value")
+        mapping[key] = int(value) if value.lstrip("-").isdigit() else float(value)
     corruption = None
     if a.corrupt:
         try:
@@ -137,7 +144,8 @@ def main(argv=None) -> int:
         except ValueError:
             raise SystemExit(f"--corrupt: got {a.corrupt!r}; allowed: fraction,kind,size (0.3,gaussian_x,0.05)") from None
     with ProcessPoolExecutor(a.jobs) as ex:
-        res = np.array(list(ex.map(run_seed, [(s, a.at, checkpoints, a.degree, a.motor, corruption, a.method) for s in seeds])))
+        res = np.array(list(ex.map(run_seed, [(s, a.at, checkpoints, a.degree, a.motor, corruption, a.method, mapping)
+                                          for s in seeds])))
     print(f"three-link pair, {a.method} mapping, llm degree {a.degree}, motor {a.motor}, transfer at {a.at}, corruption "
           f"{a.corrupt or 'none'}, seeds {a.seeds}: "
           "reaching rate if the rule chose (mean over seeds)")

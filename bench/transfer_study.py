@@ -75,7 +75,7 @@ def source_data(src_arm, seed: int, n: int = 5000, model: str = "wnn", sigma: fl
 
 @dataclass
 class Transfer:
-    """One LPA transfer as the orchestrator makes it (lpa_transfer)."""
+    """One transfer as the orchestrator makes it (lpa_transfer; LPA or the displacement field)."""
 
     mapper: object
     zs: np.ndarray  # the pairs' source side, as the mapper was fitted on them
@@ -99,7 +99,7 @@ class Transfer:
 
 
 def lpa_transfer(db, src_arm, seed: int, at: int, corruption=None, source=("wnn", BABBLING["sigma"]),
-                 method: str = "lpa") -> Transfer:
+                 method: str = "lpa", mapping_params: dict | None = None) -> Transfer:
     """The transfer at T_guided = `at`: the source replays the target's first `at` own commands,
     LPA with joint clustering (or `method`: displacement, kin_transfer.displacement) fitted on
     the pairs maps the source's database (source_data), and
@@ -110,7 +110,7 @@ def lpa_transfer(db, src_arm, seed: int, at: int, corruption=None, source=("wnn"
     q_t, x_t = db.q[own][:at], db.x[own][:at]
     q_s = source_commands(q_t, src_arm.dof, lower=src_arm.lower, upper=src_arm.upper)
     zs, zt = build_pairs(q_t, x_t, src_arm.fk(q_s), q_source=q_s)
-    mapper = make_mapper("lpa", clustering="joint") if method == "lpa" else make_mapper(method)
+    mapper = make_mapper(method, **({"clustering": "joint"} if method == "lpa" else {}), **(mapping_params or {}))
     mapper.fit(zs, zt)
     qm, xm = mapper.transform_qx(qs_src, xs_src)
     corrupted = np.zeros(len(qm), dtype=bool)
@@ -139,7 +139,7 @@ def check_condition(cond: str) -> None:
 
 
 def run(args) -> dict:
-    cond, seed, samples, every, at, corruption, pair, sigma, source_model, answer_params, model_params, method = args
+    cond, seed, samples, every, at, corruption, pair, sigma, source_model, answer_params, model_params, method, mapping = args
     src_arm, arm = arms(pair)
     model_name, transfer, filt = parse(cond)
     grid = test_grid(arm, 100)
@@ -190,7 +190,7 @@ def run(args) -> dict:
         bab.run(arm.fk, at)
         done = at
         evaluate(done)  # the "before" point, T_guided, without the transfer
-        t = lpa_transfer(model.database, src_arm, seed, at, corruption, (source_model, sigma), method)
+        t = lpa_transfer(model.database, src_arm, seed, at, corruption, (source_model, sigma), method, mapping)
         qm, xm = t.qm, t.xm
         err_true = true_errors(qm, xm, arm)
         keep = np.ones(len(qm), bool)
@@ -278,6 +278,7 @@ def main(argv=None) -> int:
     ap.add_argument("--answer-params", default="", help="key=value,...: the answers' model parameters (answer_params)")
     ap.add_argument("--method", default="lpa", choices=("lpa", "displacement"),
                     help="the mapping of the transfer conditions (support filters need lpa)")
+    ap.add_argument("--mapping-params", default="", help="key=value,...: the mapping's parameters (e.g. restarts=0)")
     ap.add_argument("--params", default="", help="key=value,...: the target model's parameters (e.g. degree=2)")
     a = ap.parse_args(argv)
     corruption = None
@@ -294,13 +295,17 @@ def main(argv=None) -> int:
         for part in filter(None, text.split(",")):
             key, sep, value = part.partition("=")
             if not sep:
-                raise SystemExit(f"--params / --answer-params: got {part!r}; allowed: key=value")
+                raise SystemExit(f"--params / --answer-params / --mapping-params: got {part!r}; allowed: key=value")
             out[key] = None if value == "null" else int(value) if value.lstrip("-").isdigit() else _number_or_text(value)
         return out
-    answer, params = kv(a.answer_params), kv(a.params)
+    answer, params, mapping = kv(a.answer_params), kv(a.params), kv(a.mapping_params)
+    if a.method != "lpa":
+        for c in conds:
+            if any(t.startswith(("support", "resid=")) for t in parse(c)[2].replace(":", "+").split("+")):
+                raise SystemExit(f"{c}: the support and residual filters need --method lpa")
     with ProcessPoolExecutor(a.jobs) as ex:  # pre-train sources once, before the runs
         list(ex.map(_source, [(a.pair, s, a.source_model, a.sigma) for s in seeds]))
-    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair, a.sigma, a.source_model, answer, params, a.method)
+    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair, a.sigma, a.source_model, answer, params, a.method, mapping)
             for c in conds for s in seeds]
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(run, jobs))

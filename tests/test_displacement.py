@@ -88,6 +88,7 @@ def test_subsets_are_deterministic_and_capped():
 
 @pytest.mark.parametrize("kw, key", [({"fit_pairs": 1}, "fit_pairs"), ({"max_pairs": 1.5}, "max_pairs"),
                                      ({"noise_floor": 0.0}, "noise_floor"), ({"noise_floor": float("nan")}, "noise_floor"),
+                                     ({"noise_floor": 1.0}, "noise_floor"), ({"random_state": 2**32}, "random_state"),
                                      ({"random_state": -1}, "random_state"), ({"task_dim": 0}, "task_dim"),
                                      ({"restarts": -1}, "restarts")])
 def test_parameters_are_validated_on_construction(kw, key):
@@ -111,7 +112,10 @@ def test_faults_raise_typed_errors():
     bad[3, 1] = np.nan
     with pytest.raises(TransferFitError):
         MotorDisplacement().fit(bad, join_joint(q, x))
-    m = MotorDisplacement().fit(join_joint(q, x), join_joint(q, x + 0.01))
+    with pytest.raises(TransferFitError, match="too few"):
+        MotorDisplacement().fit(join_joint(q[:1], x[:1]), join_joint(q[:1], x[:1]))
+    m = MotorDisplacement(fit_pairs=100, max_pairs=10).fit(join_joint(q, x), join_joint(q, x + 0.01))
+    assert m.pairs_used_ == 10 and m.train_rmse_ < 1e-6  # more fit pairs than pairs; fewer conditioned on
     with pytest.raises(ValueError, match="allowed: .n, 5. as in fit"):
         m.transform(np.zeros((2, 4)))  # wrong width
     assert m.transform(np.zeros((0, 5))).shape == (0, 5)

@@ -33,6 +33,12 @@ def with_(path, value):
     return d
 
 
+def test_the_transfer_methods_a_config_allows_are_the_mappings_there_are():
+    from kin_bringup.experiment import TRANSFER
+    from kin_transfer.mapping import MAPPERS
+    assert TRANSFER["method"].choices == tuple(MAPPERS)
+
+
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_shipped_experiments_load(path):
     exp = load_experiment(path)

@@ -72,7 +72,9 @@ def test_displacement_transfer_through_the_graph(ros, tmp_path):
     db = tgt.model.database
     moved = db.origin == origins.TRANSFERRED
     assert tr.state == "done" and np.count_nonzero(moved) == 400
-    np.testing.assert_array_equal(np.sort(db.q[moved], axis=0), np.sort(src.model.database.q, axis=0))
+    def rows(a):  # the same rows, in any order
+        return a[np.lexsort(a.T[::-1])]
+    np.testing.assert_array_equal(rows(db.q[moved]), rows(src.model.database.q))
     rep = json.loads(report.read_text())
     assert rep["method"] == "displacement" and rep["pairs"] == 60 and rep["mapped_points"] == 400
     assert rep["share_within_0_01_m"] > 0.6
@@ -98,6 +100,9 @@ def test_empty_source_database_abandons_and_target_learns_on(ros, tmp_path):
 
 def test_bad_mapping_params_are_config_errors(ros):
     from kin_common.errors import ConfigError
+    with pytest.raises(ConfigError, match="support_quantile.*displacement"):
+        TransferNode(context=ros.context, parameter_overrides=P(
+            source_arm=SRC, target_arm=TGT, method="displacement", support_quantile=0.05))
     with pytest.raises(ConfigError, match="c_min"):
         TransferNode(context=ros.context, parameter_overrides=P(
             source_arm=SRC, target_arm=TGT, mapping_params="{c_min: -1}"))

@@ -112,6 +112,8 @@ def test_own_evidence_of_degree_2_is_exact_on_a_quadratic_map():
     assert np.all(np.isfinite(h))
     h, quad = own_evidence(q_own[:10], f(q_own[:10]), q, 12, degree=2)  # too few: nothing decided
     assert np.all(np.isinf(h)) and np.all(np.isnan(quad))
+    with pytest.raises(ValueError, match="degree"):
+        own_evidence(q_own, f(q_own), q, 12, degree=3)
 
 
 def _trusted(**params):

@@ -30,5 +30,7 @@ conditions:
                          transfer: {method: lpa, params: {clustering: joint}, at: 300,
                                     trust: {fallback: agree, agree_own_m: 0.005}}}
   llm_quad_field_checked: {model: llm, params: {degree: 2}, label: "llm (degree 2), displacement field checked",
-                           babbling: {motor: 0.5}, transfer: {method: displacement, at: 300, trust: {}}}
+                           babbling: {motor: 0.5},
+                           # restarts 0: exact positions need none (the default of 2 is for noisy ones)
+                           transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {}}}
   llm_scratch: {model: llm, label: "llm (linear fits)", babbling: {motor: 0.5}}

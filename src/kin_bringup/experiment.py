@@ -120,6 +120,8 @@ CONDITION = {
 }
 ARMS = {"target": Field(dict, None, nullable=True), "source": Field(dict, None, nullable=True)}
 TRANSFER = {
+    # kin_transfer.mapping.MAPPERS, spelled out: importing it here would load scikit-learn for
+    # every kin command (tests/test_experiment_config.py keeps the two the same)
     "method": Field(str, "lpa", choices=("lpa", "pa", "displacement")),
     "at": Field(int, 900, lo=1, hi=10_000_000, help="T_guided: target samples used as correspondences"),
     "source_samples": Field(int, None, lo=1, hi=10_000_000, nullable=True, help="how many source samples to map (all if null)"),

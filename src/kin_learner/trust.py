@@ -181,6 +181,8 @@ def own_evidence(q_own: np.ndarray, x_own: np.ndarray, q: np.ndarray, k: int,
     the neighbours' weighted mean scaled by h, as llm's degree 2). leave_out[i]: a reference row
     that row i must not use (itself, for a leave-one-out check of a batch against itself). Rows
     with fewer than k usable samples get h = inf, x_hat = NaN."""
+    if degree not in (1, 2):
+        raise ValueError(f"degree: got {degree!r}; allowed: 1 or 2")
     n, d = q.shape
     m = x_own.shape[1]
     h = np.full(n, np.inf)

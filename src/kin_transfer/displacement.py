@@ -50,10 +50,10 @@ def _int(name: str, value, lo: int) -> int:
     return int(value)
 
 
-def _positive(name: str, value) -> float:
-    ok = not isinstance(value, bool) and isinstance(value, int | float) and np.isfinite(value) and value > 0
+def _fraction(name: str, value) -> float:
+    ok = not isinstance(value, bool) and isinstance(value, int | float) and np.isfinite(value) and 0 < value < 1
     if not ok:
-        raise ConfigError(name, value, "a finite float > 0")
+        raise ConfigError(name, value, "a float in (0, 1)")
     return float(value)
 
 
@@ -64,9 +64,9 @@ class MotorDisplacement(_TransferBase):
     ----------
     fit_pairs : the kernel's hyper-parameters are fitted on at most this many pairs (evenly
         strided, deterministic): the marginal-likelihood gradient costs O(n^2) memory and more
-        per step, and a few hundred pairs fix five numbers well.
+        per step, and a few hundred pairs fix the dof + 2 numbers well.
     max_pairs : the process is then conditioned on at most this many pairs (strided): O(n^3) once.
-    noise_floor : lower bound of the white-noise level (in the normalised units of d); the
+    noise_floor : lower bound of the white-noise level, in (0, 1) (normalised units of d); the
         simulator's measurements are exact, so the fit sits at this bound. With the optimum on
         a bound L-BFGS-B often ends "abnormally" in its line search; the optimiser's warnings
         are kept in fit_warnings_ rather than raised on every transfer, and train_rmse_ says
@@ -91,13 +91,13 @@ class MotorDisplacement(_TransferBase):
                  task_dim: int = TASK_DIM, random_state: int | None = 0):
         self.fit_pairs = _int("fit_pairs", fit_pairs, 2)
         self.max_pairs = _int("max_pairs", max_pairs, 2)
-        self.noise_floor = _positive("noise_floor", noise_floor)
+        self.noise_floor = _fraction("noise_floor", noise_floor)  # the noise level's upper bound is 1
         self.restarts = _int("restarts", restarts, 0)
         self.source_dof = check_dof(source_dof, "source_dof")
         self.target_dof = check_dof(target_dof, "target_dof")
         self.task_dim = check_task_dim(task_dim)
-        if random_state is not None:
-            _int("random_state", random_state, 0)
+        if random_state is not None and not 0 <= _int("random_state", random_state, 0) < 2**32:
+            raise ConfigError("random_state", random_state, "None or an int in [0, 2**32)")
         self.random_state = random_state
 
     def fit(self, source_pairs, target_pairs) -> MotorDisplacement:
@@ -120,7 +120,7 @@ class MotorDisplacement(_TransferBase):
         kernel = (Constant(1.0, (1e-6, 1e6)) * RBF(np.ones(d), (1e-2, 1e2))
                   + WhiteKernel(max(1e-6, self.noise_floor), (self.noise_floor, 1.0)))
         # One BLAS thread: on 2 shared cores it was faster (1.5-1.8 s against 2.6-3.0 s for 300
-        # pairs), and a fixed thread count keeps the fitted numbers the same on every machine.
+        # pairs), and a fixed thread count keeps the fitted numbers independent of the core count.
         with warnings.catch_warnings(record=True) as caught, threadpool_limits(1):
             warnings.simplefilter("always", ConvergenceWarning)
             gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=self.restarts,
@@ -131,8 +131,12 @@ class MotorDisplacement(_TransferBase):
                 warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         used = _strided(len(q_t), self.max_pairs)
         if len(used) != len(hyper) or np.any(used != hyper):
-            with threadpool_limits(1):
-                gp = GaussianProcessRegressor(gp.kernel_, normalize_y=True, optimizer=None).fit(q_t[used], disp[used])
+            try:
+                with threadpool_limits(1):
+                    gp = GaussianProcessRegressor(gp.kernel_, normalize_y=True, optimizer=None).fit(q_t[used], disp[used])
+            except np.linalg.LinAlgError as e:  # the denser set's kernel matrix not positive definite
+                raise TransferFitError(f"displacement: conditioning on {len(used)} pairs failed ({e}); "
+                                       "raise noise_floor or lower max_pairs") from None
         self.gp_, self.kernel_ = gp, gp.kernel_
         self.n_pairs_, self.pairs_used_ = len(q_t), len(used)
         self.n_features_in_, self.n_features_out_ = zs.shape[1], zt.shape[1]
@@ -154,8 +158,9 @@ class MotorDisplacement(_TransferBase):
         return self._map(zs)
 
     def predict_std(self, q) -> np.ndarray:
-        """The process's predictive spread of d at each command (n,), in metres (the norm over x's
-        columns of their standard deviations)."""
+        """The process's predictive spread at each command (n,), in metres (the norm over x's
+        columns of their standard deviations; it includes the fitted white-noise level, so it
+        is the spread of a measured displacement, not of d alone)."""
         self._check_fitted()
         q = _check_points(q, self.source_dof_, "q")
         if q.shape[0] == 0:

@@ -1,5 +1,6 @@
 """Transfer node: hands an experienced source robot's database to a target robot, mapped by
-LPA (or PA) fitted on correspondences collected the Makondo & Rosman (2019) way.
+LPA (or PA, or the displacement field) fitted on correspondences collected the Makondo &
+Rosman (2019) way.
 
   1. take the source's latched database (<source>/database);
   2. wait for the target to pause at T_guided (its latched <target>/database then holds its first
@@ -85,9 +86,12 @@ class TransferNode(Node):
             raise ConfigError("mapping_params", raw, "a YAML mapping such as '{c_min: 0.003, n_min: 12}'")
         params.setdefault("source_dof", self.source_arm.dof)
         params.setdefault("target_dof", self.target_arm.dof)
-        if self.method == "lpa":
+        if self.method in ("lpa", "displacement"):  # k-means and EM; the kernel fit's restarts
             params.setdefault("random_state", self.seed)
         self.mapper = make_mapper(self.method, **params)
+        if self.support_quantile > 0 and self.method != "lpa":
+            raise ConfigError("support_quantile", self.support_quantile,
+                              f"0 with method {self.method} (no mixture to judge the support by)")
 
         self.counters = Counters("rejected_clouds", "pairs_collected", "mapped_points", "published_points",
                                  "collection_retries")

@@ -44,7 +44,7 @@ def transfer_report(q_mapped, x_mapped, target_arm: Arm, *, method: str, pairs: 
     Keys: version, method, pairs, mapped_points, target_arm, share_within_0_01_m,
     share_within_0_005_m (the oracle-filter threshold), errors {mean, median, p90, max, rmse} (m),
     out_of_limits_share (mapped commands outside the target's joint limits, which were clipped
-    before the error was measured), fit_time_s, map_time_s; with `model` (a fitted PA/LPA)
+    before the error was measured), fit_time_s, map_time_s; with `model` (a fitted mapping)
     also n_components and train_rmse; `extra` is merged last (caller's own fields).
     """
     q, x = _points(q_mapped, x_mapped)

@@ -30,7 +30,7 @@ def support_mask(mapper, source_pairs, source_points, quantile: float) -> tuple[
         return np.ones(pts.shape[0], dtype=bool), -np.inf
     gmm = getattr(mapper, "gmm_", None)
     if gmm is None:
-        raise ConfigError("support_quantile", quantile, "0 for a mapping without a fitted mixture (pa)")
+        raise ConfigError("support_quantile", quantile, "0 for a mapping without a fitted mixture (any method but lpa)")
     ref = gmm.score_samples(mapper._features(np.asarray(source_pairs, dtype=float)))
     threshold = float(np.quantile(ref, quantile))
     return gmm.score_samples(mapper._features(pts)) >= threshold, threshold
