@@ -5,7 +5,8 @@
 # corruptions: 30 and 50 % of the mapped points perturbed in task space (Gaussian, 5 cm), and 30 %
 # in one region shifted by 3 cm. Plain with 30 % shows what the checks protect from; then the
 # checks with agreed answers (fallback: agree), and with the own answer also taken outright
-# within 5 mm (agree_own_m: 0.005), and the checks alone and agreement alone with 30 %. Every
+# within 5 mm (agree_own_m: 0.005), the checks alone and agreement alone with 30 %, and the
+# checks alone with the region. Every
 # condition is compared per seed with the same model from scratch (baseline).
 # The field's kernel is fitted without restarts (params: {restarts: 0}): these runs measure
 # noise-free positions, where the first fit was right on every tuning seed; the default of two
@@ -50,3 +51,8 @@ conditions:
                                 label: "llm (degree 2), field transfer at 300, checked + agreed answers, own within 5 mm, 50 % corrupted",
                                 transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {fallback: agree, agree_own_m: 0.005},
                                            corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  # added last (kin run --resume): the checks alone with the region error
+  llm_quad_field_trust_region: {model: llm, params: {degree: 2},
+                                label: "llm (degree 2), field transfer at 300, checked, 30 % in one region shifted 3 cm",
+                                transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {},
+                                           corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
