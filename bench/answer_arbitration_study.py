@@ -39,7 +39,13 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 from scipy.spatial import cKDTree
-from study import THRESHOLD_M, babbled_to, seed_range  # bench/, the script's own folder
+from study import (  # bench/, the script's own folder
+    THRESHOLD_M,
+    babbled_to,
+    checked_mapping,
+    key_values,
+    seed_range,
+)
 from transfer_study import BABBLING, arms, lpa_transfer
 
 from kin_common import origins
@@ -130,12 +136,7 @@ def main(argv=None) -> int:
     if any(n < a.at for n in checkpoints) or checkpoints != sorted(checkpoints):
         raise SystemExit(f"--checkpoints: got {a.checkpoints!r}; allowed: increasing counts, each >= --at ({a.at})")
     seeds = list(seed_range(a.seeds))
-    mapping = {}
-    for part in filter(None, a.mapping_params.split(",")):
-        key, sep, value = part.partition("=")
-        if not sep:
-            raise SystemExit(f"--mapping-params: got {part!r}; allowed: key=value")
-        mapping[key] = int(value) if value.lstrip("-").isdigit() else float(value)
+    mapping = checked_mapping(a.method, key_values(a.mapping_params, "--mapping-params"))
     corruption = None
     if a.corrupt:
         try:

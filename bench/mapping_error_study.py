@@ -21,16 +21,12 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
-from transfer_study import BABBLING, arms, seeds_arg, source_data  # bench/
+from study import checked_mapping, key_values  # bench/
+from transfer_study import BABBLING, arms, lpa_transfer, seeds_arg, source_data
 
-from kin_common import origins
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
-from kin_transfer.correspondence import build_pairs, source_commands
 from kin_transfer.corruption import true_errors
-from kin_transfer.mapping import make_mapper
-from kin_transfer.procrustes import join_joint
-from kin_transfer.support import support_mask
 
 ROWS = ("lpa", "lpa, support-filtered", "displacement")
 
@@ -40,25 +36,16 @@ def one(args):
     src, arm = arms("three_link")
     model = make_model("llm", arm.dof, arm.limits, degree=2)
     GoalBabbler.for_arm(model, arm, seed=seed, motor=0.5, **BABBLING).run(arm.fk, at)
-    rng = np.random.default_rng(seed + 5)
-    db = model.database
-    own = db.origin == origins.OWN
-    q_t, x_t = db.q[own][:at], db.x[own][:at] + rng.normal(0, noise, (at, 2))
-    q_s = source_commands(q_t, src.dof, lower=src.lower, upper=src.upper)
-    zs, zt = build_pairs(q_t, x_t, src.fk(q_s) + rng.normal(0, noise, (at, 2)), q_source=q_s)
-    qs_src, xs_src = source_data(src, seed)
-    xs_src = xs_src + rng.normal(0, noise, xs_src.shape)
     out = {}
     for method in ("lpa", "displacement"):
         t0 = time.perf_counter()
-        mapper = make_mapper("lpa", clustering="joint") if method == "lpa" else make_mapper(method, **mapping)
-        mapper.fit(zs, zt)
-        qm, xm = mapper.transform_qx(qs_src, xs_src)
+        t = lpa_transfer(model.database, src, seed, at, method=method, noise=noise,
+                         mapping_params=mapping if method == "displacement" else None)
         fit = time.perf_counter() - t0
-        err = true_errors(qm, xm, arm)
+        err = true_errors(t.qm, t.xm, arm)
         out[method] = (err, fit)
         if method == "lpa":
-            out["lpa, support-filtered"] = (err[support_mask(mapper, zs, join_joint(qs_src, xs_src), 0.05)[0]], fit)
+            out["lpa, support-filtered"] = (err[t.support(0.05)], fit)
     return seed, at, out
 
 
@@ -71,12 +58,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args(argv)
     seeds, ats = seeds_arg(a.seeds), [int(v) for v in a.at.split(",")]
-    mapping = {}
-    for part in filter(None, a.mapping_params.split(",")):
-        key, sep, value = part.partition("=")
-        if not sep:
-            raise SystemExit(f"--mapping-params: got {part!r}; allowed: key=value")
-        mapping[key] = int(value) if value.lstrip("-").isdigit() else float(value)
+    mapping = checked_mapping("displacement", key_values(a.mapping_params, "--mapping-params"))
     src, _ = arms("three_link")
     for s in seeds:  # pre-train (or load) each source once, before the pool
         source_data(src, s)

@@ -1,9 +1,9 @@
 """What the pure-code study scripts share: babbling on to each checkpoint, the reaching rate of
-an answering model on the grid, the seed range of --seeds, and paired differences through the
-library's interval (kin_eval.paired, the same t interval as summary.json), so every bench
-measures and prints them one way.
+an answering model on the grid, the seed range of --seeds, key=value parameter flags, and
+paired differences through the library's interval (kin_eval.paired, the same t interval as
+summary.json), so every bench measures and prints them one way.
 
-    from study import babbled_to, paired_ci, print_paired, reach, seed_range   # bench/
+    from study import babbled_to, key_values, paired_ci, print_paired, reach, seed_range   # bench/
 """
 
 from __future__ import annotations
@@ -35,6 +35,39 @@ def seed_range(text: str) -> range:
     """--seeds 'first-last' (inclusive) or one seed."""
     lo, _, hi = text.partition("-")
     return range(int(lo), int(hi or lo) + 1)
+
+
+def key_values(text: str, flag: str) -> dict:
+    """--flag key=value,...: ints, floats, null (None), else the string (the model or mapping
+    checks them); a part without '=' ends the script with one line naming the flag."""
+    out = {}
+    for part in filter(None, text.split(",")):
+        key, sep, value = part.partition("=")
+        if not sep:
+            raise SystemExit(f"{flag}: got {part!r}; allowed: key=value")
+        if value == "null":
+            out[key] = None
+        elif value.lstrip("-").isdigit():
+            out[key] = int(value)
+        else:
+            try:
+                out[key] = float(value)
+            except ValueError:
+                out[key] = value
+    return out
+
+
+def checked_mapping(method: str, params: dict) -> dict:
+    """params, once kin_transfer.mapping has accepted them for method (before any run starts);
+    a refused one ends the script with the mapping's one-line error."""
+    from kin_common.errors import ConfigError
+    from kin_transfer.mapping import make_mapper
+
+    try:
+        make_mapper(method, **params)
+    except ConfigError as e:
+        raise SystemExit(f"--mapping-params: {e}") from None
+    return params
 
 
 def paired_ci(diffs) -> tuple[float, float, float]:

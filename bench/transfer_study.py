@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from study import paired_ci, reach  # bench/, the script's own folder
+from study import checked_mapping, key_values, paired_ci, reach  # bench/, the script's own folder
 
 from kin_common import origins
 from kin_eval.grid import test_grid
@@ -99,17 +99,25 @@ class Transfer:
 
 
 def lpa_transfer(db, src_arm, seed: int, at: int, corruption=None, source=("wnn", BABBLING["sigma"]),
-                 method: str = "lpa", mapping_params: dict | None = None) -> Transfer:
+                 method: str = "lpa", mapping_params: dict | None = None, noise: float = 0.0) -> Transfer:
     """The transfer at T_guided = `at`: the source replays the target's first `at` own commands,
     LPA with joint clustering (or `method`: displacement, kin_transfer.displacement) fitted on
     the pairs maps the source's database (source_data), and
     with corruption = (fraction, kind, size) that share of the mapped points is perturbed
-    (seed + 17, kin_transfer.corruption)."""
+    (seed + 17, kin_transfer.corruption). With noise > 0 every measured position (the target's
+    pairs, the source's replies, then its database) gets Gaussian noise of that std per axis
+    (seed + 5); the database's true kinematics stay the truth the errors are measured against."""
     qs_src, xs_src = source_data(src_arm, seed, model=source[0], sigma=source[1])
     own = db.origin == origins.OWN
     q_t, x_t = db.q[own][:at], db.x[own][:at]
     q_s = source_commands(q_t, src_arm.dof, lower=src_arm.lower, upper=src_arm.upper)
-    zs, zt = build_pairs(q_t, x_t, src_arm.fk(q_s), q_source=q_s)
+    x_s = src_arm.fk(q_s)
+    if noise > 0:
+        rng = np.random.default_rng(seed + 5)
+        x_t = x_t + rng.normal(0, noise, x_t.shape)
+        x_s = x_s + rng.normal(0, noise, x_s.shape)
+        xs_src = xs_src + rng.normal(0, noise, xs_src.shape)
+    zs, zt = build_pairs(q_t, x_t, x_s, q_source=q_s)
     mapper = make_mapper(method, **({"clustering": "joint"} if method == "lpa" else {}), **(mapping_params or {}))
     mapper.fit(zs, zt)
     qm, xm = mapper.transform_qx(qs_src, xs_src)
@@ -233,13 +241,6 @@ def run(args) -> dict:
     return out
 
 
-def _number_or_text(value: str):
-    try:
-        return float(value)
-    except ValueError:
-        return value
-
-
 def _source(args) -> None:
     pair, seed, model, sigma = args
     source_data(arms(pair)[0], seed, model=model, sigma=sigma)
@@ -290,15 +291,8 @@ def main(argv=None) -> int:
     for c in conds:
         check_condition(c)
     src_arm, _ = arms(a.pair)
-    def kv(text):  # key=value,...: ints, floats, null, else the string (the model checks them)
-        out = {}
-        for part in filter(None, text.split(",")):
-            key, sep, value = part.partition("=")
-            if not sep:
-                raise SystemExit(f"--params / --answer-params / --mapping-params: got {part!r}; allowed: key=value")
-            out[key] = None if value == "null" else int(value) if value.lstrip("-").isdigit() else _number_or_text(value)
-        return out
-    answer, params, mapping = kv(a.answer_params), kv(a.params), kv(a.mapping_params)
+    answer, params = key_values(a.answer_params, "--answer-params"), key_values(a.params, "--params")
+    mapping = checked_mapping(a.method, key_values(a.mapping_params, "--mapping-params"))
     if a.method != "lpa":
         for c in conds:
             if any(t.startswith(("support", "resid=")) for t in parse(c)[2].replace(":", "+").split("+")):

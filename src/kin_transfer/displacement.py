@@ -35,6 +35,7 @@ from kin_sim.arm import TASK_DIM
 from kin_transfer.procrustes import (
     TransferFitError,
     _check_points,
+    _int_param,
     _TransferBase,
     check_dof,
     check_pairs,
@@ -42,12 +43,6 @@ from kin_transfer.procrustes import (
     rms_error,
     split_joint,
 )
-
-
-def _int(name: str, value, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
-        raise ConfigError(name, value, f"an int >= {lo}")
-    return int(value)
 
 
 def _fraction(name: str, value) -> float:
@@ -89,16 +84,17 @@ class MotorDisplacement(_TransferBase):
     def __init__(self, *, fit_pairs: int = 400, max_pairs: int = 3000, noise_floor: float = 1e-10,
                  restarts: int = 2, source_dof: int | None = None, target_dof: int | None = None,
                  task_dim: int = TASK_DIM, random_state: int | None = 0):
-        self.fit_pairs = _int("fit_pairs", fit_pairs, 2)
-        self.max_pairs = _int("max_pairs", max_pairs, 2)
+        self.fit_pairs = _int_param("fit_pairs", fit_pairs, 2, "an int >= 2")
+        self.max_pairs = _int_param("max_pairs", max_pairs, 2, "an int >= 2")
         self.noise_floor = _fraction("noise_floor", noise_floor)  # the noise level's upper bound is 1
-        self.restarts = _int("restarts", restarts, 0)
+        self.restarts = _int_param("restarts", restarts, 0, "an int >= 0")
         self.source_dof = check_dof(source_dof, "source_dof")
         self.target_dof = check_dof(target_dof, "target_dof")
         self.task_dim = check_task_dim(task_dim)
-        if random_state is not None and not 0 <= _int("random_state", random_state, 0) < 2**32:
-            raise ConfigError("random_state", random_state, "None or an int in [0, 2**32)")
-        self.random_state = random_state
+        seeds = "None or an int in [0, 2**32)"
+        self.random_state = _int_param("random_state", random_state, 0, seeds, allow_none=True)
+        if self.random_state is not None and self.random_state >= 2**32:
+            raise ConfigError("random_state", random_state, seeds)
 
     def fit(self, source_pairs, target_pairs) -> MotorDisplacement:
         t0 = time.perf_counter()

@@ -44,6 +44,8 @@ from kin_transfer.procrustes import (
     TransferFitError,
     TransferWarning,
     _check_points,
+    _float_param,
+    _int_param,
     _TransferBase,
     check_dof,
     check_eig_rtol,
@@ -55,21 +57,6 @@ from kin_transfer.procrustes import (
 
 CLUSTERING_SPACES = ("motor", "joint", "pca")
 EM_FAILURE_POLICIES = ("warn", "error")
-
-
-def _int_param(name: str, value, lo: int, allowed: str, allow_none: bool = False):
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
-        raise ConfigError(name, value, allowed)
-    return int(value)
-
-
-def _float_param(name: str, value, allowed: str, lo: float = 0.0, strict: bool = True) -> float:
-    ok = not isinstance(value, bool) and isinstance(value, int | float) and np.isfinite(value)
-    if not ok or (value <= lo if strict else value < lo):
-        raise ConfigError(name, value, allowed)
-    return float(value)
 
 
 class LocalProcrustesAnalysis(_TransferBase):

@@ -102,6 +102,24 @@ def check_task_dim(value) -> int:
     return int(value)
 
 
+def _int_param(name: str, value, lo: int, allowed: str, allow_none: bool = False):
+    """An int >= lo (or None with allow_none), else ConfigError(name, value, allowed): the
+    mappings' hyper-parameter checks."""
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
+        raise ConfigError(name, value, allowed)
+    return int(value)
+
+
+def _float_param(name: str, value, allowed: str, lo: float = 0.0, strict: bool = True) -> float:
+    """A finite float > lo (>= lo with strict=False), else ConfigError(name, value, allowed)."""
+    ok = not isinstance(value, bool) and isinstance(value, int | float) and np.isfinite(value)
+    if not ok or (value <= lo if strict else value < lo):
+        raise ConfigError(name, value, allowed)
+    return float(value)
+
+
 def check_dof(value, name: str):
     if value is None:
         return None
