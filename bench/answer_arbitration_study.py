@@ -87,8 +87,8 @@ def evaluate(m: TrustedModel, arm, grid) -> np.ndarray:
     d_own = np.maximum(own_of_own - e_own, all_of_own - e_all)
     d_all = np.maximum(own_of_all - e_own, all_of_all - e_all)
     k = own_m.dof + 2
-    h_own = cKDTree(own_m.database.q).query(q_own, k)[0][:, -1]  # own evidence around each answer
-    h_all = cKDTree(own_m.database.q).query(q_all, k)[0][:, -1]
+    own_tree = cKDTree(own_m.database.q)  # own evidence around each answer
+    h_own, h_all = own_tree.query(q_own, k)[0][:, -1], own_tree.query(q_all, k)[0][:, -1]
 
     def evidenced(r):
         s_own = np.maximum(np.where(h_own <= r, own_of_own, 0.0), all_of_own)

@@ -645,7 +645,7 @@ class LocalLinearModel(MemoryModel):
         self._quadratic = self._params["degree"] == 2
         # coefficients per output of the local fit: intercept, slopes, and with degree 2 the
         # d (d + 1) / 2 second-order terms
-        self._n_coef = (self.dof + 1) * (self.dof + 2) // 2 if self._quadratic else self.dof + 1
+        self._n_coef = quadratic_coefficients(self.dof) if self._quadratic else self.dof + 1
         self._k = self._params["k"] or self._n_coef + (2 if self._quadratic else 1)
         if self._quadratic and self._k <= self._n_coef:  # an exact interpolation: |J| in the 1000s
             raise ConfigError("llm.k", self._k, f"an integer >= (dof + 1)(dof + 2) / 2 + 1 = {self._n_coef + 1} (a "
@@ -1039,6 +1039,11 @@ class LocalLinearModel(MemoryModel):
 
 
 _SPREAD_FLOOR = 1e-6  # spread_damping: singular values below this share of the largest count as this
+
+
+def quadratic_coefficients(dof: int) -> int:
+    """Coefficients per output of a full local quadratic in dof joints: 1 + dof + dof (dof + 1) / 2."""
+    return (dof + 1) * (dof + 2) // 2
 
 
 def _fit_weights(dist: np.ndarray) -> np.ndarray:

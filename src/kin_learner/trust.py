@@ -74,6 +74,7 @@ from kin_learner.models import (
     Param,
     _quadratic_at,
     _quadratic_design,
+    quadratic_coefficients,
 )
 
 __all__ = ["TRUST_MODELS", "TRUST_PARAMS", "TrustedAnswers", "TrustedModel", "own_evidence", "validate_params"]
@@ -240,8 +241,8 @@ class TrustedModel:
         self._p = validate_params(params)
         self._k = self._p["k"] or model.dof + 2
         # the quadratic batch check needs more neighbours than its coefficients (as llm's k)
-        d = model.dof
-        self._consistency_k = self._k if self._p["consistency_degree"] == 1 else max(self._k, (d + 1) * (d + 2) // 2 + 2)
+        self._consistency_k = (self._k if self._p["consistency_degree"] == 1
+                               else max(self._k, quadratic_coefficients(model.dof) + 2))
         self._since_check = 0
         self._tree_key: tuple | None = None
         self._tree: tuple[cKDTree, np.ndarray] | None = None
