@@ -151,10 +151,20 @@ def test_trusted_models_with_agreed_answers_answer_every_finite_database(name, d
     _trusted_answers_every_finite_database(name, "agree", db, own_first)
 
 
-def _trusted_answers_every_finite_database(name, fallback, db, own_first):
+@pytest.mark.parametrize("name", TRUST_MODELS)
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(db=databases(), own_first=st.integers(0, 10))
+def test_trusted_models_with_the_regional_probe_answer_every_finite_database(name, db, own_first):
+    """probe_region fits the transferred points around every own command (degree 2 and 1) and
+    lets the nearest own samples vote: on duplicates and degenerate spreads too."""
+    _trusted_answers_every_finite_database(name, "off", db, own_first, probe_region="on",
+                                           probe_region_degree=1 + own_first % 2, probe_region_fit_radius=1e9)
+
+
+def _trusted_answers_every_finite_database(name, fallback, db, own_first, **trust):
     dof, task_dim, limits, Q, X, origin, goals, qs = db
     model = TrustedModel(make_model(name, dof, limits, task_dim=task_dim), recheck_every=2, fallback=fallback,
-                         fallback_radius=1e9)  # every judged sample votes: the switch is exercised
+                         fallback_radius=1e9, **trust)  # every judged sample votes: the switch is exercised
     with np.errstate(all="ignore"):
         k = min(own_first, len(Q))
         model.update_batch(Q[:k], X[:k])

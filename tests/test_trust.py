@@ -245,6 +245,66 @@ def test_each_own_sample_probes_the_transferred_points_around_it():
     assert r[region].sum() >= 2 * k - 2 and not r[~region].any() and m.retired_probed == r.sum()
 
 
+def _region_grid(shift=0.03):
+    g = np.linspace(-1.4, 1.4, 60)
+    Qt = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)  # 0.047 rad apart
+    Xt = ARM.fk(Qt)
+    region = np.linalg.norm(Qt - [0.5, 0.5], axis=1) < 0.3
+    Xt[region] += [shift, 0.0]  # one region shifted, locally consistent
+    return Qt, Xt, region
+
+
+def test_own_samples_from_before_the_transfer_outvote_a_shifted_region_as_a_whole():
+    Qt, Xt, region = _region_grid()
+    rng = np.random.default_rng(5)
+    # sparse own data (about 0.14 rad apart), all of it from before the transfer, where the
+    # transferred grid is (an own sample off the grid would ask for an extrapolation)
+    Q = rng.uniform(-1.35, 1.35, (400, 2))
+    off = dict(consistency="off", contradiction="off", probe="off", supersede="off")
+    m = TrustedModel(make_model("llm", 2, ARM.limits), probe_region="on", **off)
+    m.update_batch(Q, ARM.fk(Q))
+    m.insert_transferred(Qt, Xt)
+    r = m.retired_transferred_mask()
+    # within the region, away from its rim, nearly every point goes (the rim's nearest voters
+    # are partly outside); outside it, a few next to the rim, and none away from it
+    inner = np.linalg.norm(Qt - [0.5, 0.5], axis=1) < 0.2
+    outer = np.linalg.norm(Qt - [0.5, 0.5], axis=1) > 0.6
+    assert r[inner].mean() > 0.9 and r[region].mean() > 0.6
+    assert r[~region].mean() < 0.01 and not r[outer].any()
+    assert m.retired_outvoted == r.sum() and m.retired_probed == 0
+    # off by default: the same database, the same transfer, nothing retired
+    plain = TrustedModel(make_model("llm", 2, ARM.limits), **off)
+    plain.update_batch(Q, ARM.fk(Q))
+    plain.insert_transferred(Qt, Xt)
+    assert plain.retired_count() == 0
+
+
+def test_scattered_misses_retire_only_the_neighbourhood_of_a_corrupted_point():
+    """Scattered corrupted points that the batch check left make the own samples whose fits
+    include one miss: the vote then retires the points around it, not the batch."""
+    Qt, Xt, _ = _region_grid(shift=0.0)
+    rng = np.random.default_rng(6)
+    bad = rng.random(Qt.shape[0]) < 0.02
+    Xt[bad] += rng.normal(0, 0.05, (bad.sum(), 2))
+    Q = rng.uniform(-1.35, 1.35, (2000, 2))
+    m = TrustedModel(make_model("llm", 2, ARM.limits), probe_region="on", consistency="off",
+                     contradiction="off", probe="off")
+    m.update_batch(Q, ARM.fk(Q))
+    m.insert_transferred(Qt, Xt)
+    r = m.retired_transferred_mask()
+    assert r[~bad].sum() <= 3 * bad.sum() and r[bad].mean() > 0.2
+
+
+@pytest.mark.parametrize(("key", "value", "allowed"), [("probe_region", "yes", "one of 'on', 'off'"),
+                                                        ("probe_region_share", 1.0, "[0.0, 1.0)"),
+                                                        ("probe_region_voters", 0, "[1, inf)"), ("probe_region_degree", 3, "[1, 2]"),
+                                                        ("probe_region_radius", 0.0, "(0.0, inf)")])
+def test_probe_region_parameters_are_checked(key, value, allowed):
+    with pytest.raises(ConfigError, match=f"trust.{key}") as e:
+        validate_params({key: value})
+    assert allowed in str(e.value)
+
+
 def test_probed_points_are_tested_and_verification_goals_head_to_the_untested():
     m, Q, X, rng = _trusted(consistency="off", contradiction="off", probe_m=0.01, probe_radius=0.1)
     g = np.linspace(-1.4, 1.4, 30)

@@ -56,3 +56,27 @@ conditions:
                                 label: "llm (degree 2), field transfer at 300, checked, 30 % in one region shifted 3 cm",
                                 transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {},
                                            corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # added later (kin run --resume): the checks with the regional probe (trust.probe_region),
+  # alone and with agreed answers, in each corrupted case
+  llm_quad_field_vote_30: {model: llm, params: {degree: 2}, label: "llm (degree 2), field transfer at 300, checked + regional probe, 30 % corrupted",
+                           transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on},
+                                      corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_vote_agree_30: {model: llm, params: {degree: 2},
+                                 label: "llm (degree 2), field transfer at 300, checked + regional probe + agreed answers, 30 % corrupted",
+                                 transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on, fallback: agree},
+                                            corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_vote_50: {model: llm, params: {degree: 2}, label: "llm (degree 2), field transfer at 300, checked + regional probe, 50 % corrupted",
+                           transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on},
+                                      corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_vote_agree_50: {model: llm, params: {degree: 2},
+                                 label: "llm (degree 2), field transfer at 300, checked + regional probe + agreed answers, 50 % corrupted",
+                                 transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on, fallback: agree},
+                                            corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_vote_region: {model: llm, params: {degree: 2},
+                               label: "llm (degree 2), field transfer at 300, checked + regional probe, 30 % in one region shifted 3 cm",
+                               transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on},
+                                          corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  llm_quad_field_vote_agree_region: {model: llm, params: {degree: 2},
+                                     label: "llm (degree 2), field transfer at 300, checked + regional probe + agreed answers, 30 % in one region shifted 3 cm",
+                                     transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on, fallback: agree},
+                                                corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}

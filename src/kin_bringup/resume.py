@@ -66,7 +66,10 @@ GOAL_CHOICE_KEYS = {"frontier": ("frontier_candidates", "frontier_reach")}
 LATER_TRUST_SWITCHES = {"tolerance_growth": ("off", ("growth_quantile",)),
                         "fallback": ("off", ("fallback_neighbours", "fallback_radius")),
                         "agree_own_m": (0.0, ()),
-                        "consistency_degree": (1, ())}
+                        "consistency_degree": (1, ()),
+                        "probe_region": ("off", ("probe_region_degree", "probe_region_fit_radius",
+                                                 "probe_region_voters", "probe_region_radius",
+                                                 "probe_region_share"))}
 
 
 def _without_later_defaults(babbling):

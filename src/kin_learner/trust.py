@@ -16,6 +16,16 @@ transferred sample is retired when one of these checks rejects it:
   samples lie close to it (the k-th within `radius`) and their local fit predicts a position
   more than `tolerance_m` away from the transferred one (with `tolerance_growth: own`, plus
   c h^2 for a k-th neighbour at h, c calibrated on how far own fits miss own samples);
+* outvoted (`probe_region`, off by default; on arrival and at every recheck): every own sample
+  asks the live transferred points around its command (a local quadratic fit of the nearest,
+  within `probe_region_fit_radius`; `probe_region_degree: 1`, a line through k, as the probe)
+  to predict its measured position, and is missed where they are more than `probe_m` off. A
+  transferred point goes where more than `probe_region_share` of its `probe_region_voters`
+  nearest asking own samples (all within `probe_region_radius`) were missed. The probe retires
+  only the k points at one command; this spreads the verdicts of all own samples, those from
+  before the transfer included, over the motor space around them: a shifted region goes as a
+  whole where own samples have been, while a corrupted point the batch check left takes only
+  its neighbourhood with it (its neighbours' fits include it);
 * superseded (`supersede`, off by default: it measured no gain): own data covers its
   neighbourhood densely (`cover` own samples within `cover_radius`).
 Otherwise it stays: confirmed, or not yet checkable (the robot has not been there).
@@ -105,6 +115,22 @@ TRUST_PARAMS: dict[str, Param] = {
     # 0.2: at 0.1, 42 % of the transferred points have fewer than k transferred points that
     # close and cannot be probed (docs/results.md section 6, tuning seeds).
     "probe_radius": Param(float, 0.2, low=0.0, low_open=True, doc="(rad)"),
+    "probe_region": Param(str, "off", choices=("on", "off"),
+                          doc="on: on arrival and at every recheck, retire the live transferred points where "
+                          "most own samples around them (within probe_region_radius) are missed by the "
+                          "transferred points around their commands by more than probe_m (module doc)"),
+    "probe_region_degree": Param(int, 2, low=1, high=2,
+                                 doc="of the local fit of the transferred points around an own sample's command "
+                                 "(2: (dof + 1)(dof + 2) / 2 + 2 of them; its curvature error is smaller, so "
+                                 "fewer clean own samples are missed)"),
+    "probe_region_fit_radius": Param(float, 0.3, low=0.0, low_open=True,
+                                     doc="an own sample asks only if the transferred points of its fit lie this close (rad)"),
+    "probe_region_voters": Param(int, 3, low=1, doc="the own samples nearest to a transferred point (that "
+                                 "could ask) vote on it"),
+    "probe_region_radius": Param(float, 0.8, low=0.0, low_open=True,
+                                 doc="a point is judged only if its voters all lie this close (rad)"),
+    "probe_region_share": Param(float, 0.5, low=0.0, high=1.0, high_open=True,
+                                doc="retire where more than this share of the voters are missed"),
     "supersede": Param(str, "off", choices=("on", "off"),
                        doc="on: retire transferred points once own data covers their neighbourhood"),
     "cover": Param(int, 3, low=1, doc="own samples within cover_radius that supersede a transferred point"),
@@ -252,6 +278,7 @@ class TrustedModel:
         self.retired_probed = 0
         self.retired_contradicted = 0
         self.retired_superseded = 0
+        self.retired_outvoted = 0
         self._tested = np.zeros(0, dtype=bool)  # per row: a probe has tested it (grows with the database)
         # fallback: own (module doc): the own-only model, which row of it each row of the
         # database is (-1: transferred), whether a row is judged, and the judged rows' positions
@@ -621,6 +648,10 @@ class TrustedModel:
             contradicted[np.flatnonzero(checkable)[err > tol]] = True
             retire |= contradicted
             self.retired_contradicted += int(contradicted.sum())
+        if self._p["probe_region"] == "on":
+            outvoted = self._outvoted(q_own, x_own, q_t) & ~retire
+            retire |= outvoted
+            self.retired_outvoted += int(outvoted.sum())
         if self._p["supersede"] == "on" and own.size >= self._p["cover"]:
             dist, _ = tree.query(q_t, self._p["cover"])
             kth = dist.reshape(live_t.size, -1)[:, -1]
@@ -628,6 +659,33 @@ class TrustedModel:
             retire |= covered
             self.retired_superseded += int(covered.sum())
         return db.retire(live_t[retire])
+
+    def _outvoted(self, q_own: np.ndarray, x_own: np.ndarray, q_t: np.ndarray) -> np.ndarray:
+        """probe_region (module doc): per live transferred point (rows q_t, in the order of
+        _live_transferred_tree), whether the own samples around it outvote it."""
+        tree, rows = self._live_transferred_tree()
+        out = np.zeros(q_t.shape[0], dtype=bool)
+        if rows.size < self._k:
+            return out
+        db = self.database
+        degree = self._p["probe_region_degree"]
+        k = self._k if degree == 1 else max(self._k, quadratic_coefficients(self.dof) + 2)
+        if rows.size < k:
+            return out
+        h, x_hat = own_evidence(db.q[rows], db.x[rows], q_own, k, tree, degree=degree)
+        asked = h <= self._p["probe_region_fit_radius"]  # k live transferred points close enough to fit
+        if not asked.any():
+            return out
+        missed = asked.copy()
+        missed[asked] = np.linalg.norm(x_hat[asked] - x_own[asked], axis=1) > self._p["probe_m"]
+        if not missed.any():
+            return out
+        m = self._p["probe_region_voters"]
+        d, j = cKDTree(q_own[asked]).query(q_t, m, distance_upper_bound=self._p["probe_region_radius"])
+        d, j = d.reshape(q_t.shape[0], m), j.reshape(q_t.shape[0], m)
+        full = np.isfinite(d[:, -1])  # m voters close enough
+        against = missed[asked][np.where(full[:, None], j, 0)].sum(axis=1)
+        return full & (against > self._p["probe_region_share"] * m)
 
     def _curvature(self, q_own: np.ndarray, x_own: np.ndarray, tree: cKDTree) -> float:
         """c of the contradiction tolerance tolerance_m + c h^2: how far the robot's own local
