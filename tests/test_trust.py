@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from kin_common import origins
 from kin_common.errors import ConfigError
@@ -293,6 +294,38 @@ def test_scattered_misses_retire_only_the_neighbourhood_of_a_corrupted_point():
     m.insert_transferred(Qt, Xt)
     r = m.retired_transferred_mask()
     assert r[~bad].sum() <= 3 * bad.sum() and r[bad].mean() > 0.2
+
+
+def test_agreement_where_missed_decides_only_the_goals_near_own_samples_the_transfer_missed():
+    Qt, Xt, region = _region_grid()
+    rng = np.random.default_rng(7)
+    Q = rng.uniform(-1.35, 1.35, (400, 2))
+    off = dict(consistency="off", contradiction="off", probe="off", probe_region="on")
+
+    def built(**trust):
+        m = TrustedModel(make_model("llm", 2, ARM.limits), **off, **trust)
+        m.update_batch(Q, ARM.fk(Q))
+        m.insert_transferred(Qt, Xt)
+        return m
+
+    m = built(fallback="agree", agree_where="missed")
+    everywhere, checks = built(fallback="agree"), built()
+    goals = ARM.fk(ARM.sample_q(rng, 200))
+    zone = m._near_missed(goals)
+    assert 0 < zone.sum() < zone.size
+    # the goals near a missed own sample lie by the shifted region's hand positions
+    near_region = cKDTree(Xt[region]).query(goals[zone], 1)[0]
+    assert np.median(near_region) < 0.05
+    out = m.inverse_batch(goals)
+    np.testing.assert_allclose(out[zone], everywhere.inverse_batch(goals[zone]), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(out[~zone], checks.inverse_batch(goals[~zone]))
+    assert m.answered_own <= zone.sum()
+    # alone or in a batch: the same answer
+    np.testing.assert_allclose(out[:20], np.stack([m.inverse(g) for g in goals[:20]]), rtol=0, atol=1e-12)
+    with pytest.raises(ConfigError, match="trust.agree_where"):
+        validate_params({"fallback": "agree", "agree_where": "missed"})
+    with pytest.raises(ConfigError, match="trust.agree_where"):
+        validate_params({"probe_region": "on", "agree_where": "missed"})
 
 
 @pytest.mark.parametrize(("key", "value", "allowed"), [("probe_region", "yes", "one of 'on', 'off'"),

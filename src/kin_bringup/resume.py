@@ -66,6 +66,7 @@ GOAL_CHOICE_KEYS = {"frontier": ("frontier_candidates", "frontier_reach")}
 LATER_TRUST_SWITCHES = {"tolerance_growth": ("off", ("growth_quantile",)),
                         "fallback": ("off", ("fallback_neighbours", "fallback_radius")),
                         "agree_own_m": (0.0, ()),
+                        "agree_where": ("everywhere", ("agree_radius",)),
                         "consistency_degree": (1, ()),
                         "probe_region": ("off", ("probe_region_degree", "probe_region_fit_radius",
                                                  "probe_region_voters", "probe_region_radius",

@@ -57,6 +57,12 @@ predicts it within that distance: corrupted points the checks leave live then no
 goals the robot's own data answers, at the price of part of an early transfer's lead
 (docs/results.md section 8). Meant for models whose own predictions are accurate (llm with
 degree 2); with linear fits the votes of `fallback: own` measured better.
+With `agree_where: missed` (needs `probe_region: on`) agreement decides only the goals within
+`agree_radius` of an own sample that the regional probe has ever found missed by the
+transferred points; every other goal is answered by all live samples, as with the checks alone.
+Where the transfer has never been caught wrong, the own model at a few hundred samples is the
+worse judge and is not asked; where it has been, both are. These records are not stored: a
+restarted learner (load) starts them again at its first recheck.
 
 The tolerances assume noise-free measurements (the simulator's default): with measurement
 noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
@@ -156,6 +162,11 @@ TRUST_PARAMS: dict[str, Param] = {
     "agree_own_m": Param(float, 0.0, low=0.0,
                          doc="with fallback: agree, take the own-only answer outright where the own-only "
                          "model predicts it within this (m); 0: off, agreement decides every goal"),
+    "agree_where": Param(str, "everywhere", choices=("everywhere", "missed"),
+                         doc="with fallback: agree, which goals agreement decides: everywhere, or only those "
+                         "within agree_radius of an own sample that the regional probe has ever found "
+                         "missed by the transferred points (probe_region: on); elsewhere all live samples answer"),
+    "agree_radius": Param(float, 0.05, low=0.0, low_open=True, doc="see agree_where (m)"),
     "fallback_neighbours": Param(int, 10, low=_FALLBACK_MIN_VOTES,
                                  doc="judged own samples nearest to a goal that vote (at least 3 must be within fallback_radius)"),
     "fallback_radius": Param(float, 0.05, low=0.0, low_open=True,
@@ -196,6 +207,9 @@ def validate_params(params: dict) -> dict:
     out = {k: p.validate(f"trust.{k}", params.get(k, p.default)) for k, p in TRUST_PARAMS.items()}
     if out["agree_own_m"] > 0 and out["fallback"] != "agree":
         raise ConfigError("trust.agree_own_m", out["agree_own_m"], "0 unless trust.fallback is agree")
+    if out["agree_where"] == "missed" and (out["fallback"] != "agree" or out["probe_region"] != "on"):
+        raise ConfigError("trust.agree_where", out["agree_where"],
+                          "everywhere unless trust.fallback is agree and trust.probe_region is on")
     return out
 
 
@@ -279,6 +293,8 @@ class TrustedModel:
         self.retired_contradicted = 0
         self.retired_superseded = 0
         self.retired_outvoted = 0
+        self._ever_missed = np.zeros(0, dtype=bool)  # per row: an own sample the regional probe found missed
+        self._missed_tree: tuple[int, cKDTree] | None = None
         self._tested = np.zeros(0, dtype=bool)  # per row: a probe has tested it (grows with the database)
         # fallback: own (module doc): the own-only model, which row of it each row of the
         # database is (-1: transferred), whether a row is judged, and the judged rows' positions
@@ -349,6 +365,17 @@ class TrustedModel:
         q_all = model.inverse_batch(X)
         if not self._transferred_live or len(own_model) == 0:  # nothing to disagree about
             return q_all
+        if self._p["agree_where"] == "missed":
+            zone = self._near_missed(X)
+            if not zone.any():
+                return q_all
+            if not zone.all():  # agreement decides the goals in the zone, row by row as in a batch of them
+                q_all[zone] = self._agreed_rows(X[zone], q_all[zone], model, own_model)
+                return q_all
+        return self._agreed_rows(X, q_all, model, own_model)
+
+    def _agreed_rows(self, X: np.ndarray, q_all: np.ndarray, model: MemoryModel, own_model: MemoryModel
+                     ) -> np.ndarray:
         q_own = own_model.inverse_batch(X)
 
         def miss(m: MemoryModel, Q: np.ndarray) -> np.ndarray:  # predicted; NaN counts as the worst
@@ -649,7 +676,7 @@ class TrustedModel:
             retire |= contradicted
             self.retired_contradicted += int(contradicted.sum())
         if self._p["probe_region"] == "on":
-            outvoted = self._outvoted(q_own, x_own, q_t) & ~retire
+            outvoted = self._outvoted(own, q_t) & ~retire
             retire |= outvoted
             self.retired_outvoted += int(outvoted.sum())
         if self._p["supersede"] == "on" and own.size >= self._p["cover"]:
@@ -660,14 +687,27 @@ class TrustedModel:
             self.retired_superseded += int(covered.sum())
         return db.retire(live_t[retire])
 
-    def _outvoted(self, q_own: np.ndarray, x_own: np.ndarray, q_t: np.ndarray) -> np.ndarray:
+    def _near_missed(self, X: np.ndarray) -> np.ndarray:
+        """agree_where: missed: per goal, whether an own sample the regional probe has ever found
+        missed lies within agree_radius of it (task space)."""
+        rows = np.flatnonzero(self._ever_missed)
+        if rows.size == 0:
+            return np.zeros(X.shape[0], dtype=bool)
+        if self._missed_tree is None or self._missed_tree[0] != rows.size:  # only ever grows
+            self._missed_tree = (rows.size, cKDTree(self.database.x[rows]))
+        d, _ = self._missed_tree[1].query(X, 1, distance_upper_bound=self._p["agree_radius"])
+        return np.isfinite(np.asarray(d).reshape(-1))
+
+    def _outvoted(self, own: np.ndarray, q_t: np.ndarray) -> np.ndarray:
         """probe_region (module doc): per live transferred point (rows q_t, in the order of
-        _live_transferred_tree), whether the own samples around it outvote it."""
+        _live_transferred_tree), whether the own samples (database rows `own`) around it outvote
+        it. Records the own samples found missed (agree_where: missed)."""
         tree, rows = self._live_transferred_tree()
         out = np.zeros(q_t.shape[0], dtype=bool)
         if rows.size < self._k:
             return out
         db = self.database
+        q_own, x_own = db.q[own], db.x[own]
         degree = self._p["probe_region_degree"]
         k = self._k if degree == 1 else max(self._k, quadratic_coefficients(self.dof) + 2)
         if rows.size < k:
@@ -680,6 +720,9 @@ class TrustedModel:
         missed[asked] = np.linalg.norm(x_hat[asked] - x_own[asked], axis=1) > self._p["probe_m"]
         if not missed.any():
             return out
+        if self._ever_missed.shape[0] < len(db):
+            self._ever_missed = np.r_[self._ever_missed, np.zeros(len(db) - self._ever_missed.shape[0], dtype=bool)]
+        self._ever_missed[own[missed]] = True
         m = self._p["probe_region_voters"]
         d, j = cKDTree(q_own[asked]).query(q_t, m, distance_upper_bound=self._p["probe_region_radius"])
         d, j = d.reshape(q_t.shape[0], m), j.reshape(q_t.shape[0], m)
