@@ -6,7 +6,8 @@
 # in one region shifted by 3 cm. Plain with 30 % shows what the checks protect from; then the
 # checks with agreed answers (fallback: agree), and with the own answer also taken outright
 # within 5 mm (agree_own_m: 0.005), the checks alone and agreement alone with 30 %, and the
-# checks alone with the region. Every
+# checks alone with the region; later the checks with the regional probe (trust.probe_region),
+# alone and with agreed answers, in each case and with a clean transfer. Every
 # condition is compared per seed with the same model from scratch (baseline).
 # The field's kernel is fitted without restarts (params: {restarts: 0}): these runs measure
 # noise-free positions, where the first fit was right on every tuning seed; the default of two
@@ -80,3 +81,10 @@ conditions:
                                      label: "llm (degree 2), field transfer at 300, checked + regional probe + agreed answers, 30 % in one region shifted 3 cm",
                                      transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on, fallback: agree},
                                                 corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # and the same two designs with a clean transfer (0 % corrupted; three_link_transfer_field's
+  # folder predates its pinned `restarts: 0`, so it cannot take conditions by --resume)
+  llm_quad_field_vote_clean: {model: llm, params: {degree: 2}, label: "llm (degree 2), field transfer at 300, checked + regional probe, clean",
+                              transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on}}}
+  llm_quad_field_vote_agree_clean: {model: llm, params: {degree: 2},
+                                    label: "llm (degree 2), field transfer at 300, checked + regional probe + agreed answers, clean",
+                                    transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on, fallback: agree}}}

@@ -35,12 +35,3 @@ conditions:
   llm_scratch_motor: {model: llm, label: "llm (linear), half motor babbling"}
   llm_field_trust_300: {model: llm, label: "llm (linear), field transfer at 300, checked", baseline: llm_scratch_motor,
                         transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {}}}
-  # added later (kin run --resume): the checks with the regional probe (trust.probe_region: the
-  # own samples' verdicts on the transferred points around their commands, spread to the points
-  # nearest to them), alone and with agreed answers
-  llm_quad_field_vote_300: {model: llm, params: {degree: 2}, baseline: llm_quad_scratch_motor,
-                            label: "llm (degree 2), field transfer at 300, checked + regional probe",
-                            transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on}}}
-  llm_quad_field_vote_agree_300: {model: llm, params: {degree: 2}, baseline: llm_quad_scratch_motor,
-                                  label: "llm (degree 2), field transfer at 300, checked + regional probe + agreed answers",
-                                  transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on, fallback: agree}}}
