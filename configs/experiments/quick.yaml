@@ -4,7 +4,8 @@
 # from scratch, with plain LPA, with the LPA transfer checked by the target (transfer.trust) in
 # the design that never hurt in docs/results.md section 8 (agreed answers, the own answer taken
 # outright within 5 mm), and with the source's samples mapped by the displacement field instead
-# of LPA (kin_transfer.displacement) and checked; the transfers early, at 300 own samples, and
+# of LPA (kin_transfer.displacement) and checked, with the regional probe (trust.probe_region:
+# free on a clean transfer, and what catches a region the map got wrong); the transfers early, at 300 own samples, and
 # compared per seed with the same model from scratch; beside them llm with linear fits from scratch.
 name: quick
 description: Short three-link transfer with local quadratic fits, plain LPA, checked LPA (agreed answers) and the checked displacement field, and llm with linear fits from scratch (README main job)
@@ -29,8 +30,8 @@ conditions:
                          babbling: {motor: 0.5},
                          transfer: {method: lpa, params: {clustering: joint}, at: 300,
                                     trust: {fallback: agree, agree_own_m: 0.005}}}
-  llm_quad_field_checked: {model: llm, params: {degree: 2}, label: "llm (degree 2), displacement field checked",
+  llm_quad_field_checked: {model: llm, params: {degree: 2}, label: "llm (degree 2), displacement field checked + regional probe",
                            babbling: {motor: 0.5},
                            # restarts 0: exact positions need none (the default of 2 is for noisy ones)
-                           transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {}}}
+                           transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on}}}
   llm_scratch: {model: llm, label: "llm (linear fits)", babbling: {motor: 0.5}}
