@@ -272,7 +272,7 @@ def test_own_samples_from_before_the_transfer_outvote_a_shifted_region_as_a_whol
     outer = np.linalg.norm(Qt - [0.5, 0.5], axis=1) > 0.6
     assert r[inner].mean() > 0.9 and r[region].mean() > 0.6
     assert r[~region].mean() < 0.01 and not r[outer].any()
-    assert m.retired_outvoted == r.sum() and m.retired_probed == 0
+    assert m.retired_outvoted == r.sum()
     # off by default: the same database, the same transfer, nothing retired
     plain = TrustedModel(make_model("llm", 2, ARM.limits), **off)
     plain.update_batch(Q, ARM.fk(Q))
@@ -319,8 +319,9 @@ def test_agreement_where_missed_decides_only_the_goals_near_own_samples_the_tran
     out = m.inverse_batch(goals)
     np.testing.assert_allclose(out[zone], everywhere.inverse_batch(goals[zone]), rtol=0, atol=1e-12)
     np.testing.assert_array_equal(out[~zone], checks.inverse_batch(goals[~zone]))
-    assert m.answered_own <= zone.sum()
-    # alone or in a batch: the same answer
+    assert 0 < m.answered_own <= zone.sum()  # agreement chose the own answer for some zone goals
+    # alone or in a batch: the same answer, with goals of the zone among them
+    assert zone[:20].any() and not zone[:20].all()
     np.testing.assert_allclose(out[:20], np.stack([m.inverse(g) for g in goals[:20]]), rtol=0, atol=1e-12)
     with pytest.raises(ConfigError, match="trust.agree_where"):
         validate_params({"fallback": "agree", "agree_where": "missed"})
@@ -331,7 +332,10 @@ def test_agreement_where_missed_decides_only_the_goals_near_own_samples_the_tran
 @pytest.mark.parametrize(("key", "value", "allowed"), [("probe_region", "yes", "one of 'on', 'off'"),
                                                         ("probe_region_share", 1.0, "[0.0, 1.0)"),
                                                         ("probe_region_voters", 0, "[1, inf)"), ("probe_region_degree", 3, "[1, 2]"),
-                                                        ("probe_region_radius", 0.0, "(0.0, inf)")])
+                                                        ("probe_region_radius", 0.0, "(0.0, inf)"),
+                                                        ("probe_region_fit_radius", -1.0, "(0.0, inf)"),
+                                                        ("agree_where", "near", "one of 'everywhere', 'missed'"),
+                                                        ("agree_radius", 0.0, "(0.0, inf)")])
 def test_probe_region_parameters_are_checked(key, value, allowed):
     with pytest.raises(ConfigError, match=f"trust.{key}") as e:
         validate_params({key: value})

@@ -8,7 +8,7 @@
 # free on a clean transfer, and what catches a region the map got wrong); the transfers early, at 300 own samples, and
 # compared per seed with the same model from scratch; beside them llm with linear fits from scratch.
 name: quick
-description: Short three-link transfer with local quadratic fits, plain LPA, checked LPA (agreed answers) and the checked displacement field, and llm with linear fits from scratch (README main job)
+description: Short three-link transfer with local quadratic fits, plain LPA, checked LPA (agreed answers) and the displacement field checked with the regional probe, and llm with linear fits from scratch (README main job)
 target_arm: configs/arms/three_link_target.yaml
 source_arm: configs/arms/three_link_source.yaml
 samples: 1500

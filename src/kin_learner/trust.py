@@ -62,7 +62,9 @@ With `agree_where: missed` (needs `probe_region: on`) agreement decides only the
 transferred points; every other goal is answered by all live samples, as with the checks alone.
 Where the transfer has never been caught wrong, the own model at a few hundred samples is the
 worse judge and is not asked; where it has been, both are. These records are not stored: a
-restarted learner (load) starts them again at its first recheck.
+restarted learner (load) records only the misses its later rechecks find against the points
+still live, so its zone can be smaller than that of a learner that never stopped, and its
+answers can differ. Inside the zone, agree_own_m applies as it does everywhere without it.
 
 The tolerances assume noise-free measurements (the simulator's default): with measurement
 noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
@@ -165,7 +167,8 @@ TRUST_PARAMS: dict[str, Param] = {
     "agree_where": Param(str, "everywhere", choices=("everywhere", "missed"),
                          doc="with fallback: agree, which goals agreement decides: everywhere, or only those "
                          "within agree_radius of an own sample that the regional probe has ever found "
-                         "missed by the transferred points (probe_region: on); elsewhere all live samples answer"),
+                         "missed by the transferred points (probe_region: on); elsewhere all live samples "
+                         "answer (agree_own_m too acts only inside that zone)"),
     "agree_radius": Param(float, 0.05, low=0.0, low_open=True, doc="see agree_where (m)"),
     "fallback_neighbours": Param(int, 10, low=_FALLBACK_MIN_VOTES,
                                  doc="judged own samples nearest to a goal that vote (at least 3 must be within fallback_radius)"),
@@ -676,7 +679,7 @@ class TrustedModel:
             retire |= contradicted
             self.retired_contradicted += int(contradicted.sum())
         if self._p["probe_region"] == "on":
-            outvoted = self._outvoted(own, q_t) & ~retire
+            outvoted = self._outvoted(own, live_t) & ~retire
             retire |= outvoted
             self.retired_outvoted += int(outvoted.sum())
         if self._p["supersede"] == "on" and own.size >= self._p["cover"]:
@@ -698,11 +701,15 @@ class TrustedModel:
         d, _ = self._missed_tree[1].query(X, 1, distance_upper_bound=self._p["agree_radius"])
         return np.isfinite(np.asarray(d).reshape(-1))
 
-    def _outvoted(self, own: np.ndarray, q_t: np.ndarray) -> np.ndarray:
-        """probe_region (module doc): per live transferred point (rows q_t, in the order of
-        _live_transferred_tree), whether the own samples (database rows `own`) around it outvote
-        it. Records the own samples found missed (agree_where: missed)."""
+    def _outvoted(self, own: np.ndarray, live_t: np.ndarray) -> np.ndarray:
+        """probe_region (module doc): per live transferred row (database rows live_t, ascending),
+        whether the own samples (database rows `own`) around it outvote it. Records the own
+        samples found missed (agree_where: missed)."""
         tree, rows = self._live_transferred_tree()
+        # the tree's rows are the live transferred rows in the same order: what is fitted is
+        # exactly what is judged
+        assert np.array_equal(rows, live_t), "live transferred rows out of step with the tree"
+        q_t = self.database.q[live_t]
         out = np.zeros(q_t.shape[0], dtype=bool)
         if rows.size < self._k:
             return out
