@@ -171,7 +171,13 @@ def test_a_lost_terminal_stops_kin_run_cleanly_and_keeps_the_finished_runs(graph
     cmd = [sys.executable, "-m", "kin_bringup.cli", "run", str(cfg), "--out", str(out)]
     setsid = shutil.which("setsid")
     master, slave = pty.openpty()
-    proc = subprocess.Popen([setsid, "-c", *cmd] if setsid else cmd, stdin=slave, stdout=slave, stderr=slave)
+    # kin run leaves an ignored SIGHUP alone (nohup); a terminal session's is the default, and a
+    # child inherits an ignored one across exec: start it with the default whatever ours is
+    hup = signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    try:
+        proc = subprocess.Popen([setsid, "-c", *cmd] if setsid else cmd, stdin=slave, stdout=slave, stderr=slave)
+    finally:
+        signal.signal(signal.SIGHUP, hup)
     os.close(slave)
     shown = bytearray()
 
