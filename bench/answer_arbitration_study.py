@@ -28,7 +28,7 @@ during babbling too; the figures compare the answers on one database.
 The grid is only read to count; nothing of it reaches the learner. docs/results.md section 8.
 
     .venv/bin/python bench/answer_arbitration_study.py --at 300 --checkpoints 300,400,600,800,1000 \\
-        --seeds 100-107 [--degree 1] [--corrupt 0.3,gaussian_x,0.05] [--jobs 2]
+        --seeds 100-107 [--degree 1] [--corrupt 0.3,gaussian_x,0.05] [--trust probe_region=on] [--jobs 2]
 """
 
 from __future__ import annotations
@@ -49,10 +49,11 @@ from study import (  # bench/, the script's own folder
 from transfer_study import BABBLING, arms, lpa_transfer
 
 from kin_common import origins
+from kin_common.errors import ConfigError
 from kin_eval.grid import test_grid
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
-from kin_learner.trust import TrustedModel
+from kin_learner.trust import TrustedModel, validate_params
 
 RULES = ("all samples", "own samples", "best of both (ground truth)", "votes (fallback: own)",
          "own if its predicted miss < 5 mm", "smaller own-predicted miss", "agreement (fallback: agree)",
@@ -105,10 +106,10 @@ def evaluate(m: TrustedModel, arm, grid) -> np.ndarray:
 
 def run_seed(args) -> np.ndarray:
     """(checkpoints, rules) reaching rates of one seed: babbling on to each checkpoint."""
-    seed, at, checkpoints, degree, motor, corruption, method, mapping = args
+    seed, at, checkpoints, degree, motor, corruption, method, mapping, trust = args
     src, arm = arms("three_link")
     grid = test_grid(arm, 100)
-    m = TrustedModel(make_model("llm", arm.dof, arm.limits, degree=degree), fallback="own")
+    m = TrustedModel(make_model("llm", arm.dof, arm.limits, degree=degree), **{**trust, "fallback": "own"})
     bab = GoalBabbler.for_arm(m, arm, seed=seed, motor=motor, **BABBLING)
     bab.run(arm.fk, at)
     t = lpa_transfer(m.database, src, seed, at, corruption, method=method, mapping_params=mapping)
@@ -130,6 +131,8 @@ def main(argv=None) -> int:
     ap.add_argument("--corrupt", default="", help="fraction,kind,size of mapped points corrupted, e.g. 0.3,gaussian_x,0.05")
     ap.add_argument("--method", default="lpa", choices=("lpa", "displacement"), help="the transfer's mapping")
     ap.add_argument("--mapping-params", default="", help="key=value,...: the displacement field's parameters (restarts=0)")
+    ap.add_argument("--trust", default="", help="key=value,...: more checks of the babbled learner "
+                    "(kin_learner.trust, e.g. probe_region=on); its fallback stays own")
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args(argv)
     checkpoints = [int(v) for v in a.checkpoints.split(",")]
@@ -137,6 +140,13 @@ def main(argv=None) -> int:
         raise SystemExit(f"--checkpoints: got {a.checkpoints!r}; allowed: increasing counts, each >= --at ({a.at})")
     seeds = list(seed_range(a.seeds))
     mapping = checked_mapping(a.method, key_values(a.mapping_params, "--mapping-params"))
+    trust = key_values(a.trust, "--trust")
+    if "fallback" in trust:
+        raise SystemExit("--trust: fallback is own here (the rules need the own model and its votes)")
+    try:
+        validate_params({**trust, "fallback": "own"})
+    except ConfigError as e:
+        raise SystemExit(f"--trust: {e}") from None
     corruption = None
     if a.corrupt:
         try:
@@ -145,10 +155,10 @@ def main(argv=None) -> int:
         except ValueError:
             raise SystemExit(f"--corrupt: got {a.corrupt!r}; allowed: fraction,kind,size (0.3,gaussian_x,0.05)") from None
     with ProcessPoolExecutor(a.jobs) as ex:
-        res = np.array(list(ex.map(run_seed, [(s, a.at, checkpoints, a.degree, a.motor, corruption, a.method, mapping)
-                                          for s in seeds])))
+        res = np.array(list(ex.map(run_seed, [(s, a.at, checkpoints, a.degree, a.motor, corruption, a.method, mapping,
+                                               trust) for s in seeds])))
     print(f"three-link pair, {a.method} mapping, llm degree {a.degree}, motor {a.motor}, transfer at {a.at}, corruption "
-          f"{a.corrupt or 'none'}, seeds {a.seeds}: "
+          f"{a.corrupt or 'none'}, trust {a.trust or 'the checks'}, seeds {a.seeds}: "
           "reaching rate if the rule chose (mean over seeds)")
     width = max(map(len, RULES))
     print(" " * width + "".join(f"{n:>8}" for n in checkpoints))
