@@ -229,13 +229,18 @@ def test_own_data_supersedes_transferred_points_it_covers():
     assert r[:10].all() and not r[10:].any() and m.retired_superseded == 10 and m.checks >= 3
 
 
-def test_each_own_sample_probes_the_transferred_points_around_it():
-    m, Q, X, rng = _trusted(consistency="off", contradiction="off", probe_m=0.01, probe_radius=0.1)
+def _region_grid(shift=0.03):
     g = np.linspace(-1.4, 1.4, 60)
     Qt = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)  # 0.047 rad apart
     Xt = ARM.fk(Qt)
     region = np.linalg.norm(Qt - [0.5, 0.5], axis=1) < 0.3
-    Xt[region] += [0.03, 0.0]  # a wrong local map: one region shifted 3 cm, locally consistent
+    Xt[region] += [shift, 0.0]  # one region shifted, locally consistent
+    return Qt, Xt, region
+
+
+def test_each_own_sample_probes_the_transferred_points_around_it():
+    m, Q, X, rng = _trusted(consistency="off", contradiction="off", probe_m=0.01, probe_radius=0.1)
+    Qt, Xt, region = _region_grid()  # a wrong local map: one region shifted 3 cm, locally consistent
     m.update(Q[0], X[0])
     m.insert_transferred(Qt, Xt)
     assert m.retired_count() == 0  # nothing own near it yet
@@ -244,15 +249,6 @@ def test_each_own_sample_probes_the_transferred_points_around_it():
     r = m.retired_transferred_mask()
     k = 2 + 2  # dof + 2 points per probe; two probes inside the region (their sets may share a few)
     assert r[region].sum() >= 2 * k - 2 and not r[~region].any() and m.retired_probed == r.sum()
-
-
-def _region_grid(shift=0.03):
-    g = np.linspace(-1.4, 1.4, 60)
-    Qt = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)  # 0.047 rad apart
-    Xt = ARM.fk(Qt)
-    region = np.linalg.norm(Qt - [0.5, 0.5], axis=1) < 0.3
-    Xt[region] += [shift, 0.0]  # one region shifted, locally consistent
-    return Qt, Xt, region
 
 
 def test_own_samples_from_before_the_transfer_outvote_a_shifted_region_as_a_whole():

@@ -283,9 +283,10 @@ class TrustedModel:
         self.model = model
         self._p = validate_params(params)
         self._k = self._p["k"] or model.dof + 2
-        # the quadratic batch check needs more neighbours than its coefficients (as llm's k)
-        self._consistency_k = (self._k if self._p["consistency_degree"] == 1
-                               else max(self._k, quadratic_coefficients(model.dof) + 2))
+        # a quadratic local fit (the batch check's, the regional probe's) needs more neighbours
+        # than its coefficients (as llm's k)
+        self._consistency_k = self._fit_k(self._p["consistency_degree"])
+        self._region_k = self._fit_k(self._p["probe_region_degree"])
         self._since_check = 0
         self._tree_key: tuple | None = None
         self._tree: tuple[cKDTree, np.ndarray] | None = None
@@ -314,6 +315,9 @@ class TrustedModel:
             self._judge_pending = False
             self._add_own(np.arange(len(model.database)))
             self._judge_pending = self._votes and self._n_transferred > 0  # a database filled before it was wrapped
+
+    def _fit_k(self, degree: int) -> int:
+        return self._k if degree == 1 else max(self._k, quadratic_coefficients(self.model.dof) + 2)
 
     # -- the wrapped model's API ---------------------------------------------------------------
     name = property(lambda self: self.model.name)
@@ -368,13 +372,11 @@ class TrustedModel:
         q_all = model.inverse_batch(X)
         if not self._transferred_live or len(own_model) == 0:  # nothing to disagree about
             return q_all
-        if self._p["agree_where"] == "missed":
+        if self._p["agree_where"] == "missed":  # agreement decides the goals in the zone only (row by row)
             zone = self._near_missed(X)
-            if not zone.any():
-                return q_all
-            if not zone.all():  # agreement decides the goals in the zone, row by row as in a batch of them
+            if zone.any():
                 q_all[zone] = self._agreed_rows(X[zone], q_all[zone], model, own_model)
-                return q_all
+            return q_all
         return self._agreed_rows(X, q_all, model, own_model)
 
     def _agreed_rows(self, X: np.ndarray, q_all: np.ndarray, model: MemoryModel, own_model: MemoryModel
@@ -709,17 +711,14 @@ class TrustedModel:
         # the tree's rows are the live transferred rows in the same order: what is fitted is
         # exactly what is judged
         assert np.array_equal(rows, live_t), "live transferred rows out of step with the tree"
-        q_t = self.database.q[live_t]
-        out = np.zeros(q_t.shape[0], dtype=bool)
-        if rows.size < self._k:
-            return out
         db = self.database
-        q_own, x_own = db.q[own], db.x[own]
-        degree = self._p["probe_region_degree"]
-        k = self._k if degree == 1 else max(self._k, quadratic_coefficients(self.dof) + 2)
-        if rows.size < k:
+        q_t = db.q[live_t]
+        out = np.zeros(q_t.shape[0], dtype=bool)
+        if rows.size < self._region_k:
             return out
-        h, x_hat = own_evidence(db.q[rows], db.x[rows], q_own, k, tree, degree=degree)
+        q_own, x_own = db.q[own], db.x[own]
+        h, x_hat = own_evidence(db.q[rows], db.x[rows], q_own, self._region_k, tree,
+                                degree=self._p["probe_region_degree"])
         asked = h <= self._p["probe_region_fit_radius"]  # k live transferred points close enough to fit
         if not asked.any():
             return out
