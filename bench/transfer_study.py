@@ -147,7 +147,8 @@ def check_condition(cond: str) -> None:
 
 
 def run(args) -> dict:
-    cond, seed, samples, every, at, corruption, pair, sigma, source_model, answer_params, model_params, method, mapping = args
+    (cond, seed, samples, every, at, corruption, pair, sigma, source_model, answer_params, model_params, method, mapping,
+     also_params) = args
     src_arm, arm = arms(pair)
     model_name, transfer, filt = parse(cond)
     grid = test_grid(arm, 100)
@@ -174,12 +175,16 @@ def run(args) -> dict:
     bab = GoalBabbler.for_arm(model, arm, seed=seed, goals=goals, **shares, **{**BABBLING, "sigma": sigma})
     # the answers to the evaluation: a second model over the same database (its retirements
     # included), as the learner's answer.<key> parameters make it
-    if not answer_params:
-        answerer = model
-    elif trusted is not None:  # the checks' answers, with the fallback's choice (as the learner node)
-        answerer = trusted.answering(**answer_params)
-    else:
-        answerer = make_model(model_name, arm.dof, arm.limits, database=model.database, **{**model_params, **answer_params})
+    def answering(params: dict):
+        if not params:
+            return model
+        if trusted is not None:  # the checks' answers, with the fallback's choice (as the learner node)
+            return trusted.answering(**params)
+        return make_model(model_name, arm.dof, arm.limits, database=model.database, **{**model_params, **params})
+
+    answerer = answering(answer_params)
+    # --also-answer-params: a second set of answers on the same runs (babbling never sees either)
+    also = answering({**answer_params, **also_params}) if also_params else None
     out = {"cond": cond, "seed": seed, "samples": [], "rate": [], "err": []}
     t0 = time.process_time()
 
@@ -189,6 +194,8 @@ def run(args) -> dict:
         out["samples"].append(n)
         out["rate"].append(float(np.mean(e < 0.01)))
         out["err"].append(float(np.mean(e)))
+        if also is not None:
+            out.setdefault("rate_also", []).append(reach(also, arm, grid)[0])
         own = trusted.own_model if trusted is not None else None
         if own is not None and len(own):  # with a fallback: how the robot's own samples alone answer
             out.setdefault("rate_own", []).append(reach(own, arm, grid)[0])
@@ -277,6 +284,9 @@ def main(argv=None) -> int:
     ap.add_argument("--sigma", type=float, default=BABBLING["sigma"], help="babbling noise of target and source")
     ap.add_argument("--source-model", default="wnn", help="the source's model (ten_link.yaml: llm)")
     ap.add_argument("--answer-params", default="", help="key=value,...: the answers' model parameters (answer_params)")
+    ap.add_argument("--also-answer-params", default="",
+                    help="key=value,...: also evaluate answers with these parameters on top of --answer-params, "
+                    "on the same runs (a second table)")
     ap.add_argument("--method", default="lpa", choices=("lpa", "displacement"),
                     help="the mapping of the transfer conditions (support filters need lpa)")
     ap.add_argument("--mapping-params", default="", help="key=value,...: the mapping's parameters (e.g. restarts=0)")
@@ -292,6 +302,7 @@ def main(argv=None) -> int:
         check_condition(c)
     src_arm, _ = arms(a.pair)
     answer, params = key_values(a.answer_params, "--answer-params"), key_values(a.params, "--params")
+    also = key_values(a.also_answer_params, "--also-answer-params")
     mapping = checked_mapping(a.method, key_values(a.mapping_params, "--mapping-params"))
     if a.method != "lpa":
         for c in conds:
@@ -299,14 +310,22 @@ def main(argv=None) -> int:
                 raise SystemExit(f"{c}: the support and residual filters need --method lpa")
     with ProcessPoolExecutor(a.jobs) as ex:  # pre-train sources once, before the runs
         list(ex.map(_source, [(a.pair, s, a.source_model, a.sigma) for s in seeds]))
-    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair, a.sigma, a.source_model, answer, params, a.method, mapping)
-            for c in conds for s in seeds]
+    jobs = [(c, s, a.samples, a.every, a.at, corruption, a.pair, a.sigma, a.source_model, answer, params, a.method, mapping,
+             also) for c in conds for s in seeds]
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(run, jobs))
     if a.json:
         with open(a.json, "a") as f:
             for r in res:
                 f.write(json.dumps({**r, "corrupt": a.corrupt}) + "\n")
+    _table(a, conds, res, "rate")
+    if also:
+        print(f"the same runs, answered with {a.also_answer_params} as well:")
+        _table(a, conds, res, "rate_also")
+    return 0
+
+
+def _table(a, conds, res, key: str) -> None:
     by = {c: [r for r in res if r["cond"] == c] for c in conds}
     base = by[conds[0]]
     samples = base[0]["samples"]
@@ -320,14 +339,14 @@ def main(argv=None) -> int:
             for r in rows:
                 if n in r["samples"]:
                     # the last evaluation at n (transfer rows have two at T_guided: before/after)
-                    vals.append(r["rate"][len(r["samples"]) - 1 - r["samples"][::-1].index(n)])
+                    vals.append(r[key][len(r["samples"]) - 1 - r["samples"][::-1].index(n)])
             m = np.mean(vals)
             bv = []
             for r, b in zip(rows, base, strict=True):
                 if n in r["samples"] and n in b["samples"]:
                     i = len(r["samples"]) - 1 - r["samples"][::-1].index(n)
                     ib = len(b["samples"]) - 1 - b["samples"][::-1].index(n)
-                    bv.append(r["rate"][i] - b["rate"][ib])
+                    bv.append(r[key][i] - b[key][ib])
             if c != conds[0] and len(bv) > 1 and np.std(bv) > 0:
                 _, lo, hi = paired_ci(bv)
                 line += f"{m:7.3f} {np.mean(bv):+.3f}[{lo:+.2f},{hi:+.2f}]"
@@ -348,7 +367,6 @@ def main(argv=None) -> int:
             own = np.array([r["rate_own"][first:] for r in rows]).mean(axis=0)
             print(f"{'':34}own samples alone{', from T on' if first else ''}: " + " ".join(f"{v:.3f}" for v in own))
         print(f"{'':34}cpu {np.mean([r['cpu_s'] for r in rows]):.1f} s/run")
-    return 0
 
 
 if __name__ == "__main__":

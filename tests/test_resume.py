@@ -315,3 +315,11 @@ def test_trust_keys_added_later_count_only_away_from_their_off_value():
     assert fingerprint(on_75) != fingerprint(on)
     fb = config({"radius": 0.1, "probe": "on", **later, "fallback": "own"})
     assert fingerprint(config({"radius": 0.1, "probe": "on", **later, "fallback": "own", "fallback_radius": 0.1})) != fingerprint(fb)
+    # a switch with several on values: each reads its own keys, and only those count
+    base = {"radius": 0.1, "probe": "on", **later, "fallback": "agree", "probe_region": "on"}
+    missed, cont = config({**base, "agree_where": "missed"}), config({**base, "agree_where": "contaminated"})
+    assert fingerprint(config({**base, "agree_where": "missed", "agree_share": 0.5})) == fingerprint(missed)
+    assert fingerprint(config({**base, "agree_where": "missed", "agree_radius": 0.1})) != fingerprint(missed)
+    assert fingerprint(config({**base, "agree_where": "contaminated", "agree_radius": 0.1})) == fingerprint(cont)
+    assert fingerprint(config({**base, "agree_where": "contaminated", "agree_neighbours": 0})) != fingerprint(cont)
+    assert fingerprint(missed) != fingerprint(cont)

@@ -325,13 +325,60 @@ def test_agreement_where_missed_decides_only_the_goals_near_own_samples_the_tran
         validate_params({"probe_region": "on", "agree_where": "missed"})
 
 
+def test_agreement_where_contaminated_decides_only_the_goals_where_the_checks_retired_much():
+    """agree_where: contaminated: agreement decides the goals whose nearest transferred points
+    the checks have largely retired (here the shifted region, outvoted); elsewhere the checks'
+    answers stand. With agree_neighbours 0 the share of the whole batch decides every goal."""
+    Qt, Xt, region = _region_grid()
+    rng = np.random.default_rng(7)
+    Q = rng.uniform(-1.35, 1.35, (400, 2))
+    off = dict(consistency="off", contradiction="off", probe="off", probe_region="on")
+
+    def built(**trust):
+        m = TrustedModel(make_model("llm", 2, ARM.limits), **off, **trust)
+        m.update_batch(Q, ARM.fk(Q))
+        m.insert_transferred(Qt, Xt)
+        return m
+
+    m = built(fallback="agree", agree_where="contaminated")
+    everywhere, checks = built(fallback="agree"), built()
+    goals = ARM.fk(ARM.sample_q(rng, 200))
+    zone = m._contaminated(goals)
+    assert 0 < zone.sum() < zone.size
+    retired = m.retired_transferred_mask()
+    assert retired[region].mean() > 0.6 and retired[~region].mean() < 0.01
+    # the zone's goals lie by the shifted region's hand positions, the others away from them
+    d_region = cKDTree(Xt[region]).query(goals, 1)[0]
+    assert np.median(d_region[zone]) < 0.05 and np.median(d_region[~zone]) > np.median(d_region[zone])
+    out = m.inverse_batch(goals)
+    np.testing.assert_allclose(out[zone], everywhere.inverse_batch(goals[zone]), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(out[~zone], checks.inverse_batch(goals[~zone]))
+    assert zone[:20].any() and not zone[:20].all()  # alone or in a batch: the same answers
+    np.testing.assert_allclose(out[:20], np.stack([m.inverse(g) for g in goals[:20]]), rtol=0, atol=1e-12)
+    # the zone follows the checks as they stand: with every transferred point retired it is everywhere
+    m.database.retire(np.flatnonzero(m.database.origin == origins.TRANSFERRED))
+    assert m._contaminated(goals).all()
+    # the whole batch: the region is 4 % of it, so below a share of 0.2 nothing is in the zone ...
+    whole = built(fallback="agree", agree_where="contaminated", agree_neighbours=0)
+    assert not whole._contaminated(goals).any()
+    np.testing.assert_array_equal(whole.inverse_batch(goals), checks.inverse_batch(goals))
+    # ... and above a share of 0.03 every goal is
+    assert built(fallback="agree", agree_where="contaminated", agree_neighbours=0, agree_share=0.03
+                 )._contaminated(goals).all()
+    with pytest.raises(ConfigError, match="trust.agree_where") as e:
+        validate_params({"agree_where": "contaminated"})
+    assert "unless trust.fallback is agree" in str(e.value)
+
+
 @pytest.mark.parametrize(("key", "value", "allowed"), [("probe_region", "yes", "one of 'on', 'off'"),
                                                         ("probe_region_share", 1.0, "[0.0, 1.0)"),
                                                         ("probe_region_voters", 0, "[1, inf)"), ("probe_region_degree", 3, "[1, 2]"),
                                                         ("probe_region_radius", 0.0, "(0.0, inf)"),
                                                         ("probe_region_fit_radius", -1.0, "(0.0, inf)"),
-                                                        ("agree_where", "near", "one of 'everywhere', 'missed'"),
-                                                        ("agree_radius", 0.0, "(0.0, inf)")])
+                                                        ("agree_where", "near", "one of 'everywhere', 'missed', 'contaminated'"),
+                                                        ("agree_radius", 0.0, "(0.0, inf)"),
+                                                        ("agree_share", 1.0, "[0.0, 1.0)"),
+                                                        ("agree_neighbours", -1, "[0, inf)")])
 def test_probe_region_parameters_are_checked(key, value, allowed):
     with pytest.raises(ConfigError, match=f"trust.{key}") as e:
         validate_params({key: value})

@@ -88,3 +88,24 @@ conditions:
   llm_quad_field_vote_agree_clean: {model: llm, params: {degree: 2},
                                     label: "llm (degree 2), field transfer at 300, checked + regional probe + agreed answers, clean",
                                     transfer: {method: displacement, params: {restarts: 0}, at: 300, trust: {probe_region: on, fallback: agree}}}
+  # added later (kin run --resume): agreement only where the checks retired more than 20 % of the
+  # 30 transferred points nearest to the goal (trust.agree_where: contaminated), in every case
+  llm_quad_field_vote_contam_clean: {model: llm, params: {degree: 2},
+                                     label: "llm (degree 2), field transfer at 300, checked + regional probe + agreement where contaminated, clean",
+                                     transfer: {method: displacement, params: {restarts: 0}, at: 300,
+                                                trust: {probe_region: on, fallback: agree, agree_where: contaminated}}}
+  llm_quad_field_vote_contam_30: {model: llm, params: {degree: 2},
+                                  label: "llm (degree 2), field transfer at 300, checked + regional probe + agreement where contaminated, 30 % corrupted",
+                                  transfer: {method: displacement, params: {restarts: 0}, at: 300,
+                                             trust: {probe_region: on, fallback: agree, agree_where: contaminated},
+                                             corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_vote_contam_50: {model: llm, params: {degree: 2},
+                                  label: "llm (degree 2), field transfer at 300, checked + regional probe + agreement where contaminated, 50 % corrupted",
+                                  transfer: {method: displacement, params: {restarts: 0}, at: 300,
+                                             trust: {probe_region: on, fallback: agree, agree_where: contaminated},
+                                             corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_vote_contam_region: {model: llm, params: {degree: 2},
+                                      label: "llm (degree 2), field transfer at 300, checked + regional probe + agreement where contaminated, 30 % in one region shifted 3 cm",
+                                      transfer: {method: displacement, params: {restarts: 0}, at: 300,
+                                                 trust: {probe_region: on, fallback: agree, agree_where: contaminated},
+                                                 corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}

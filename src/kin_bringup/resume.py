@@ -66,11 +66,14 @@ GOAL_CHOICE_KEYS = {"frontier": ("frontier_candidates", "frontier_reach")}
 LATER_TRUST_SWITCHES = {"tolerance_growth": ("off", ("growth_quantile",)),
                         "fallback": ("off", ("fallback_neighbours", "fallback_radius")),
                         "agree_own_m": (0.0, ()),
-                        "agree_where": ("everywhere", ("agree_radius",)),
+                        "agree_where": ("everywhere", ("agree_radius", "agree_share", "agree_neighbours")),
                         "consistency_degree": (1, ()),
                         "probe_region": ("off", ("probe_region_degree", "probe_region_fit_radius",
                                                  "probe_region_voters", "probe_region_radius",
                                                  "probe_region_share"))}
+# Of a switch with several on values, the dependent keys that only one value reads: with
+# agree_where: missed the share and neighbours change nothing, with contaminated the radius.
+TRUST_VALUE_KEYS = {"agree_where": {"missed": ("agree_radius",), "contaminated": ("agree_share", "agree_neighbours")}}
 
 
 def _without_later_defaults(babbling):
@@ -92,6 +95,11 @@ def _without_later_trust(c: dict) -> dict:
         if trust.get(switch, off) == off:
             for key in (switch, *dependent):
                 trust.pop(key, None)
+    for switch, by_value in TRUST_VALUE_KEYS.items():
+        for value, keys in by_value.items():
+            if trust.get(switch) != value:
+                for key in keys:
+                    trust.pop(key, None)
     return c | {"transfer": t | {"trust": trust}}
 
 

@@ -11,6 +11,7 @@ to the joint limits.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -1058,10 +1059,19 @@ def _within_rounding(a, b) -> np.ndarray:
         return np.abs(np.asarray(a) - b) <= 1e-12 * np.maximum(1.0, np.abs(b))
 
 
+@functools.cache
+def _triu(d: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.triu_indices(d), read-only and made once per d: numpy builds them from a d x d mask
+    on every call, which cost more than the rest of a single fit's design matrix."""
+    iu, ju = np.triu_indices(d)
+    iu.flags.writeable = ju.flags.writeable = False
+    return iu, ju
+
+
 def _quadratic_design(u: np.ndarray, sw: np.ndarray) -> np.ndarray:
     """The weighted design [1, u, u_i u_j (i <= j, np.triu_indices)] of a local quadratic, for
     one neighbourhood (k, d) or a stack (n, k, d), with square-root weights sw (k,) or (n, k)."""
-    iu, ju = np.triu_indices(u.shape[-1])
+    iu, ju = _triu(u.shape[-1])
     ones = np.ones(u.shape[:-1] + (1,))
     return np.concatenate([ones, u, u[..., iu] * u[..., ju]], axis=-1) * sw[..., None]
 
@@ -1070,7 +1080,7 @@ def _quadratic_at(coef: np.ndarray, v: np.ndarray, d: int, h) -> tuple[np.ndarra
     """Value (n, m) and Jacobian (n, m, d) at v (n, d) of the stacked local quadratics
     coef (n, 1 + d + d (d + 1) / 2, m) = [c0, C1, C2 by np.triu_indices(d)] in u = (q - q_mean) / h;
     the Jacobian is per unit q (divided by h, a scalar or (n,))."""
-    iu, ju = np.triu_indices(d)
+    iu, ju = _triu(d)
     c0, c1, c2 = coef[:, 0, :], coef[:, 1 : 1 + d, :], coef[:, 1 + d :, :]
     value = c0 + np.einsum("nd,ndm->nm", v, c1) + np.einsum("np,npm->nm", v[:, iu] * v[:, ju], c2)
     grad = c1.copy()  # d/dv_k of c_ij v_i v_j: c_ij v_j at k = i, c_ij v_i at k = j (2 c_kk v_k at i = j)

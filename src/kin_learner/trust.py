@@ -65,6 +65,13 @@ worse judge and is not asked; where it has been, both are. These records are not
 restarted learner (load) records only the misses its later rechecks find against the points
 still live, so its zone can be smaller than that of a learner that never stopped, and its
 answers can differ. Inside the zone, agree_own_m applies as it does everywhere without it.
+With `agree_where: contaminated` agreement decides the goals where the checks have retired more
+than `agree_share` of the `agree_neighbours` transferred points nearest to the goal in task
+space (0 neighbours: of the whole transferred data); elsewhere all live samples answer. The
+share is read as the checks stand at each answer, so the zone follows every retirement, and a
+restarted learner, whose retirements are stored, has the same zone. Where the checks found a
+transfer mostly right, the transferred answers stand; where they found much of it wrong,
+what they left is not believed without the robot's own data (docs/results.md section 8).
 
 The tolerances assume noise-free measurements (the simulator's default): with measurement
 noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
@@ -164,12 +171,19 @@ TRUST_PARAMS: dict[str, Param] = {
     "agree_own_m": Param(float, 0.0, low=0.0,
                          doc="with fallback: agree, take the own-only answer outright where the own-only "
                          "model predicts it within this (m); 0: off, agreement decides every goal"),
-    "agree_where": Param(str, "everywhere", choices=("everywhere", "missed"),
-                         doc="with fallback: agree, which goals agreement decides: everywhere, or only those "
+    "agree_where": Param(str, "everywhere", choices=("everywhere", "missed", "contaminated"),
+                         doc="with fallback: agree, which goals agreement decides: everywhere; only those "
                          "within agree_radius of an own sample that the regional probe has ever found "
-                         "missed by the transferred points (probe_region: on); elsewhere all live samples "
-                         "answer (agree_own_m too acts only inside that zone)"),
+                         "missed by the transferred points (missed; needs probe_region: on); or only those "
+                         "where the checks retired more than agree_share of the agree_neighbours "
+                         "transferred points nearest to the goal (contaminated). Elsewhere all live "
+                         "samples answer (agree_own_m too acts only inside the zone)"),
     "agree_radius": Param(float, 0.05, low=0.0, low_open=True, doc="see agree_where (m)"),
+    # 0.2 and 30: at a clean transfer's arrival, 9 in 10 of the robot's own positions have at most
+    # 20 % retired among their 30 nearest transferred points; with 30 % Gaussian corruption, 1 in 12
+    # (tuning seeds 100-103, docs/results.md section 8)
+    "agree_share": Param(float, 0.2, low=0.0, high=1.0, high_open=True, doc="see agree_where"),
+    "agree_neighbours": Param(int, 30, low=0, doc="see agree_where (0: the share of all transferred points)"),
     "fallback_neighbours": Param(int, 10, low=_FALLBACK_MIN_VOTES,
                                  doc="judged own samples nearest to a goal that vote (at least 3 must be within fallback_radius)"),
     "fallback_radius": Param(float, 0.05, low=0.0, low_open=True,
@@ -213,6 +227,8 @@ def validate_params(params: dict) -> dict:
     if out["agree_where"] == "missed" and (out["fallback"] != "agree" or out["probe_region"] != "on"):
         raise ConfigError("trust.agree_where", out["agree_where"],
                           "everywhere unless trust.fallback is agree and trust.probe_region is on")
+    if out["agree_where"] == "contaminated" and out["fallback"] != "agree":
+        raise ConfigError("trust.agree_where", out["agree_where"], "everywhere unless trust.fallback is agree")
     return out
 
 
@@ -299,6 +315,7 @@ class TrustedModel:
         self.retired_outvoted = 0
         self._ever_missed = np.zeros(0, dtype=bool)  # per row: an own sample the regional probe found missed
         self._missed_tree: tuple[int, cKDTree] | None = None
+        self._transferred_x_tree: tuple[int, cKDTree] | None = None  # agree_where: contaminated
         self._tested = np.zeros(0, dtype=bool)  # per row: a probe has tested it (grows with the database)
         # fallback: own (module doc): the own-only model, which row of it each row of the
         # database is (-1: transferred), whether a row is judged, and the judged rows' positions
@@ -372,8 +389,8 @@ class TrustedModel:
         q_all = model.inverse_batch(X)
         if not self._transferred_live or len(own_model) == 0:  # nothing to disagree about
             return q_all
-        if self._p["agree_where"] == "missed":  # agreement decides the goals in the zone only (row by row)
-            zone = self._near_missed(X)
+        if self._p["agree_where"] != "everywhere":  # agreement decides the goals in the zone only (row by row)
+            zone = self._near_missed(X) if self._p["agree_where"] == "missed" else self._contaminated(X)
             if zone.any():
                 q_all[zone] = self._agreed_rows(X[zone], q_all[zone], model, own_model)
             return q_all
@@ -702,6 +719,20 @@ class TrustedModel:
             self._missed_tree = (rows.size, cKDTree(self.database.x[rows]))
         d, _ = self._missed_tree[1].query(X, 1, distance_upper_bound=self._p["agree_radius"])
         return np.isfinite(np.asarray(d).reshape(-1))
+
+    def _contaminated(self, X: np.ndarray) -> np.ndarray:
+        """agree_where: contaminated: per goal, whether the checks have retired more than
+        agree_share of the agree_neighbours transferred points nearest to it (task space; all
+        of them with 0 neighbours or fewer points)."""
+        db = self.database
+        rows = np.flatnonzero(db.origin == origins.TRANSFERRED)
+        m = self._p["agree_neighbours"]
+        if m == 0 or rows.size <= m:
+            return np.full(X.shape[0], bool(rows.size) and db.retired[rows].mean() > self._p["agree_share"])
+        if self._transferred_x_tree is None or self._transferred_x_tree[0] != rows.size:  # transferred rows only ever grow
+            self._transferred_x_tree = (rows.size, cKDTree(db.x[rows]))
+        _, j = self._transferred_x_tree[1].query(X, m)
+        return db.retired[rows[np.reshape(j, (X.shape[0], m))]].mean(axis=1) > self._p["agree_share"]
 
     def _outvoted(self, own: np.ndarray, live_t: np.ndarray) -> np.ndarray:
         """probe_region (module doc): per live transferred row (database rows live_t, ascending),
