@@ -35,6 +35,7 @@ import numpy as np
 from study import checked_mapping, key_values, paired_ci, reach  # bench/, the script's own folder
 
 from kin_common import origins
+from kin_common.errors import ConfigError
 from kin_eval.grid import test_grid
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
@@ -286,7 +287,7 @@ def main(argv=None) -> int:
     ap.add_argument("--answer-params", default="", help="key=value,...: the answers' model parameters (answer_params)")
     ap.add_argument("--also-answer-params", default="",
                     help="key=value,...: also evaluate answers with these parameters on top of --answer-params, "
-                    "on the same runs (a second table)")
+                    "on the same runs (a second table; cpu_s then includes both sets of answers)")
     ap.add_argument("--method", default="lpa", choices=("lpa", "displacement"),
                     help="the mapping of the transfer conditions (support filters need lpa)")
     ap.add_argument("--mapping-params", default="", help="key=value,...: the mapping's parameters (e.g. restarts=0)")
@@ -303,6 +304,13 @@ def main(argv=None) -> int:
     src_arm, _ = arms(a.pair)
     answer, params = key_values(a.answer_params, "--answer-params"), key_values(a.params, "--params")
     also = key_values(a.also_answer_params, "--also-answer-params")
+    _, target_arm = arms(a.pair)
+    for c in conds:  # here, in one line, not as a broken worker pool after the sources are trained
+        for flag, extra in (("--answer-params", answer), ("--also-answer-params", {**answer, **also})):
+            try:
+                make_model(parse(c)[0], target_arm.dof, target_arm.limits, **{**params, **extra})
+            except (ConfigError, TypeError) as e:
+                raise SystemExit(f"{flag} for {c}: {e}") from None
     mapping = checked_mapping(a.method, key_values(a.mapping_params, "--mapping-params"))
     if a.method != "lpa":
         for c in conds:

@@ -355,6 +355,23 @@ def test_agreement_where_contaminated_decides_only_the_goals_where_the_checks_re
     np.testing.assert_array_equal(out[~zone], checks.inverse_batch(goals[~zone]))
     assert zone[:20].any() and not zone[:20].all()  # alone or in a batch: the same answers
     np.testing.assert_allclose(out[:20], np.stack([m.inverse(g) for g in goals[:20]]), rtol=0, atol=1e-12)
+    assert np.array_equal(m.agreement_zone(goals), zone) and everywhere.agreement_zone(goals).all()
+    assert not checks.agreement_zone(goals).any()
+    # a restarted learner (load: the rows and the stored retirements) has the same zone and answers
+    db = m.database
+    again = TrustedModel(make_model("llm", 2, ARM.limits), **off, fallback="agree", agree_where="contaminated")
+    again.load(db.q[: len(db)], db.x[: len(db)], db.origin[: len(db)], np.flatnonzero(db.retired))
+    assert np.array_equal(again.agreement_zone(goals), zone)
+    np.testing.assert_array_equal(again.inverse_batch(goals), out)
+    # a second batch: the zone counts it (the same as a model that got both batches at once)
+    Qs = rng.uniform(-1.35, 1.35, (300, 2))
+    Xs = ARM.fk(Qs) + [0.0, 0.03]  # all 3 cm off, where the robot's samples are
+    m.insert_transferred(Qs, Xs)
+    both = built(fallback="agree", agree_where="contaminated")
+    both.insert_transferred(Qs, Xs)
+    assert np.array_equal(m.database.retired, both.database.retired)
+    assert np.array_equal(m.agreement_zone(goals), both.agreement_zone(goals))
+    assert m.agreement_zone(goals).sum() != zone.sum()
     # the zone follows the checks as they stand: with every transferred point retired it is everywhere
     m.database.retire(np.flatnonzero(m.database.origin == origins.TRANSFERRED))
     assert m._contaminated(goals).all()

@@ -67,11 +67,13 @@ still live, so its zone can be smaller than that of a learner that never stopped
 answers can differ. Inside the zone, agree_own_m applies as it does everywhere without it.
 With `agree_where: contaminated` agreement decides the goals where the checks have retired more
 than `agree_share` of the `agree_neighbours` transferred points nearest to the goal in task
-space (0 neighbours: of the whole transferred data); elsewhere all live samples answer. The
-share is read as the checks stand at each answer, so the zone follows every retirement, and a
-restarted learner, whose retirements are stored, has the same zone. Where the checks found a
-transfer mostly right, the transferred answers stand; where they found much of it wrong,
-what they left is not believed without the robot's own data (docs/results.md section 8).
+space (0 neighbours: of the whole transferred data); elsewhere all live samples answer. At
+arrival, where the checks found a transfer mostly right, the transferred answers stand; where
+they found much of it wrong, what they left is not believed without the robot's own data. The
+share is read as the checks stand at each answer (every retirement counts, superseded points
+too), so the zone grows as own data arrives and the rechecks retire more, good points included:
+in the clean graph runs it covers most of the workspace by 5000 samples (docs/results.md
+section 8). A restarted learner, whose retirements are stored, has the same zone.
 
 The tolerances assume noise-free measurements (the simulator's default): with measurement
 noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
@@ -315,7 +317,8 @@ class TrustedModel:
         self.retired_outvoted = 0
         self._ever_missed = np.zeros(0, dtype=bool)  # per row: an own sample the regional probe found missed
         self._missed_tree: tuple[int, cKDTree] | None = None
-        self._transferred_x_tree: tuple[int, cKDTree] | None = None  # agree_where: contaminated
+        # agree_where: contaminated: (transferred count, their rows, a task-space tree of them)
+        self._transferred_x_tree: tuple[int, np.ndarray, cKDTree | None] | None = None
         self._tested = np.zeros(0, dtype=bool)  # per row: a probe has tested it (grows with the database)
         # fallback: own (module doc): the own-only model, which row of it each row of the
         # database is (-1: transferred), whether a row is judged, and the judged rows' positions
@@ -390,7 +393,7 @@ class TrustedModel:
         if not self._transferred_live or len(own_model) == 0:  # nothing to disagree about
             return q_all
         if self._p["agree_where"] != "everywhere":  # agreement decides the goals in the zone only (row by row)
-            zone = self._near_missed(X) if self._p["agree_where"] == "missed" else self._contaminated(X)
+            zone = self.agreement_zone(X)
             if zone.any():
                 q_all[zone] = self._agreed_rows(X[zone], q_all[zone], model, own_model)
             return q_all
@@ -720,18 +723,35 @@ class TrustedModel:
         d, _ = self._missed_tree[1].query(X, 1, distance_upper_bound=self._p["agree_radius"])
         return np.isfinite(np.asarray(d).reshape(-1))
 
+    def agreement_zone(self, X) -> np.ndarray:
+        """Per goal (rows of X), whether agreement decides it (fallback: agree): everywhere, near
+        an own sample the regional probe found missed (agree_where: missed), or where the
+        checks retired much of the transferred data nearby (contaminated); all False without
+        agreement. As the checks stand now."""
+        X = finite_rows(X, self.task_dim, "x")
+        where = self._p["agree_where"] if self._p["fallback"] == "agree" else None
+        if where == "everywhere":
+            return np.ones(X.shape[0], dtype=bool)
+        if where == "missed":
+            return self._near_missed(X)
+        if where == "contaminated":
+            return self._contaminated(X)
+        return np.zeros(X.shape[0], dtype=bool)
+
     def _contaminated(self, X: np.ndarray) -> np.ndarray:
         """agree_where: contaminated: per goal, whether the checks have retired more than
         agree_share of the agree_neighbours transferred points nearest to it (task space; all
         of them with 0 neighbours or fewer points)."""
         db = self.database
-        rows = np.flatnonzero(db.origin == origins.TRANSFERRED)
+        if self._transferred_x_tree is None or self._transferred_x_tree[0] != self._n_transferred:
+            # transferred rows only ever grow (retiring keeps them): rebuilt when a batch arrives
+            rows = np.flatnonzero(db.origin == origins.TRANSFERRED)
+            self._transferred_x_tree = (self._n_transferred, rows, cKDTree(db.x[rows]) if rows.size else None)
+        _, rows, tree = self._transferred_x_tree
         m = self._p["agree_neighbours"]
         if m == 0 or rows.size <= m:
             return np.full(X.shape[0], bool(rows.size) and db.retired[rows].mean() > self._p["agree_share"])
-        if self._transferred_x_tree is None or self._transferred_x_tree[0] != rows.size:  # transferred rows only ever grow
-            self._transferred_x_tree = (rows.size, cKDTree(db.x[rows]))
-        _, j = self._transferred_x_tree[1].query(X, m)
+        _, j = tree.query(X, m)
         return db.retired[rows[np.reshape(j, (X.shape[0], m))]].mean(axis=1) > self._p["agree_share"]
 
     def _outvoted(self, own: np.ndarray, live_t: np.ndarray) -> np.ndarray:
