@@ -301,10 +301,9 @@ def main(argv=None) -> int:
     conds = a.conditions.split(",")
     for c in conds:
         check_condition(c)
-    src_arm, _ = arms(a.pair)
+    src_arm, target_arm = arms(a.pair)
     answer, params = key_values(a.answer_params, "--answer-params"), key_values(a.params, "--params")
     also = key_values(a.also_answer_params, "--also-answer-params")
-    _, target_arm = arms(a.pair)
     for c in conds:  # here, in one line, not as a broken worker pool after the sources are trained
         for flag, extra in (("--answer-params", answer), ("--also-answer-params", {**answer, **also})):
             try:
