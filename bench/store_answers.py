@@ -112,6 +112,7 @@ def main(argv=None) -> int:
     extra = key_values(a.answer_params, "--answer-params")
     threshold = config.get("threshold_m") or DEFAULT_THRESHOLD_M
     jobs, names = [], a.conditions.split(",")
+    arm = _arm(config)
     for name in names:
         cond = config["conditions"].get(name)
         if cond is None:
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
         if not stores:
             raise SystemExit(f"{folder}/samples: no stores of {name}")
         try:  # the parameters, once here, in one line, not in the workers
-            make_model(cond["model"], _arm(config).dof, _arm(config).limits,
+            make_model(cond["model"], arm.dof, arm.limits,
                        **{**(cond.get("params") or {}), **(cond.get("answer_params") or {}), **extra})
         except (ConfigError, TypeError) as e:
             raise SystemExit(f"--answer-params for {name}: {e}") from None

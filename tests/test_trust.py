@@ -3,6 +3,8 @@ it should and keeps what it should (kin_learner.trust, kin_transfer.support)."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -292,17 +294,22 @@ def test_scattered_misses_retire_only_the_neighbourhood_of_a_corrupted_point():
     assert r[~bad].sum() <= 3 * bad.sum() and r[bad].mean() > 0.2
 
 
+_REGION_PROBE_ONLY = dict(consistency="off", contradiction="off", probe="off", probe_region="on")
+
+
+def _probed_grid_transfer(Q, Qt, Xt, **trust) -> TrustedModel:
+    """llm with own samples Q and the transferred (Qt, Xt), checked by the regional probe alone."""
+    m = TrustedModel(make_model("llm", 2, ARM.limits), **_REGION_PROBE_ONLY, **trust)
+    m.update_batch(Q, ARM.fk(Q))
+    m.insert_transferred(Qt, Xt)
+    return m
+
+
 def test_agreement_where_missed_decides_only_the_goals_near_own_samples_the_transfer_missed():
     Qt, Xt, region = _region_grid()
     rng = np.random.default_rng(7)
     Q = rng.uniform(-1.35, 1.35, (400, 2))
-    off = dict(consistency="off", contradiction="off", probe="off", probe_region="on")
-
-    def built(**trust):
-        m = TrustedModel(make_model("llm", 2, ARM.limits), **off, **trust)
-        m.update_batch(Q, ARM.fk(Q))
-        m.insert_transferred(Qt, Xt)
-        return m
+    built = functools.partial(_probed_grid_transfer, Q, Qt, Xt)
 
     m = built(fallback="agree", agree_where="missed")
     everywhere, checks = built(fallback="agree"), built()
@@ -332,13 +339,7 @@ def test_agreement_where_contaminated_decides_only_the_goals_where_the_checks_re
     Qt, Xt, region = _region_grid()
     rng = np.random.default_rng(7)
     Q = rng.uniform(-1.35, 1.35, (400, 2))
-    off = dict(consistency="off", contradiction="off", probe="off", probe_region="on")
-
-    def built(**trust):
-        m = TrustedModel(make_model("llm", 2, ARM.limits), **off, **trust)
-        m.update_batch(Q, ARM.fk(Q))
-        m.insert_transferred(Qt, Xt)
-        return m
+    built = functools.partial(_probed_grid_transfer, Q, Qt, Xt)
 
     m = built(fallback="agree", agree_where="contaminated")
     everywhere, checks = built(fallback="agree"), built()
@@ -359,7 +360,8 @@ def test_agreement_where_contaminated_decides_only_the_goals_where_the_checks_re
     assert not checks.agreement_zone(goals).any()
     # a restarted learner (load: the rows and the stored retirements) has the same zone and answers
     db = m.database
-    again = TrustedModel(make_model("llm", 2, ARM.limits), **off, fallback="agree", agree_where="contaminated")
+    again = TrustedModel(make_model("llm", 2, ARM.limits), **_REGION_PROBE_ONLY, fallback="agree",
+                         agree_where="contaminated")
     again.load(db.q[: len(db)], db.x[: len(db)], db.origin[: len(db)], np.flatnonzero(db.retired))
     assert np.array_equal(again.agreement_zone(goals), zone)
     np.testing.assert_array_equal(again.inverse_batch(goals), out)
