@@ -216,6 +216,35 @@ def test_a_quadratic_batch_check_takes_a_tight_tolerance_on_an_exact_map():
     assert share[2, 0.005][1] < share[1, 0.02][1] / 2 and share[1, 0.005][1] > 0.5  # clean points
 
 
+def test_refined_batch_check_finds_the_points_the_lines_pass_and_gives_back_clean_ones():
+    """consistency_refine: quadratic rounds among the linear check's survivors at 1 cm. With
+    30 % and 50 % of exactly mapped points corrupted it leaves a third as many points 5 mm or
+    more off live, and retires a fifth as many clean points: clean points the lines condemned
+    come back, which rounds that only add retirements could not do."""
+    Qt = load_arm("configs/arms/three_link_target.yaml")
+    q = Qt.sample_q(np.random.default_rng(6), 4000)
+    for frac in (0.3, 0.5):
+        c = corrupt(q, Qt.fk(q), frac, 1, kind="gaussian_x", size=0.05)
+        off = np.linalg.norm(c.x - Qt.fk(c.q), axis=1) > 0.005
+        r = {}
+        for refine in ("off", "on"):
+            m = TrustedModel(make_model("llm", 3, Qt.limits), radius=1e-9, consistency_refine=refine)
+            m.update_batch(q[:5], Qt.fk(q[:5]))
+            m.insert_transferred(c.q, c.x)
+            r[refine] = m.retired_transferred_mask()
+            assert m.retired_inconsistent == r[refine].sum()
+        # measured (30 % / 50 %): off-by-5-mm points live 82 -> 13 / 141 -> 44; clean retired
+        # 16.5 % -> 1.9 % / 37.7 % -> 8.0 %
+        assert (~r["on"] & off).sum() < (~r["off"] & off).sum() / 2
+        assert r["on"][~c.mask].mean() < r["off"][~c.mask].mean() / 3
+        assert (r["off"] & ~r["on"] & ~c.mask).any()
+    # a clean exact map: nearly nothing retired (the linear check alone takes 5 %)
+    m = TrustedModel(make_model("llm", 3, Qt.limits), radius=1e-9, consistency_refine="on")
+    m.update_batch(q[:5], Qt.fk(q[:5]))
+    m.insert_transferred(q, Qt.fk(q))
+    assert m.retired_transferred_mask().mean() < 0.01
+
+
 def test_own_data_supersedes_transferred_points_it_covers():
     m, Q, X, rng = _trusted(consistency="off", radius=1e-9, probe="off", supersede="on", cover=3,
                             cover_radius=0.05, recheck_every=10)
@@ -397,7 +426,9 @@ def test_agreement_where_contaminated_decides_only_the_goals_where_the_checks_re
                                                         ("agree_where", "near", "one of 'everywhere', 'missed', 'contaminated'"),
                                                         ("agree_radius", 0.0, "(0.0, inf)"),
                                                         ("agree_share", 1.0, "[0.0, 1.0)"),
-                                                        ("agree_neighbours", -1, "[0, inf)")])
+                                                        ("agree_neighbours", -1, "[0, inf)"),
+                                                        ("consistency_refine", "yes", "one of 'on', 'off'"),
+                                                        ("consistency_refine_m", 0.0, "(0.0, inf)")])
 def test_probe_region_parameters_are_checked(key, value, allowed):
     with pytest.raises(ConfigError, match=f"trust.{key}") as e:
         validate_params({key: value})

@@ -109,3 +109,34 @@ conditions:
                                       transfer: {method: displacement, params: {restarts: 0}, at: 300,
                                                  trust: {probe_region: on, fallback: agree, agree_where: contaminated},
                                                  corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  # the same, with the batch check refined by quadratic fits among its survivors
+  # (trust.consistency_refine: on), in every case; and the checks with it alone (no agreement)
+  llm_quad_field_vote_contam_refine_clean: {model: llm, params: {degree: 2},
+                                           label: "llm (degree 2), field transfer at 300, checked (refined) + regional probe + agreement where contaminated, clean",
+                                           transfer: {method: displacement, params: {restarts: 0}, at: 300,
+                                                      trust: {probe_region: on, consistency_refine: on, fallback: agree, agree_where: contaminated}}}
+  llm_quad_field_vote_contam_refine_30: {model: llm, params: {degree: 2},
+                                        label: "llm (degree 2), field transfer at 300, checked (refined) + regional probe + agreement where contaminated, 30 % corrupted",
+                                        transfer: {method: displacement, params: {restarts: 0}, at: 300,
+                                                   trust: {probe_region: on, consistency_refine: on, fallback: agree, agree_where: contaminated},
+                                                   corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_vote_contam_refine_50: {model: llm, params: {degree: 2},
+                                        label: "llm (degree 2), field transfer at 300, checked (refined) + regional probe + agreement where contaminated, 50 % corrupted",
+                                        transfer: {method: displacement, params: {restarts: 0}, at: 300,
+                                                   trust: {probe_region: on, consistency_refine: on, fallback: agree, agree_where: contaminated},
+                                                   corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_vote_contam_refine_region: {model: llm, params: {degree: 2},
+                                            label: "llm (degree 2), field transfer at 300, checked (refined) + regional probe + agreement where contaminated, 30 % in one region shifted 3 cm",
+                                            transfer: {method: displacement, params: {restarts: 0}, at: 300,
+                                                       trust: {probe_region: on, consistency_refine: on, fallback: agree, agree_where: contaminated},
+                                                       corruption: {fraction: 0.3, kind: region_offset, size: 0.03}}}
+  llm_quad_field_vote_refine_30: {model: llm, params: {degree: 2},
+                                 label: "llm (degree 2), field transfer at 300, checked (refined) + regional probe, 30 % corrupted",
+                                 transfer: {method: displacement, params: {restarts: 0}, at: 300,
+                                            trust: {probe_region: on, consistency_refine: on},
+                                            corruption: {fraction: 0.3, kind: gaussian_x, size: 0.05}}}
+  llm_quad_field_vote_refine_50: {model: llm, params: {degree: 2},
+                                 label: "llm (degree 2), field transfer at 300, checked (refined) + regional probe, 50 % corrupted",
+                                 transfer: {method: displacement, params: {restarts: 0}, at: 300,
+                                            trust: {probe_region: on, consistency_refine: on},
+                                            corruption: {fraction: 0.5, kind: gaussian_x, size: 0.05}}}

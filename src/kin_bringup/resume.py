@@ -68,6 +68,7 @@ LATER_TRUST_SWITCHES = {"tolerance_growth": ("off", ("growth_quantile",)),
                         "agree_own_m": (0.0, ()),
                         "agree_where": ("everywhere", ("agree_radius", "agree_share", "agree_neighbours")),
                         "consistency_degree": (1, ()),
+                        "consistency_refine": ("off", ("consistency_refine_m",)),
                         "probe_region": ("off", ("probe_region_degree", "probe_region_fit_radius",
                                                  "probe_region_voters", "probe_region_radius",
                                                  "probe_region_share"))}

@@ -6,7 +6,10 @@ transferred sample is retired when one of these checks rejects it:
 
 * inconsistent (`consistency`, on arrival): a local linear fit of its transferred neighbours
   in motor space (itself left out; trimmed rounds, so corrupted neighbours do not condemn
-  clean points) misses it by more than `consistency_m`: scattered corruption;
+  clean points) misses it by more than `consistency_m`: scattered corruption; with
+  `consistency_refine: on`, further rounds with local quadratic fits of the points the linear
+  rounds kept, at the tighter `consistency_refine_m`, judge every point of the batch again
+  (those less than `consistency_m` off go, and clean points the lines condemned come back);
 * probed (`probe`, on every own sample added one at a time, i.e. while babbling): the k live
   transferred points nearest to the command just executed (within `probe_radius`), fitted
   locally, must predict the position just measured within `probe_m`;
@@ -108,6 +111,7 @@ __all__ = ["TRUST_MODELS", "TRUST_PARAMS", "TrustedAnswers", "TrustedModel", "ow
 
 TRUST_MODELS = ("nn", "wnn", "nswnn", "llm")
 _CONSISTENCY_ROUNDS = 3
+_REFINE_ROUNDS = 6  # consistency_refine: on the tuning seeds the verdicts settle within 3-5
 _FALLBACK_MIN_VOTES = 3  # judged own samples within fallback_radius that a switch needs
 
 TRUST_PARAMS: dict[str, Param] = {
@@ -165,6 +169,15 @@ TRUST_PARAMS: dict[str, Param] = {
                                 "corrupted points at 5 mm: more corrupted points stay (docs/results.md section 8)"),
     "consistency_radius": Param(float, 0.4, low=0.0, low_open=True,
                                 doc="the batch check counts only if the k-th neighbour is this close (rad)"),
+    "consistency_refine": Param(str, "off", choices=("on", "off"),
+                                doc="on: after the batch check's rounds, more rounds with local quadratic fits "
+                                "of the (dof + 1)(dof + 2) / 2 + 2 nearest points the last round kept, at "
+                                "consistency_refine_m, each judging every point of the batch again (so one "
+                                "the first rounds retired can come back), until no verdict changes"),
+    # 0.01: half of consistency_m; chosen from the counts of corrupted points left and clean points
+    # retired at arrival on tuning seeds 100-103, before any reaching rate was measured with it
+    # (docs/results.md section 8)
+    "consistency_refine_m": Param(float, 0.01, low=0.0, low_open=True, doc="see consistency_refine (m)"),
     "fallback": Param(str, "off", choices=("off", "own", "agree"),
                       doc="own: answer each goal from the robot's own samples alone where they have been "
                       "predicting its own samples near the goal better than all live samples; agree: "
@@ -668,8 +681,32 @@ class TrustedModel:
             if np.array_equal(now, bad) and t == tol:
                 break
             bad = now
+        if self._p["consistency_refine"] == "on":
+            bad = self._refine_batch(q, x, bad)
         self.retired_inconsistent += int(bad.sum())
         return db.retire(idx[bad])
+
+    def _refine_batch(self, q: np.ndarray, x: np.ndarray, bad: np.ndarray) -> np.ndarray:
+        """The batch check's verdicts refined: every point judged again by a local quadratic fit
+        of the points the last round kept, until no verdict changes. The linear rounds leave the
+        corrupted points less than their tolerance off (a line through a bent neighbourhood
+        misses clean points by nearly as much); among their survivors a quadratic fit is mostly
+        of clean points and bends with the arm, so a tighter tolerance finds those points and
+        gives back clean ones the linear fit condemned. Starting from all points instead, the
+        quadratic's wider neighbourhoods are contaminated (docs/results.md section 8)."""
+        tol, k = self._p["consistency_refine_m"], self._fit_k(2)
+        for _ in range(_REFINE_ROUNDS):
+            ref = np.flatnonzero(~bad)
+            pos = np.full(len(q), -1)
+            pos[ref] = np.arange(ref.size)
+            h, x_hat = own_evidence(q[ref], x[ref], q, k, leave_out=pos, degree=2)
+            checkable = h <= self._p["consistency_radius"]
+            now = bad.copy()  # a point too far from kept ones to be fitted keeps its verdict
+            now[checkable] = np.linalg.norm(x_hat[checkable] - x[checkable], axis=1) > tol
+            if np.array_equal(now, bad):
+                break
+            bad = now
+        return bad
 
     def recheck(self) -> int:
         """Check every live transferred sample against the own samples now; returns how many
