@@ -111,7 +111,10 @@ __all__ = ["TRUST_MODELS", "TRUST_PARAMS", "TrustedAnswers", "TrustedModel", "ow
 
 TRUST_MODELS = ("nn", "wnn", "nswnn", "llm")
 _CONSISTENCY_ROUNDS = 3
-_REFINE_ROUNDS = 6  # consistency_refine: on the tuning seeds the verdicts settle within 3-5
+# consistency_refine's rounds: the verdicts need not settle (a point retired changes its
+# neighbours' fits, which can give it back). On tuning seeds 100-101 after 6 rounds 4-45 of
+# 5,000 points still flip each round, and 20 rounds leave the counts within 4 of 6 rounds'.
+_REFINE_ROUNDS = 6
 _FALLBACK_MIN_VOTES = 3  # judged own samples within fallback_radius that a switch needs
 
 TRUST_PARAMS: dict[str, Param] = {
@@ -173,7 +176,8 @@ TRUST_PARAMS: dict[str, Param] = {
                                 doc="on: after the batch check's rounds, more rounds with local quadratic fits "
                                 "of the (dof + 1)(dof + 2) / 2 + 2 nearest points the last round kept, at "
                                 "consistency_refine_m, each judging every point of the batch again (so one "
-                                "the first rounds retired can come back), until no verdict changes"),
+                                "the first rounds retired can come back), until no verdict changes or "
+                                "6 rounds have run"),
     # 0.01: half of consistency_m; chosen from the counts of corrupted points left and clean points
     # retired at arrival on tuning seeds 100-103, before any reaching rate was measured with it
     # (docs/results.md section 8)
@@ -688,9 +692,9 @@ class TrustedModel:
 
     def _refine_batch(self, q: np.ndarray, x: np.ndarray, bad: np.ndarray) -> np.ndarray:
         """The batch check's verdicts refined: every point judged again by a local quadratic fit
-        of the points the last round kept, until no verdict changes. The linear rounds leave the
-        corrupted points less than their tolerance off (a line through a bent neighbourhood
-        misses clean points by nearly as much); among their survivors a quadratic fit is mostly
+        of the points the last round kept, until no verdict changes (or _REFINE_ROUNDS). The
+        linear rounds leave the corrupted points less than their tolerance off (a line through a
+        bent neighbourhood misses clean points by nearly as much); among their survivors a quadratic fit is mostly
         of clean points and bends with the arm, so a tighter tolerance finds those points and
         gives back clean ones the linear fit condemned. Starting from all points instead, the
         quadratic's wider neighbourhoods are contaminated (docs/results.md section 8)."""
