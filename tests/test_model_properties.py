@@ -169,7 +169,8 @@ def test_trusted_models_with_the_regional_probe_answer_every_finite_database(nam
     (consistency_refine): on duplicates and degenerate spreads too."""
     _trusted_answers_every_finite_database(name, "agree", db, own_first, probe_region="on",
                                            probe_region_degree=degree, probe_region_fit_radius=1e9,
-                                           consistency_refine=refine, consistency_radius=1e9, **where)
+                                           consistency_refine=refine,
+                                           **({"consistency_radius": 1e9} if refine == "on" else {}), **where)
 
 
 def _trusted_answers_every_finite_database(name, fallback, db, own_first, **trust):

@@ -306,13 +306,17 @@ def test_trust_keys_added_later_count_only_away_from_their_off_value():
     # with a switch off its dependent keys change nothing, so any value of them is the same experiment
     assert fingerprint(config({"radius": 0.1, "probe": "on", "growth_quantile": 0.5})) == fingerprint(before)
     assert fingerprint(config({"radius": 0.1, "probe": "on", "fallback_radius": 0.2})) == fingerprint(before)
-    for switch, on_value in (("tolerance_growth", "own"), ("fallback", "own")):
+    for switch, on_value in (("tolerance_growth", "own"), ("fallback", "own"), ("consistency_refine", "on")):
         on = config({"radius": 0.1, "probe": "on", **later, switch: on_value})
         assert fingerprint(on) != fingerprint(before), switch
         assert condition_changes(before, on) == ([], ["checked"], []), switch
     on = config({"radius": 0.1, "probe": "on", **later, "tolerance_growth": "own"})
     on_75 = config({"radius": 0.1, "probe": "on", "tolerance_growth": "own", "growth_quantile": 0.75})
     assert fingerprint(on_75) != fingerprint(on)
+    assert fingerprint(config({"radius": 0.1, "probe": "on", "consistency_refine_m": 0.02})) == fingerprint(before)
+    refined = config({"radius": 0.1, "probe": "on", **later, "consistency_refine": "on"})
+    assert fingerprint(config({"radius": 0.1, "probe": "on", **later, "consistency_refine": "on",
+                               "consistency_refine_m": 0.02})) != fingerprint(refined)
     fb = config({"radius": 0.1, "probe": "on", **later, "fallback": "own"})
     assert fingerprint(config({"radius": 0.1, "probe": "on", **later, "fallback": "own", "fallback_radius": 0.1})) != fingerprint(fb)
     # a switch with several on values: each reads its own keys, and only those count

@@ -238,6 +238,14 @@ def test_refined_batch_check_finds_the_points_the_lines_pass_and_gives_back_clea
         assert (~r["on"] & off).sum() < (~r["off"] & off).sum() / 2
         assert r["on"][~c.mask].mean() < r["off"][~c.mask].mean() / 3
         assert (r["off"] & ~r["on"] & ~c.mask).any()
+    # after the quadratic first rounds too (consistency_degree 2): the refinement still runs
+    m = TrustedModel(make_model("llm", 3, Qt.limits), radius=1e-9, consistency_degree=2, consistency_m=0.005,
+                     consistency_refine="on")
+    m.update_batch(q[:5], Qt.fk(q[:5]))
+    m.insert_transferred(c.q, c.x)
+    assert (~m.retired_transferred_mask() & off).sum() < (~r["off"] & off).sum()
+    with pytest.raises(ConfigError, match="trust.consistency_refine: got 'on'; allowed: off unless trust.consistency is on"):
+        validate_params({"consistency": "off", "consistency_refine": "on"})
     # a clean exact map: nearly nothing retired (the linear check alone takes 5 %)
     m = TrustedModel(make_model("llm", 3, Qt.limits), radius=1e-9, consistency_refine="on")
     m.update_batch(q[:5], Qt.fk(q[:5]))

@@ -7,9 +7,10 @@ transferred sample is retired when one of these checks rejects it:
 * inconsistent (`consistency`, on arrival): a local linear fit of its transferred neighbours
   in motor space (itself left out; trimmed rounds, so corrupted neighbours do not condemn
   clean points) misses it by more than `consistency_m`: scattered corruption; with
-  `consistency_refine: on`, further rounds with local quadratic fits of the points the linear
-  rounds kept, at the tighter `consistency_refine_m`, judge every point of the batch again
-  (those less than `consistency_m` off go, and clean points the lines condemned come back);
+  `consistency_refine: on` (needs `consistency: on`), further rounds with local quadratic fits
+  of the points those rounds kept, at the tighter `consistency_refine_m`, judge every point of
+  the batch again (points less than `consistency_m` off go, and clean points the lines condemned
+  come back; a point with too few kept points near it keeps its verdict);
 * probed (`probe`, on every own sample added one at a time, i.e. while babbling): the k live
   transferred points nearest to the command just executed (within `probe_radius`), fitted
   locally, must predict the position just measured within `probe_m`;
@@ -173,11 +174,12 @@ TRUST_PARAMS: dict[str, Param] = {
     "consistency_radius": Param(float, 0.4, low=0.0, low_open=True,
                                 doc="the batch check counts only if the k-th neighbour is this close (rad)"),
     "consistency_refine": Param(str, "off", choices=("on", "off"),
-                                doc="on: after the batch check's rounds, more rounds with local quadratic fits "
-                                "of the (dof + 1)(dof + 2) / 2 + 2 nearest points the last round kept, at "
-                                "consistency_refine_m, each judging every point of the batch again (so one "
-                                "the first rounds retired can come back), until no verdict changes or "
-                                "6 rounds have run"),
+                                doc="on (needs consistency: on): after the batch check's rounds, more rounds "
+                                "with local quadratic fits of the (dof + 1)(dof + 2) / 2 + 2 nearest points "
+                                "the last round kept (within consistency_radius), at consistency_refine_m, "
+                                "each judging every point of the batch again (so one the first rounds "
+                                "retired can come back; one too far from kept points keeps its verdict), "
+                                "until no verdict changes or 6 rounds have run"),
     # 0.01: half of consistency_m; chosen from the counts of corrupted points left and clean points
     # retired at arrival on tuning seeds 100-103, before any reaching rate was measured with it
     # (docs/results.md section 8)
@@ -248,6 +250,8 @@ def validate_params(params: dict) -> dict:
                           "everywhere unless trust.fallback is agree and trust.probe_region is on")
     if out["agree_where"] == "contaminated" and out["fallback"] != "agree":
         raise ConfigError("trust.agree_where", out["agree_where"], "everywhere unless trust.fallback is agree")
+    if out["consistency_refine"] == "on" and out["consistency"] != "on":
+        raise ConfigError("trust.consistency_refine", out["consistency_refine"], "off unless trust.consistency is on")
     return out
 
 
@@ -693,8 +697,9 @@ class TrustedModel:
     def _refine_batch(self, q: np.ndarray, x: np.ndarray, bad: np.ndarray) -> np.ndarray:
         """The batch check's verdicts refined: every point judged again by a local quadratic fit
         of the points the last round kept, until no verdict changes (or _REFINE_ROUNDS). The
-        linear rounds leave the corrupted points less than their tolerance off (a line through a
-        bent neighbourhood misses clean points by nearly as much); among their survivors a quadratic fit is mostly
+        first rounds (linear, or quadratic with consistency_degree 2) leave the corrupted points
+        less than their tolerance off (a line through a bent neighbourhood misses clean points by
+        nearly as much); among their survivors a quadratic fit is mostly
         of clean points and bends with the arm, so a tighter tolerance finds those points and
         gives back clean ones the linear fit condemned. Starting from all points instead, the
         quadratic's wider neighbourhoods are contaminated (docs/results.md section 8)."""
