@@ -219,7 +219,7 @@ def test_a_quadratic_batch_check_takes_a_tight_tolerance_on_an_exact_map():
 def test_refined_batch_check_finds_the_points_the_lines_pass_and_gives_back_clean_ones():
     """consistency_refine: quadratic rounds among the linear check's survivors at 1 cm. With
     30 % and 50 % of exactly mapped points corrupted it leaves a third as many points 5 mm or
-    more off live, and retires a fifth as many clean points: clean points the lines condemned
+    more off live, and retires at most a fifth as many clean points: clean points the lines condemned
     come back, which rounds that only add retirements could not do."""
     Qt = load_arm("configs/arms/three_link_target.yaml")
     q = Qt.sample_q(np.random.default_rng(6), 4000)

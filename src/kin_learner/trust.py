@@ -699,10 +699,10 @@ class TrustedModel:
         of the points the last round kept, until no verdict changes (or _REFINE_ROUNDS). The
         first rounds (linear, or quadratic with consistency_degree 2) leave the corrupted points
         less than their tolerance off (a line through a bent neighbourhood misses clean points by
-        nearly as much); among their survivors a quadratic fit is mostly
-        of clean points and bends with the arm, so a tighter tolerance finds those points and
-        gives back clean ones the linear fit condemned. Starting from all points instead, the
-        quadratic's wider neighbourhoods are contaminated (docs/results.md section 8)."""
+        nearly as much); among their survivors a quadratic fit is mostly of clean points and
+        bends with the arm, so a tighter tolerance finds those points and gives back clean ones
+        the linear fit condemned. Starting from all points instead, the quadratic's wider
+        neighbourhoods are contaminated (docs/results.md section 8)."""
         tol, k = self._p["consistency_refine_m"], self._fit_k(2)
         for _ in range(_REFINE_ROUNDS):
             ref = np.flatnonzero(~bad)
