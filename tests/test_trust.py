@@ -194,6 +194,15 @@ def test_batch_consistency_retires_scattered_corruption():
     assert m.retired_inconsistent == r.sum()
 
 
+def _batch_checked(arm, q, Q, X, **trust) -> TrustedModel:
+    """llm of the three-link arm with 5 own samples (q[:5]: nearly no own evidence, radius 1e-9)
+    and the transferred (Q, X): only the batch check decides."""
+    m = TrustedModel(make_model("llm", 3, arm.limits), radius=1e-9, **trust)
+    m.update_batch(q[:5], arm.fk(q[:5]))
+    m.insert_transferred(Q, X)
+    return m
+
+
 def test_a_quadratic_batch_check_takes_a_tight_tolerance_on_an_exact_map():
     """On exactly mapped points (the displacement field's case), the quadratic check at 5 mm
     finds the points 5 mm or more off as well as the 2 cm linear check, and retires a third as
@@ -206,10 +215,7 @@ def test_a_quadratic_batch_check_takes_a_tight_tolerance_on_an_exact_map():
     off = np.linalg.norm(c.x - Qt.fk(c.q), axis=1)
     share = {}
     for deg, tol in ((1, 0.02), (1, 0.005), (2, 0.005)):
-        m = TrustedModel(make_model("llm", 3, Qt.limits), radius=1e-9, consistency_m=tol, consistency_degree=deg)
-        m.update_batch(q[:5], Qt.fk(q[:5]))
-        m.insert_transferred(c.q, c.x)
-        r = m.retired_transferred_mask()
+        r = _batch_checked(Qt, q, c.q, c.x, consistency_m=tol, consistency_degree=deg).retired_transferred_mask()
         share[deg, tol] = (r[off > 0.005].mean(), r[~c.mask].mean())
     # measured: (0.93, 0.16) linear at 2 cm, (0.99, 0.89) linear at 5 mm, (0.94, 0.05) quadratic
     assert share[2, 0.005][0] > 0.9 and share[2, 0.005][0] >= share[1, 0.02][0]  # points 5 mm or more off
@@ -228,9 +234,7 @@ def test_refined_batch_check_finds_the_points_the_lines_pass_and_gives_back_clea
         off = np.linalg.norm(c.x - Qt.fk(c.q), axis=1) > 0.005
         r = {}
         for refine in ("off", "on"):
-            m = TrustedModel(make_model("llm", 3, Qt.limits), radius=1e-9, consistency_refine=refine)
-            m.update_batch(q[:5], Qt.fk(q[:5]))
-            m.insert_transferred(c.q, c.x)
+            m = _batch_checked(Qt, q, c.q, c.x, consistency_refine=refine)
             r[refine] = m.retired_transferred_mask()
             assert m.retired_inconsistent == r[refine].sum()
         # measured (30 % / 50 %): off-by-5-mm points live 82 -> 13 / 141 -> 44; clean retired
@@ -239,17 +243,12 @@ def test_refined_batch_check_finds_the_points_the_lines_pass_and_gives_back_clea
         assert r["on"][~c.mask].mean() < r["off"][~c.mask].mean() / 3
         assert (r["off"] & ~r["on"] & ~c.mask).any()
     # after the quadratic first rounds too (consistency_degree 2): the refinement still runs
-    m = TrustedModel(make_model("llm", 3, Qt.limits), radius=1e-9, consistency_degree=2, consistency_m=0.005,
-                     consistency_refine="on")
-    m.update_batch(q[:5], Qt.fk(q[:5]))
-    m.insert_transferred(c.q, c.x)
+    m = _batch_checked(Qt, q, c.q, c.x, consistency_degree=2, consistency_m=0.005, consistency_refine="on")
     assert (~m.retired_transferred_mask() & off).sum() < (~r["off"] & off).sum()
     with pytest.raises(ConfigError, match="trust.consistency_refine: got 'on'; allowed: off unless trust.consistency is on"):
         validate_params({"consistency": "off", "consistency_refine": "on"})
     # a clean exact map: nearly nothing retired (the linear check alone takes 5 %)
-    m = TrustedModel(make_model("llm", 3, Qt.limits), radius=1e-9, consistency_refine="on")
-    m.update_batch(q[:5], Qt.fk(q[:5]))
-    m.insert_transferred(q, Qt.fk(q))
+    m = _batch_checked(Qt, q, q, Qt.fk(q), consistency_refine="on")
     assert m.retired_transferred_mask().mean() < 0.01
 
 

@@ -678,14 +678,8 @@ class TrustedModel:
         tol, degree = self._p["consistency_m"], self._p["consistency_degree"]
         tolerances = [tol] * _CONSISTENCY_ROUNDS if degree == 1 else [8 * tol, 4 * tol, 2 * tol] + [tol] * _CONSISTENCY_ROUNDS
         for t in tolerances:
-            ref = np.flatnonzero(~bad)
-            pos = np.full(idx.size, -1)
-            pos[ref] = np.arange(ref.size)
-            h, x_hat = own_evidence(q[ref], x[ref], q, self._consistency_k, leave_out=pos, degree=degree)
-            checkable = h <= self._p["consistency_radius"]
-            err = np.full(idx.size, 0.0)
-            err[checkable] = np.linalg.norm(x_hat[checkable] - x[checkable], axis=1)
-            now = err > t
+            _, err = self._batch_misses(q, x, bad, self._consistency_k, degree)
+            now = err > t  # a point that cannot be fitted is kept
             if np.array_equal(now, bad) and t == tol:
                 break
             bad = now
@@ -705,17 +699,26 @@ class TrustedModel:
         neighbourhoods are contaminated (docs/results.md section 8)."""
         tol, k = self._p["consistency_refine_m"], self._fit_k(2)
         for _ in range(_REFINE_ROUNDS):
-            ref = np.flatnonzero(~bad)
-            pos = np.full(len(q), -1)
-            pos[ref] = np.arange(ref.size)
-            h, x_hat = own_evidence(q[ref], x[ref], q, k, leave_out=pos, degree=2)
-            checkable = h <= self._p["consistency_radius"]
-            now = bad.copy()  # a point too far from kept ones to be fitted keeps its verdict
-            now[checkable] = np.linalg.norm(x_hat[checkable] - x[checkable], axis=1) > tol
+            checkable, err = self._batch_misses(q, x, bad, k, 2)
+            now = np.where(checkable, err > tol, bad)  # a point that cannot be fitted keeps its verdict
             if np.array_equal(now, bad):
                 break
             bad = now
         return bad
+
+    def _batch_misses(self, q: np.ndarray, x: np.ndarray, bad: np.ndarray, k: int, degree: int
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """One round of the batch check: (checkable, miss) per point, the distance from its
+        position to a local fit of the k nearest points not in `bad` (itself left out), where
+        the k-th of them lies within consistency_radius; miss 0 elsewhere."""
+        ref = np.flatnonzero(~bad)
+        pos = np.full(len(q), -1)
+        pos[ref] = np.arange(ref.size)
+        h, x_hat = own_evidence(q[ref], x[ref], q, k, leave_out=pos, degree=degree)
+        checkable = h <= self._p["consistency_radius"]
+        err = np.zeros(len(q))
+        err[checkable] = np.linalg.norm(x_hat[checkable] - x[checkable], axis=1)
+        return checkable, err
 
     def recheck(self) -> int:
         """Check every live transferred sample against the own samples now; returns how many
