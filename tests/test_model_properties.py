@@ -159,18 +159,23 @@ def test_trusted_models_with_agreed_answers_answer_every_finite_database(name, d
                        st.fixed_dictionaries({"agree_where": st.just("contaminated"),
                                               "agree_neighbours": st.sampled_from((0, 1, 5, 10)),
                                               "agree_share": st.sampled_from((0.0, 0.2, 0.5))})),
-       refine=st.sampled_from(("off", "on")))
-def test_trusted_models_with_the_regional_probe_answer_every_finite_database(name, db, own_first, degree, where, refine):
+       refine=st.sampled_from(("off", "on")),
+       when=st.one_of(st.just({}), st.fixed_dictionaries({
+           "agree_when": st.just("competent"), "agree_competent_k": st.sampled_from((1, 3, 20)),
+           "agree_competent_radius": st.sampled_from((0.01, 1e9)), "agree_competent_m": st.sampled_from((0.01, 1e9))})))
+def test_trusted_models_with_the_regional_probe_answer_every_finite_database(name, db, own_first, degree, where, refine,
+                                                                             when):
     """probe_region fits the transferred points around every own command (degree 2 and 1) and
     lets the nearest own samples vote, and agreement decides the goals near the missed ones
     (agree_where: missed; zones of 0.01 to 10 m, so some goals are in one and some not) or where
     the checks retired more than a share of the nearest transferred points (contaminated; the
     whole batch, 1, 5 or 10 of them, shares 0 to 0.5), with or without the refined batch check
-    (consistency_refine): on duplicates and degenerate spreads too."""
+    (consistency_refine), and only where the own model predicts its own samples or everywhere
+    (agree_when): on duplicates and degenerate spreads too."""
     _trusted_answers_every_finite_database(name, "agree", db, own_first, probe_region="on",
                                            probe_region_degree=degree, probe_region_fit_radius=1e9,
                                            consistency_refine=refine,
-                                           **({"consistency_radius": 1e9} if refine == "on" else {}), **where)
+                                           **({"consistency_radius": 1e9} if refine == "on" else {}), **where, **when)
 
 
 def _trusted_answers_every_finite_database(name, fallback, db, own_first, **trust):

@@ -306,7 +306,8 @@ def test_trust_keys_added_later_count_only_away_from_their_off_value():
     # with a switch off its dependent keys change nothing, so any value of them is the same experiment
     assert fingerprint(config({"radius": 0.1, "probe": "on", "growth_quantile": 0.5})) == fingerprint(before)
     assert fingerprint(config({"radius": 0.1, "probe": "on", "fallback_radius": 0.2})) == fingerprint(before)
-    for switch, on_value in (("tolerance_growth", "own"), ("fallback", "own"), ("consistency_refine", "on")):
+    for switch, on_value in (("tolerance_growth", "own"), ("fallback", "own"), ("consistency_refine", "on"),
+                             ("agree_when", "competent")):
         on = config({"radius": 0.1, "probe": "on", **later, switch: on_value})
         assert fingerprint(on) != fingerprint(before), switch
         assert condition_changes(before, on) == ([], ["checked"], []), switch
@@ -317,6 +318,10 @@ def test_trust_keys_added_later_count_only_away_from_their_off_value():
     refined = config({"radius": 0.1, "probe": "on", **later, "consistency_refine": "on"})
     assert fingerprint(config({"radius": 0.1, "probe": "on", **later, "consistency_refine": "on",
                                "consistency_refine_m": 0.02})) != fingerprint(refined)
+    assert fingerprint(config({"radius": 0.1, "probe": "on", "agree_competent_m": 0.02})) == fingerprint(before)
+    competent = config({"radius": 0.1, "probe": "on", **later, "agree_when": "competent"})
+    assert fingerprint(config({"radius": 0.1, "probe": "on", **later, "agree_when": "competent",
+                               "agree_competent_k": 5})) != fingerprint(competent)
     fb = config({"radius": 0.1, "probe": "on", **later, "fallback": "own"})
     assert fingerprint(config({"radius": 0.1, "probe": "on", **later, "fallback": "own", "fallback_radius": 0.1})) != fingerprint(fb)
     # a switch with several on values: each reads its own keys, and only those count

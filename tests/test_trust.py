@@ -940,3 +940,44 @@ def test_agreement_treats_a_nan_prediction_as_the_worst_miss():
 
     m.model.forward_batch = nan_at_all_answers
     np.testing.assert_array_equal(m.inverse_batch(goals), q_own)
+
+
+def test_agreement_when_competent_asks_the_own_model_only_where_it_predicts_its_own_samples():
+    """agree_when: competent: agreement decides a goal only where each of the agree_competent_k
+    own samples nearest to it lies within agree_competent_radius and a leave-one-out local fit of
+    the other own samples predicts it within agree_competent_m; elsewhere all live samples answer."""
+    always, centre, rng = _region_transfer(fallback="agree")
+    goals = np.r_[ARM.fk(centre + rng.uniform(-0.15, 0.15, (12, 2))), ARM.fk(ARM.sample_q(rng, 40)),
+                  [[0.0, 0.05]]]  # the last near the base: no own sample within 5 cm
+    # the oracle: brute-force task-space neighbours, a cKDTree for the fits
+    own = always.own_model.database
+    q_own, x_own = own.q, own.x
+    near = np.argsort(np.linalg.norm(x_own[None] - goals[:, None], axis=2), axis=1, kind="stable")[:, :3]
+    d = np.linalg.norm(x_own[near] - goals[:, None], axis=2)
+    _, x_hat = own_evidence(q_own, x_own, q_own[near.reshape(-1)], 4, leave_out=near.reshape(-1), degree=1)
+    err = np.linalg.norm(x_hat - x_own[near.reshape(-1)], axis=1).reshape(-1, 3).max(axis=1)
+    tol = float(np.median(err[:-1]))  # about half the goals pass
+    m, _, _ = _region_transfer(fallback="agree", agree_when="competent", agree_competent_m=tol)
+    expect = (d <= 0.05).all(axis=1) & (err < tol)
+    np.testing.assert_array_equal(m.own_competent(goals), expect)
+    assert 10 < expect.sum() < 40 and not expect[-1]  # both kinds of goal are asked
+    # competent goals: agreement's answer; the others: all live samples' answer
+    q_all, q_agreed = m.model.inverse_batch(goals), always.inverse_batch(goals)
+    assert (np.abs(q_all - q_agreed).max(axis=1) > 1e-6)[expect].any()  # agreement changes some of them
+    np.testing.assert_allclose(m.inverse_batch(goals), np.where(expect[:, None], q_agreed, q_all), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(m.agreement_zone(goals), expect)
+    # the default (1 cm) finds this exact, dense own data competent wherever it is near
+    np.testing.assert_array_equal(_region_transfer(fallback="agree", agree_when="competent")[0].own_competent(goals),
+                                  (d <= 0.05).all(axis=1))
+    # too few own samples to leave one out and fit: never competent, so the transfer answers
+    few = TrustedModel(make_model("llm", 2, ARM.limits), fallback="agree", agree_when="competent",
+                       consistency="off", contradiction="off", probe="off")
+    Q = ARM.sample_q(rng, 4)
+    few.update_batch(Q, ARM.fk(Q))
+    assert not few.own_competent(goals).any()
+    with pytest.raises(ConfigError, match="trust.agree_when: got 'competent'; allowed: always unless trust.fallback is agree"):
+        validate_params({"agree_when": "competent"})
+    with pytest.raises(ConfigError, match="trust.agree_when: got 'sometimes'; allowed: one of 'always', 'competent'"):
+        validate_params({"agree_when": "sometimes", "fallback": "agree"})
+    with pytest.raises(ConfigError, match="trust.agree_competent_k: got 0"):
+        validate_params({"agree_competent_k": 0})

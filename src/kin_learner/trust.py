@@ -200,6 +200,19 @@ TRUST_PARAMS: dict[str, Param] = {
                          "transferred points nearest to the goal (contaminated). Elsewhere all live "
                          "samples answer (agree_own_m too acts only inside the zone)"),
     "agree_radius": Param(float, 0.05, low=0.0, low_open=True, doc="see agree_where (m)"),
+    "agree_when": Param(str, "always", choices=("always", "competent"),
+                        doc="with fallback: agree, when agreement decides a goal of its zone: always; or "
+                        "only where the own-only model is competent there (competent): each of the "
+                        "agree_competent_k own samples nearest to the goal lies within "
+                        "agree_competent_radius of it and is predicted within agree_competent_m by a "
+                        "local fit of the other own samples (leave-one-out). Elsewhere all live samples "
+                        "answer: an own model that cannot predict its own data is no judge"),
+    # 1 cm and 5 cm: consistency_refine_m (how close a local quadratic fit must come to a point for
+    # the batch check to believe it) and fallback_radius (the reach of a goal's own evidence), fixed
+    # before any reaching rate was measured with the rule; 3: the fewest own votes any rule here counts
+    "agree_competent_m": Param(float, 0.01, low=0.0, low_open=True, doc="see agree_when (m)"),
+    "agree_competent_k": Param(int, 3, low=1, doc="see agree_when"),
+    "agree_competent_radius": Param(float, 0.05, low=0.0, low_open=True, doc="see agree_when (m)"),
     # 0.2 and 30: at a clean transfer's arrival, 9 in 10 of the robot's own positions have at most
     # 20 % retired among their 30 nearest transferred points; with 30 % Gaussian corruption, 1 in 12
     # (tuning seeds 100-103, docs/results.md section 8)
@@ -248,6 +261,8 @@ def validate_params(params: dict) -> dict:
     if out["agree_where"] == "missed" and (out["fallback"] != "agree" or out["probe_region"] != "on"):
         raise ConfigError("trust.agree_where", out["agree_where"],
                           "everywhere unless trust.fallback is agree and trust.probe_region is on")
+    if out["agree_when"] == "competent" and out["fallback"] != "agree":
+        raise ConfigError("trust.agree_when", out["agree_when"], "always unless trust.fallback is agree")
     if out["agree_where"] == "contaminated" and out["fallback"] != "agree":
         raise ConfigError("trust.agree_where", out["agree_where"], "everywhere unless trust.fallback is agree")
     if out["consistency_refine"] == "on" and out["consistency"] != "on":
@@ -306,6 +321,17 @@ def own_evidence(q_own: np.ndarray, x_own: np.ndarray, q: np.ndarray, k: int,
     x_hat[ok] = pred[ok]
     h[~ok] = np.inf
     return h, x_hat
+
+
+class _IndexQuery:
+    """cKDTree.query's (distances, indices) from a database's own motor-space index, so an own
+    model that grows by a sample at a time needs no tree rebuilt for its fits."""
+
+    def __init__(self, database):
+        self._db = database
+
+    def query(self, q, k):
+        return self._db.nearest_q_batch(q, k)
 
 
 class TrustedModel:
@@ -413,8 +439,8 @@ class TrustedModel:
         q_all = model.inverse_batch(X)
         if not self._transferred_live or len(own_model) == 0:  # nothing to disagree about
             return q_all
-        if self._p["agree_where"] != "everywhere":  # agreement decides the goals in the zone only (row by row)
-            zone = self.agreement_zone(X)
+        if self._p["agree_where"] != "everywhere" or self._p["agree_when"] != "always":
+            zone = self.agreement_zone(X)  # agreement decides the goals in the zone only (row by row)
             if zone.any():
                 q_all[zone] = self._agreed_rows(X[zone], q_all[zone], model, own_model)
             return q_all
@@ -780,12 +806,43 @@ class TrustedModel:
         X = finite_rows(X, self.task_dim, "x")
         where = self._p["agree_where"] if self._p["fallback"] == "agree" else None
         if where == "everywhere":
-            return np.ones(X.shape[0], dtype=bool)
-        if where == "missed":
-            return self._near_missed(X)
-        if where == "contaminated":
-            return self._contaminated(X)
-        return np.zeros(X.shape[0], dtype=bool)
+            zone = np.ones(X.shape[0], dtype=bool)
+        elif where == "missed":
+            zone = self._near_missed(X)
+        elif where == "contaminated":
+            zone = self._contaminated(X)
+        else:
+            return np.zeros(X.shape[0], dtype=bool)
+        if self._p["agree_when"] == "competent" and zone.any():
+            zone[zone] = self.own_competent(X[zone])
+        return zone
+
+    def own_competent(self, X) -> np.ndarray:
+        """agree_when: competent: per goal (rows of X), whether each of the agree_competent_k own
+        samples nearest to it (task space) lies within agree_competent_radius and is predicted
+        within agree_competent_m by a leave-one-out local fit of the other own samples (llm's
+        degree, linear for the other models). False without the own-only model."""
+        X = finite_rows(X, self.task_dim, "x")
+        out = np.zeros(X.shape[0], dtype=bool)
+        if self._own is None:
+            return out
+        db, m = self._own.database, self._p["agree_competent_k"]
+        degree = int(self._own._params.get("degree", 1))
+        k = self._fit_k(degree)
+        if len(db) < max(m, k + 1):  # too few own samples to leave one out and still fit
+            return out
+        d, rows = db.nearest_x_batch(X, m)
+        near = (d <= self._p["agree_competent_radius"]).all(axis=1)
+        if not near.any():
+            return out
+        r = rows[near].reshape(-1)
+        # one leave-one-out fit per distinct own sample asked (neighbouring goals share them)
+        u, inv = np.unique(r, return_inverse=True)
+        _, x_hat = own_evidence(db.q, db.x, db.q[u], k, _IndexQuery(db), leave_out=u, degree=degree)
+        err = np.linalg.norm(x_hat - db.x[u], axis=1)  # NaN (nothing to fit) is not competent
+        ok = (err < self._p["agree_competent_m"])[inv].reshape(-1, m)
+        out[near] = ok.all(axis=1)
+        return out
 
     def _contaminated(self, X: np.ndarray) -> np.ndarray:
         """agree_where: contaminated: per goal, whether the checks have retired more than
