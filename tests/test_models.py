@@ -289,7 +289,7 @@ def _awkward_databases():
 @pytest.mark.parametrize(("starts", "trim", "score", "degree"),
                          [(1, "off", "residual", 1), (3, "off", "residual", 1), (1, "transferred", "residual", 1),
                           (1, "transferred", "loo", 1), (1, "off", "residual", 2), (3, "off", "residual", 2)])
-def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(starts, trim, score, degree):
+def test_llm_stacked_answers_and_predictions_equal_one_at_a_time_on_awkward_databases(starts, trim, score, degree):
     rng = np.random.default_rng(12)
     for name, dof, lim, Q, X in _awkward_databases():
         m = make_model("llm", dof, lim, starts=starts, trim=trim, trim_score=score, degree=degree)
@@ -305,6 +305,12 @@ def test_llm_stacked_answers_equal_one_goal_at_a_time_on_awkward_databases(start
         # solution to 1e-10, a 1e-7 spread (J ~1e7) to 1e-8 rad
         atol = {"collinear": 1e-9, "tiny spread": 1e-6}.get(name, 1e-12)
         np.testing.assert_allclose(stacked, single, rtol=0, atol=atol, err_msg=name)
+        # forward predictions too (stacked fits from 8 postures on; the ones they cannot fit, as
+        # forward() does them), at the answers and at the database's own postures
+        P = np.r_[stacked, Q[:20]]
+        fwd = m.forward_batch(P)
+        assert np.isfinite(fwd).all(), name
+        np.testing.assert_allclose(fwd, np.stack([m.forward(p) for p in P]), rtol=0, atol=atol, err_msg=name)
 
 
 def test_dense_search_helpers_equal_the_plain_formulas_to_the_bit():

@@ -1028,8 +1028,13 @@ class LocalLinearModel(MemoryModel):
         return dq
 
     def _forward(self, Q):
-        out = np.empty((Q.shape[0], self.task_dim))
-        for row, q in enumerate(Q):
+        if Q.shape[0] >= _BATCH_MIN:  # stacked fits (the inverse's); rows they cannot fit, one by one
+            out, _, ok = self._fit_batch(Q)
+            rows = np.flatnonzero(~ok)
+        else:
+            out, rows = np.empty((Q.shape[0], self.task_dim)), range(Q.shape[0])
+        for row in rows:
+            q = Q[row]
             fit = self._fit(q)
             if fit is None:
                 dist, idx = self._nearest_q(q, self._k)
