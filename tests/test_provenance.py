@@ -86,6 +86,23 @@ def test_record_names_versions_middleware_machine_and_command(monkeypatch):
     assert prov.collect()["rmw"] == {"name": "rmw_cyclonedds_cpp", "from": "RMW_IMPLEMENTATION"}
 
 
+def test_record_names_the_cpu_and_the_kernels_numpy_and_blas_chose(monkeypatch):
+    """Goal babbling with llm can part at a last-bit difference, so the record says which
+    kernels ran (docs/results.md section 1)."""
+    from threadpoolctl import threadpool_info
+
+    monkeypatch.setenv("OPENBLAS_CORETYPE", "Haswell")
+    monkeypatch.delenv("NPY_DISABLE_CPU_FEATURES", raising=False)
+    cpu = prov.collect()["cpu"]
+    assert cpu["model"]
+    assert cpu["env"] == {"OPENBLAS_CORETYPE": "Haswell", "NPY_DISABLE_CPU_FEATURES": None, "NPY_ENABLE_CPU_FEATURES": None}
+    blas = [lib for lib in threadpool_info() if lib.get("user_api") == "blas"]
+    assert blas and all(lib["internal_api"] in [b["internal_api"] for b in cpu["blas"]] for lib in blas)
+    assert any(b["architecture"] for b in cpu["blas"])  # OpenBLAS names its kernels (e.g. Haswell)
+    assert isinstance(cpu["numpy_simd"], list) and cpu["numpy_simd"]  # what numpy dispatches to here
+    json.dumps(cpu, allow_nan=False)
+
+
 def test_missing_package_is_null():
     assert prov.package_version("no-such-distribution-kin-test") is None
     assert prov.package_version("no-such-distribution-kin-test", "numpy") == np.__version__

@@ -2,8 +2,11 @@
 
 The record says which code (Kin's version, the git commit of the source tree and whether its
 tracked files differ from it), which packages (Python, rclpy, numpy, scipy, scikit-learn,
-PyBullet, matplotlib), which ROS middleware, when (UTC), where (host name, cores) and how (the
-command line, the working directory). It is kept out of config.yaml on purpose: config.yaml
+PyBullet, matplotlib), which ROS middleware, when (UTC), where (host name, cores, the CPU and
+the kernels numpy and its BLAS chose for it) and how (the command line, the working
+directory). The CPU matters: OpenBLAS and numpy pick their kernels at run time, and goal
+babbling with a least-squares model parts at a last-bit difference, so one install can give
+other rates on another CPU (docs/results.md section 1). It is kept out of config.yaml on purpose: config.yaml
 says what to run and is compared by `--resume`; provenance differs from one invocation to the
 next. summary.json carries a short version (short_provenance()).
 
@@ -99,6 +102,45 @@ def _cores() -> dict[str, int | None]:
     return {"total": os.cpu_count(), "usable": usable}
 
 
+# environment variables that change which kernels numpy and OpenBLAS run
+KERNEL_ENV = ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES", "NPY_ENABLE_CPU_FEATURES")
+
+
+def _cpu_model() -> str | None:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:  # not Linux
+        pass
+    return platform.processor() or None
+
+
+def cpu_kernels() -> dict[str, Any]:
+    """{"model", "numpy_simd", "blas", "env"}: the CPU's model name, the SIMD targets numpy
+    dispatches to on it, each BLAS/OpenMP library loaded with the kernels it chose
+    (threadpoolctl), and the variables that override those choices. Unknowns are None."""
+    out: dict[str, Any] = {"model": _cpu_model(), "numpy_simd": None, "blas": None,
+                           "env": {k: os.environ.get(k) for k in KERNEL_ENV}}
+    try:
+        # numpy >= 2: where numpy.show_runtime() reads them
+        from numpy._core import _multiarray_umath as umath
+
+        out["numpy_simd"] = [t for t in umath.__cpu_dispatch__ if umath.__cpu_features__.get(t)]
+    except (ImportError, AttributeError):
+        pass
+    try:
+        import numpy  # noqa: F401  (its BLAS must be loaded for threadpoolctl to see it)
+        from threadpoolctl import threadpool_info
+
+        out["blas"] = [{k: lib.get(k) for k in ("internal_api", "version", "architecture", "num_threads")}
+                       for lib in threadpool_info()]
+    except Exception:  # threadpoolctl missing or a library it cannot read: say so, do not fail a run
+        pass
+    return out
+
+
 def collect(argv: list[str] | None = None, root: str | Path = SOURCE_ROOT) -> dict[str, Any]:
     """The provenance record of this process (json-ready)."""
     return {
@@ -115,6 +157,7 @@ def collect(argv: list[str] | None = None, root: str | Path = SOURCE_ROOT) -> di
         "host": socket.gethostname(),
         "platform": platform.platform(),
         "cores": _cores(),
+        "cpu": cpu_kernels(),
         "command": list(sys.argv if argv is None else argv),
         "cwd": os.getcwd(),
     }
