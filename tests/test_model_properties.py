@@ -143,12 +143,13 @@ def test_trusted_models_without_the_fallback_answer_every_finite_database(name, 
 
 @pytest.mark.parametrize("name", TRUST_MODELS)
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(db=databases(), own_first=st.integers(0, 10))
-def test_trusted_models_with_agreed_answers_answer_every_finite_database(name, db, own_first):
+@given(db=databases(), own_first=st.integers(0, 10), competent=st.sampled_from((False, True)))
+def test_trusted_models_with_agreed_answers_answer_every_finite_database(name, db, own_first, competent):
     """fallback: agree scores both models' answers by both models' forward predictions: on
     these databases those can overflow or come out NaN, and the answers must still be finite
-    and inside the limits."""
-    _trusted_answers_every_finite_database(name, "agree", db, own_first)
+    and inside the limits; with agree_when: competent too (every own sample near enough)."""
+    when = {"agree_when": "competent", "agree_competent_radius": 1e9} if competent else {}
+    _trusted_answers_every_finite_database(name, "agree", db, own_first, **when)
 
 
 @pytest.mark.parametrize("name", TRUST_MODELS)

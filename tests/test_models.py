@@ -310,7 +310,31 @@ def test_llm_stacked_answers_and_predictions_equal_one_at_a_time_on_awkward_data
         P = np.r_[stacked, Q[:20]]
         fwd = m.forward_batch(P)
         assert np.isfinite(fwd).all(), name
-        np.testing.assert_allclose(fwd, np.stack([m.forward(p) for p in P]), rtol=0, atol=atol, err_msg=name)
+        # a 1e-7 spread makes the slopes ~1e7, and rounding as much larger (6.5e-8 m measured)
+        np.testing.assert_allclose(fwd, np.stack([m.forward(p) for p in P]), rtol=0,
+                                   atol={"tiny spread": 1e-7}.get(name, 1e-12), err_msg=name)
+
+
+def test_llm_stacked_predictions_fit_one_at_a_time_the_rows_the_stack_cannot():
+    """forward_batch from 8 postures on: the rows _fit_batch marks not ok (an overflow, too few
+    neighbours) are predicted one at a time, each in its own row, the others keep the stack's."""
+    rng = np.random.default_rng(14)
+    m = make_model("llm", 2, [[-1, 1]] * 2)
+    q = rng.uniform(-1, 1, (200, 2))
+    m.update_batch(q, np.c_[np.cos(q.sum(1)), np.sin(q[:, 0])])
+    P = rng.uniform(-1, 1, (12, 2))
+    single = np.stack([m.forward(p) for p in P])
+    real = m._fit_batch
+
+    def failing(Qc):  # rows 1, 5 and 11 fail in the stack, with garbage where they failed
+        b, J, ok = real(Qc)
+        b[[1, 5, 11]], ok[[1, 5, 11]] = np.nan, False
+        return b, J, ok
+
+    m._fit_batch = failing
+    np.testing.assert_allclose(m.forward_batch(P), single, rtol=0, atol=1e-12)
+    m._fit_batch = lambda Qc: (np.full((Qc.shape[0], 2), np.nan), None, np.zeros(Qc.shape[0], dtype=bool))
+    np.testing.assert_array_equal(m.forward_batch(P), single)  # all failed: the one-at-a-time numbers
 
 
 def test_dense_search_helpers_equal_the_plain_formulas_to_the_bit():

@@ -94,12 +94,13 @@ def test_record_names_the_cpu_and_the_kernels_numpy_and_blas_chose(monkeypatch):
     monkeypatch.setenv("OPENBLAS_CORETYPE", "Haswell")
     monkeypatch.delenv("NPY_DISABLE_CPU_FEATURES", raising=False)
     cpu = prov.collect()["cpu"]
-    assert cpu["model"]
+    assert cpu["model"] is None or isinstance(cpu["model"], str)  # None where the OS does not say
     assert cpu["env"] == {"OPENBLAS_CORETYPE": "Haswell", "NPY_DISABLE_CPU_FEATURES": None, "NPY_ENABLE_CPU_FEATURES": None}
     blas = [lib for lib in threadpool_info() if lib.get("user_api") == "blas"]
     assert blas and all(lib["internal_api"] in [b["internal_api"] for b in cpu["blas"]] for lib in blas)
-    assert any(b["architecture"] for b in cpu["blas"])  # OpenBLAS names its kernels (e.g. Haswell)
-    assert isinstance(cpu["numpy_simd"], list) and cpu["numpy_simd"]  # what numpy dispatches to here
+    for b in cpu["blas"]:  # OpenBLAS names the kernels it chose (e.g. Haswell); MKL and others need not
+        assert b["internal_api"] != "openblas" or b["architecture"]
+    assert isinstance(cpu["numpy_simd"], list)  # what numpy dispatches to here (empty: baseline only)
     json.dumps(cpu, allow_nan=False)
 
 

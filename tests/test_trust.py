@@ -667,13 +667,14 @@ def test_forward_leaving_out_is_the_forward_of_the_others(name):
         one.forward_leaving_out(Q[0], 0)
 
 
-def _region_transfer(name="llm", fallback="own", own_in_region=40, seed=41, shift=0.03, **trust):
+def _region_transfer(name="llm", fallback="own", own_in_region=40, seed=41, shift=0.03, degree=1, **trust):
     """Own samples everywhere but a patch, a transferred grid over the arm whose points in one
     region are shifted `shift` m (locally consistent: the batch check and the contradiction check
-    off, so only the fallback and the probe act), then own samples arriving in that region."""
+    off, so only the fallback and the probe act), then own samples arriving in that region.
+    degree: of llm's local fits."""
     rng = np.random.default_rng(seed)
-    m = TrustedModel(make_model(name, 2, ARM.limits), fallback=fallback, consistency="off", contradiction="off",
-                     probe="off", **trust)
+    model = make_model(name, 2, ARM.limits, **({"degree": degree} if degree != 1 else {}))
+    m = TrustedModel(model, fallback=fallback, consistency="off", contradiction="off", probe="off", **trust)
     centre = np.array([0.5, 0.5])
     Q = ARM.sample_q(rng, 1500)
     Q = Q[np.linalg.norm(Q - centre, axis=1) > 0.35]
@@ -942,11 +943,13 @@ def test_agreement_treats_a_nan_prediction_as_the_worst_miss():
     np.testing.assert_array_equal(m.inverse_batch(goals), q_own)
 
 
-def test_agreement_when_competent_asks_the_own_model_only_where_it_predicts_its_own_samples():
+@pytest.mark.parametrize("degree", [1, 2])
+def test_agreement_when_competent_asks_the_own_model_only_where_it_predicts_its_own_samples(degree):
     """agree_when: competent: agreement decides a goal only where each of the agree_competent_k
     own samples nearest to it lies within agree_competent_radius and a leave-one-out local fit of
-    the other own samples predicts it within agree_competent_m; elsewhere all live samples answer."""
-    always, centre, rng = _region_transfer(fallback="agree")
+    the other own samples (llm's degree) predicts it within agree_competent_m; elsewhere all live
+    samples answer."""
+    always, centre, rng = _region_transfer(fallback="agree", degree=degree)
     goals = np.r_[ARM.fk(centre + rng.uniform(-0.15, 0.15, (12, 2))), ARM.fk(ARM.sample_q(rng, 40)),
                   [[0.0, 0.05]]]  # the last near the base: no own sample within 5 cm
     # the oracle: brute-force task-space neighbours, a cKDTree for the fits
@@ -954,10 +957,11 @@ def test_agreement_when_competent_asks_the_own_model_only_where_it_predicts_its_
     q_own, x_own = own.q, own.x
     near = np.argsort(np.linalg.norm(x_own[None] - goals[:, None], axis=2), axis=1, kind="stable")[:, :3]
     d = np.linalg.norm(x_own[near] - goals[:, None], axis=2)
-    _, x_hat = own_evidence(q_own, x_own, q_own[near.reshape(-1)], 4, leave_out=near.reshape(-1), degree=1)
+    k = {1: 4, 2: 8}[degree]  # dof + 2; the quadratic's 6 coefficients + 2
+    _, x_hat = own_evidence(q_own, x_own, q_own[near.reshape(-1)], k, leave_out=near.reshape(-1), degree=degree)
     err = np.linalg.norm(x_hat - x_own[near.reshape(-1)], axis=1).reshape(-1, 3).max(axis=1)
     tol = float(np.median(err[:-1]))  # about half the goals pass
-    m, _, _ = _region_transfer(fallback="agree", agree_when="competent", agree_competent_m=tol)
+    m, _, _ = _region_transfer(fallback="agree", degree=degree, agree_when="competent", agree_competent_m=tol)
     expect = (d <= 0.05).all(axis=1) & (err < tol)
     np.testing.assert_array_equal(m.own_competent(goals), expect)
     assert 10 < expect.sum() < 40 and not expect[-1]  # both kinds of goal are asked
@@ -967,8 +971,9 @@ def test_agreement_when_competent_asks_the_own_model_only_where_it_predicts_its_
     np.testing.assert_allclose(m.inverse_batch(goals), np.where(expect[:, None], q_agreed, q_all), rtol=0, atol=1e-12)
     np.testing.assert_array_equal(m.agreement_zone(goals), expect)
     # the default (1 cm) finds this exact, dense own data competent wherever it is near
-    np.testing.assert_array_equal(_region_transfer(fallback="agree", agree_when="competent")[0].own_competent(goals),
-                                  (d <= 0.05).all(axis=1))
+    np.testing.assert_array_equal(
+        _region_transfer(fallback="agree", degree=degree, agree_when="competent")[0].own_competent(goals),
+        (d <= 0.05).all(axis=1))
     # too few own samples to leave one out and fit: never competent, so the transfer answers
     few = TrustedModel(make_model("llm", 2, ARM.limits), fallback="agree", agree_when="competent",
                        consistency="off", contradiction="off", probe="off")

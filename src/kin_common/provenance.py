@@ -123,9 +123,11 @@ def cpu_kernels() -> dict[str, Any]:
     (threadpoolctl), and the variables that override those choices. Unknowns are None."""
     out: dict[str, Any] = {"model": _cpu_model(), "numpy_simd": None, "blas": None,
                            "env": {k: os.environ.get(k) for k in KERNEL_ENV}}
-    try:
-        # numpy >= 2: where numpy.show_runtime() reads them
-        from numpy._core import _multiarray_umath as umath
+    try:  # where numpy.show_runtime() reads them: numpy._core from numpy 2, numpy.core before
+        try:
+            from numpy._core import _multiarray_umath as umath
+        except ImportError:
+            from numpy.core import _multiarray_umath as umath
 
         out["numpy_simd"] = [t for t in umath.__cpu_dispatch__ if umath.__cpu_features__.get(t)]
     except (ImportError, AttributeError):
@@ -194,4 +196,5 @@ def load_provenance(folder: str | Path) -> dict[str, Any] | None:
     return json.loads(path.read_text())
 
 
-__all__ = ["PROVENANCE_FILE", "collect", "git_state", "load_provenance", "short_provenance", "write_provenance"]
+__all__ = ["PROVENANCE_FILE", "collect", "cpu_kernels", "git_state", "load_provenance", "short_provenance",
+           "write_provenance"]

@@ -78,6 +78,10 @@ share is read as the checks stand at each answer (every retirement counts, super
 too), so the zone grows as own data arrives and the rechecks retire more, good points included:
 in the clean graph runs it covers most of the workspace by 5000 samples (docs/results.md
 section 8). A restarted learner, whose retirements are stored, has the same zone.
+With `agree_when: competent` agreement decides a goal of its zone only where the own-only model
+predicts the own samples nearest to the goal (leave-one-out) within `agree_competent_m`;
+elsewhere all live samples answer. Measured worse than agreement throughout its zone: early the
+own model is competent almost nowhere, yet its veto still helps (docs/results.md section 8).
 
 The tolerances assume noise-free measurements (the simulator's default): with measurement
 noise of a few mm, one noisy own sample condemns the k points it probes, so raise probe_m and
@@ -801,8 +805,9 @@ class TrustedModel:
     def agreement_zone(self, X) -> np.ndarray:
         """Per goal (rows of X), whether agreement decides it (fallback: agree): everywhere, near
         an own sample the regional probe found missed (agree_where: missed), or where the
-        checks retired much of the transferred data nearby (contaminated); all False without
-        agreement. As the checks stand now."""
+        checks retired much of the transferred data nearby (contaminated); with agree_when:
+        competent only where the own model is competent too (own_competent); all False
+        without agreement. As the checks stand now."""
         X = finite_rows(X, self.task_dim, "x")
         where = self._p["agree_where"] if self._p["fallback"] == "agree" else None
         if where == "everywhere":
@@ -829,7 +834,9 @@ class TrustedModel:
         db, m = self._own.database, self._p["agree_competent_k"]
         degree = int(self._own._params.get("degree", 1))
         k = self._fit_k(degree)
-        if len(db) < max(m, k + 1):  # too few own samples to leave one out and still fit
+        # too few own samples to leave one out and still fit (the own database retires nothing,
+        # so its index never pads a search with -1)
+        if db.live_count < max(m, k + 1):
             return out
         d, rows = db.nearest_x_batch(X, m)
         near = (d <= self._p["agree_competent_radius"]).all(axis=1)
