@@ -6,9 +6,9 @@ PyBullet, matplotlib), which ROS middleware, when (UTC), where (host name, cores
 the kernels numpy and its BLAS chose for it) and how (the command line, the working
 directory). The CPU matters: OpenBLAS and numpy pick their kernels at run time, and goal
 babbling with a least-squares model parts at a last-bit difference, so one install can give
-other rates on another CPU (docs/results.md section 1). It is kept out of config.yaml on purpose: config.yaml
-says what to run and is compared by `--resume`; provenance differs from one invocation to the
-next. summary.json carries a short version (short_provenance()).
+other rates on another CPU (docs/results.md section 1). It is kept out of config.yaml on
+purpose: config.yaml says what to run and is compared by `--resume`; provenance differs from
+one invocation to the next. summary.json carries a short version (short_provenance()).
 
 Anything that cannot be found is null, never an error: an installed (not checked-out) Kin has
 no commit, a machine without git neither, a package that is not installed no version.

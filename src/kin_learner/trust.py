@@ -210,7 +210,8 @@ TRUST_PARAMS: dict[str, Param] = {
                         "agree_competent_k own samples nearest to the goal lies within "
                         "agree_competent_radius of it and is predicted within agree_competent_m by a "
                         "local fit of the other own samples (leave-one-out). Elsewhere all live samples "
-                        "answer: an own model that cannot predict its own data is no judge"),
+                        "answer. Measured worse than always: a rough own model still vetoes well "
+                        "(docs/results.md section 8)"),
     # 1 cm and 5 cm: consistency_refine_m (how close a local quadratic fit must come to a point for
     # the batch check to believe it) and fallback_radius (the reach of a goal's own evidence), fixed
     # before any reaching rate was measured with the rule; 3: the fewest own votes any rule here counts
