@@ -59,6 +59,14 @@ def graph_env(monkeypatch):
         claim.release()
 
 
+def pytest_sessionfinish(session, exitstatus):
+    """The fault tests SIGKILL node processes, and with LOCALHOST discovery each one had a Fast
+    DDS shared-memory segment: removed here once nobody holds them (kin_common.dds)."""
+    from kin_common.dds import clean_stale_shm
+
+    clean_stale_shm(min_age_s=5.0)
+
+
 def pytest_collection_modifyitems(config, items):
     """The soak first: it takes about a quarter of the suite's time, mostly waiting on lockstep
     round trips, so with `-n 2` (make test) it runs beside everything else instead of last."""

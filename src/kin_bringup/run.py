@@ -45,6 +45,7 @@ from rich.table import Table
 from kin_bringup.experiment import Experiment, load_experiment
 from kin_bringup.orchestrator import Orchestrator, RunResult, RunSpec
 from kin_bringup.resume import KeptRun, archive_config, holds_results, plan_resume
+from kin_common import dds
 from kin_common.domains import claim_folder
 from kin_common.errors import DdsWedged, KinError
 from kin_common.files import write_atomic, write_json_atomic
@@ -286,6 +287,9 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
         interrupted |= bool(orch.dds_hung)  # stopped like an interrupt: what finished is summarised and kept
+    stale = dds.clean_stale_shm()  # what killed nodes (fault tests, crashes) left in /dev/shm
+    if stale:
+        console.print(f"removed {stale} shared-memory segment(s) of DDS participants that died without cleaning up")
     hup = previous.get(getattr(signal, "SIGHUP", None))
     if hup is not None:  # a lost terminal from here on: finish the summary and plots quietly
         signal.signal(signal.SIGHUP, lambda signum, frame: _quiet_after_hangup(signum, terminals))
