@@ -5,6 +5,7 @@ whatever FASTDDS_BUILTIN_TRANSPORTS says)."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -59,22 +60,36 @@ def test_a_sigkilled_node_leaves_a_segment_that_is_removed_and_a_live_one_keeps_
     its lock while it lives; after a SIGKILL the segment stays and clean_stale_shm removes it."""
     from kin_bringup.process import start_node
 
-    before = set(os.listdir("/dev/shm"))
     sim = start_node("sim", env=graph_env, log_dir=tmp_path, namespace="/arm", params={"arm": ARM})
     try:
+        # its own segments: the owner keeps each one's lock file open (processes that only map
+        # a segment do not), so other nodes on the machine cannot be mistaken for it
         deadline = time.monotonic() + 30
         mine: set[str] = set()
         while not mine and time.monotonic() < deadline:
-            mine = {n for n in set(os.listdir("/dev/shm")) - before if n.startswith("fastrtps_") and
-                    not n.startswith("fastrtps_port") and not n.endswith("_el")}
+            mine = _owned_segments(sim.pid)
             time.sleep(0.1)
         assert mine, f"no shared-memory segment appeared: {sim.tail()}"
         assert clean_stale_shm(names=mine, min_age_s=0) == 0  # alive: its lock is held
     finally:
-        sim.kill()
-    deadline = time.monotonic() + 10
-    while sim.alive() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert set(os.listdir("/dev/shm")) >= mine  # SIGKILL: nobody removed them
+        sim.kill()  # SIGKILL, and reaped
+    assert set(os.listdir("/dev/shm")) >= mine  # nobody removed them
     assert clean_stale_shm(names=mine, min_age_s=0) == len(mine)
     assert not set(os.listdir("/dev/shm")) & mine
+
+
+def _owned_segments(pid: int) -> set[str]:
+    out = set()
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return out
+    for fd in fds:
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        name = os.path.basename(target)
+        if target.startswith("/dev/shm/") and re.fullmatch(r"fastrtps_[0-9a-f]{16}_el", name):
+            out.add(name[: -len("_el")])
+    return out

@@ -287,12 +287,12 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
         interrupted |= bool(orch.dds_hung)  # stopped like an interrupt: what finished is summarised and kept
-    stale = dds.clean_stale_shm()  # what killed nodes (fault tests, crashes) left in /dev/shm
-    if stale:
-        console.print(f"removed {stale} shared-memory segment(s) of DDS participants that died without cleaning up")
     hup = previous.get(getattr(signal, "SIGHUP", None))
     if hup is not None:  # a lost terminal from here on: finish the summary and plots quietly
         signal.signal(signal.SIGHUP, lambda signum, frame: _quiet_after_hangup(signum, terminals))
+    stale = dds.clean_stale_shm()  # what killed nodes (fault tests, crashes) left in /dev/shm
+    if stale:
+        console.print(f"removed {stale} shared-memory segment(s) of DDS participants that died without cleaning up")
     try:
         code = _summarise(console, exp, folder, results, t0, interrupted, record)
     finally:

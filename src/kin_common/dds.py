@@ -16,8 +16,8 @@ def with_defaults(env: dict[str, str]) -> dict[str, str]:
     """UDP-only builtin transports and Kin's Fast DDS profile (frequent start-up announcements:
     a fresh graph matches in ~0.8 s instead of ~4 s), unless the user chose their own. With
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, which every multi-process run uses, rmw_fastrtps
-    sets up shared memory and loopback UDP itself and the transport variable has no effect:
-    hence clean_stale_shm."""
+    sets up shared memory and UDP itself (discovery kept to localhost) and the transport
+    variable has no effect: hence clean_stale_shm."""
     env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(PROFILE))
     return env
@@ -27,10 +27,13 @@ def apply_to_this_process() -> None:
     with_defaults(os.environ)  # type: ignore[arg-type]
 
 
-# A Fast DDS shared-memory segment: /dev/shm/fastrtps_<16 hex digits>, with <name>_el beside it,
-# which its owner holds an exclusive flock on for as long as it lives (Fast DDS's
-# RobustExclusiveLock). Ports (fastrtps_port<N>) and their semaphores are Fast DDS's own to clean:
-# it removes stale ones when a participant starts, and other live processes may hold them open.
+# A Fast DDS 2.x shared-memory segment: /dev/shm/fastrtps_<16 hex digits>, with <name>_el beside
+# it, which its owner holds an exclusive flock on from before it creates the segment until after
+# it removes it (RobustExclusiveLock; Fast DDS's own liveness check and eProsima's `fastdds shm
+# clean` use the same rule). A process that has the segment mapped keeps its mapping when the file
+# is unlinked. Ports (fastrtps_port<N>, 52 KB each, and their semaphores) are shared by every
+# process that talks through them and are left alone: Fast DDS reclaims a port only when it
+# reopens it, so ports of killed processes still accumulate.
 _SEGMENT = re.compile(r"fastrtps_[0-9a-f]{16}")
 
 
@@ -39,8 +42,8 @@ def clean_stale_shm(directory: str | Path = "/dev/shm", min_age_s: float = 60.0,
     """Remove the shared-memory segments of Fast DDS participants that died without cleaning
     up (a SIGKILLed node), and return how many. A segment is stale when nobody holds the lock
     on its _el file: its owner is gone, whoever it was (another user's live processes keep
-    theirs). Segments younger than min_age_s are left alone, so a participant between
-    creating its segment and locking it is never taken for dead. names: only these segments."""
+    theirs). Segments younger than min_age_s are left alone, a margin on top of the lock (Fast
+    DDS locks before it creates a segment). names: only these segments."""
     directory = Path(directory)
     removed = 0
     try:
@@ -64,9 +67,9 @@ def clean_stale_shm(directory: str | Path = "/dev/shm", min_age_s: float = 60.0,
             os.close(fd)
             continue
         try:  # unlinked while we hold the lock, so no one can take it over in between
-            seg.unlink(missing_ok=True)
+            seg.unlink()
+            removed += 1  # counted only if it was still there (another cleaner may have been first)
             lock.unlink(missing_ok=True)
-            removed += 1
         except OSError:
             pass
         finally:
