@@ -36,10 +36,9 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from study import key_values  # bench/, the script's own folder
+from study import check_model_params, key_values  # bench/, the script's own folder
 
 from kin_common import origins
-from kin_common.errors import ConfigError
 from kin_eval.grid import load_grid
 from kin_eval.metrics import DEFAULT_THRESHOLD_M
 from kin_learner.models import make_model
@@ -121,11 +120,8 @@ def main(argv=None) -> int:
         stores = sorted((folder / "samples").glob(f"{name}_run[0-9]*.db"))
         if not stores:
             raise SystemExit(f"{folder}/samples: no stores of {name}")
-        try:  # the parameters, once here, in one line, not in the workers
-            make_model(cond["model"], arm.dof, arm.limits,
-                       **{**(cond.get("params") or {}), **(cond.get("answer_params") or {}), **extra})
-        except (ConfigError, TypeError) as e:
-            raise SystemExit(f"--answer-params for {name}: {e}") from None
+        check_model_params(cond["model"], arm, {**(cond.get("params") or {}), **(cond.get("answer_params") or {}),
+                                                **extra}, f"--answer-params for {name}")
         trust = _trust(cond) or {}
         if trust.get("fallback") == "own" or trust.get("agree_where") == "missed":
             print(f"note: {name}: its store does not hold the judgements of fallback: own or the misses of "

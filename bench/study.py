@@ -1,5 +1,6 @@
 """What the pure-code study scripts share: babbling on to each checkpoint, the reaching rate of
-an answering model on the grid, the seed range of --seeds, key=value parameter flags, and
+an answering model on the grid, the seed range of --seeds, key=value parameter flags, model
+and mapping parameters checked before anything runs, and
 paired differences through the library's interval (kin_eval.paired, the same t interval as
 summary.json), so every bench measures and prints them one way.
 
@@ -68,6 +69,19 @@ def checked_mapping(method: str, params: dict) -> dict:
     except ConfigError as e:
         raise SystemExit(f"--mapping-params: {e}") from None
     return params
+
+
+def check_model_params(name: str, arm, params: dict, what: str) -> None:
+    """End the script with the model's one-line error (prefixed by `what`) if kin_learner.models
+    refuses these parameters for `name` on `arm`: checked once, before any run starts, not as a
+    broken worker pool later."""
+    from kin_common.errors import ConfigError
+    from kin_learner.models import make_model
+
+    try:
+        make_model(name, arm.dof, arm.limits, **params)
+    except (ConfigError, TypeError) as e:
+        raise SystemExit(f"{what}: {e}") from None
 
 
 def paired_ci(diffs) -> tuple[float, float, float]:

@@ -32,10 +32,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from study import checked_mapping, key_values, paired_ci, reach  # bench/, the script's own folder
+from study import (  # bench/, the script's own folder
+    check_model_params,
+    checked_mapping,
+    key_values,
+    paired_ci,
+    reach,
+)
 
 from kin_common import origins
-from kin_common.errors import ConfigError
 from kin_eval.grid import test_grid
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
@@ -306,10 +311,7 @@ def main(argv=None) -> int:
     also = key_values(a.also_answer_params, "--also-answer-params")
     for c in conds:  # here, in one line, not as a broken worker pool after the sources are trained
         for flag, extra in (("--answer-params", answer), ("--also-answer-params", {**answer, **also})):
-            try:
-                make_model(parse(c)[0], target_arm.dof, target_arm.limits, **{**params, **extra})
-            except (ConfigError, TypeError) as e:
-                raise SystemExit(f"{flag} for {c}: {e}") from None
+            check_model_params(parse(c)[0], target_arm, {**params, **extra}, f"{flag} for {c}")
     mapping = checked_mapping(a.method, key_values(a.mapping_params, "--mapping-params"))
     if a.method != "lpa":
         for c in conds:
