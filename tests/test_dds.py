@@ -5,7 +5,6 @@ whatever FASTDDS_BUILTIN_TRANSPORTS says)."""
 from __future__ import annotations
 
 import os
-import re
 import subprocess
 import sys
 import time
@@ -13,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from kin_common.dds import clean_stale_shm
+from kin_common.dds import _SEGMENT, clean_stale_shm
 
 ARM = "configs/arms/two_link.yaml"
 HOLD = ("import fcntl, os, sys\n"
@@ -89,7 +88,7 @@ def _owned_segments(pid: int) -> set[str]:
             target = os.readlink(f"/proc/{pid}/fd/{fd}")
         except OSError:
             continue
-        name = os.path.basename(target)
-        if target.startswith("/dev/shm/") and re.fullmatch(r"fastrtps_[0-9a-f]{16}_el", name):
-            out.add(name[: -len("_el")])
+        segment = os.path.basename(target).removesuffix("_el")
+        if target.startswith("/dev/shm/") and target.endswith("_el") and _SEGMENT.fullmatch(segment):
+            out.add(segment)
     return out
