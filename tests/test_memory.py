@@ -30,9 +30,13 @@ libc.free.argtypes = [ctypes.c_void_p]
 if sys.argv[1] == "node" and not node_allocator_settings():
     raise SystemExit("node_allocator_settings() returned False")
 
-def rss():
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * mmap.PAGESIZE
+def rss():  # smaps_rollup walks the page tables; statm's counters lag before Linux 6.2
+    try:
+        with open("/proc/self/smaps_rollup") as f:
+            return next(int(line.split()[1]) << 10 for line in f if line.startswith("Rss:"))
+    except FileNotFoundError:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * mmap.PAGESIZE
 
 if sys.argv[2] == "retained":  # MiB still resident after a large block is freed, the 2nd time
     def cycle(size=8 << 20):
@@ -86,18 +90,28 @@ def test_node_settings_cap_malloc_arenas_at_two():
     assert _probe("node", "arenas") <= 2
 
 
-def _rss() -> int:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * mmap.PAGESIZE
+def _resident(arr) -> int:
+    """Bytes of arr's whole pages that are in memory, by mincore(2): the page tables themselves,
+    not the RSS counters, which kernels before 6.2 batch per thread (a populate that maps 64 MiB
+    as 32 huge pages may not show in /proc/self/statm at all)."""
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.mincore.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
+    page = mmap.PAGESIZE
+    lo = -(-arr.ctypes.data // page) * page
+    hi = (arr.ctypes.data + arr.nbytes) // page * page
+    vec = (ctypes.c_ubyte * ((hi - lo) // page))()
+    assert libc.mincore(lo, hi - lo, vec) == 0, os.strerror(ctypes.get_errno())
+    return sum(v & 1 for v in vec) * page
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux only")
 def test_populate_faults_pages_in_and_leaves_contents_alone():
     fresh = np.empty((1 << 21, 4))  # 64 MiB from mmap, no page touched yet
-    before = _rss()
+    assert _resident(fresh) < 16 << 20
     if not populate(fresh, 0, fresh.shape[0]):
         pytest.skip("kernel without MADV_POPULATE_WRITE")
-    assert _rss() - before > 48 << 20  # resident now, though nothing was written
+    assert _resident(fresh) > 60 << 20  # resident now, though nothing was written
     a = np.arange(3 << 16, dtype=float).reshape(-1, 3)
     b = a.copy()
     assert populate(a, 100, 60000) is True
