@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
-from kin_common.memory import node_allocator_settings  # noqa: E402
+from kin_common.memory import node_allocator_settings, resident_bytes  # noqa: E402
 from kin_learner.database import BruteForceDatabase, SampleDatabase  # noqa: E402
 
 LINKS = np.array([0.5, 0.25, 0.5])
@@ -209,19 +209,14 @@ def memory(backend: str, n: int) -> float:
     return float(res.stdout.strip().splitlines()[-1])
 
 
-def _rss() -> int:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-
-
 def _mem(backend: str, n: int) -> float:
     Q, X = samples(n, seed=1)
     gc.collect()
-    before = _rss()
+    before = resident_bytes()
     db = make(backend)
     fill(db, Q, X, chunk=1000 if backend != "rebuild" else n)
     gc.collect()
-    return (_rss() - before) / n
+    return (resident_bytes() - before) / n
 
 
 def main(argv=None) -> None:

@@ -22,21 +22,15 @@ def test_mmap_threshold_is_pinned_on_glibc():
 # settings, it prints what the allocator did. malloc/free through ctypes, so that Python's own
 # allocator is not in between.
 _ALLOCATOR_PROBE = r"""
-import ctypes, mmap, sys, threading
-from kin_common.memory import node_allocator_settings
+import ctypes, sys, threading
+from kin_common.memory import node_allocator_settings, resident_bytes
 libc = ctypes.CDLL(None)
 libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
 libc.free.argtypes = [ctypes.c_void_p]
 if sys.argv[1] == "node" and not node_allocator_settings():
     raise SystemExit("node_allocator_settings() returned False")
 
-def rss():  # smaps_rollup walks the page tables; statm's counters lag before Linux 6.2
-    try:
-        with open("/proc/self/smaps_rollup") as f:
-            return next(int(line.split()[1]) << 10 for line in f if line.startswith("Rss:"))
-    except FileNotFoundError:
-        with open("/proc/self/statm") as f:
-            return int(f.read().split()[1]) * mmap.PAGESIZE
+rss = resident_bytes
 
 if sys.argv[2] == "retained":  # MiB still resident after a large block is freed, the 2nd time
     def cycle(size=8 << 20):

@@ -13,6 +13,7 @@ import pytest
 
 from kin_bringup.orchestrator import write_params
 from kin_bringup.process import start_node
+from kin_common.memory import resident_bytes
 from kin_learner.store import SampleStore
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
@@ -26,14 +27,6 @@ SAMPLES = int(os.environ.get("KIN_SOAK_SAMPLES", "100000"))
 # ~100 B/sample over the window); the fixed bound catches any per-message leak.
 SLACK_BYTES_PER_SAMPLE = 150
 LEARNER_BYTES_PER_SAMPLE_MAX = 500
-
-
-def rss_bytes(pid: int) -> int:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024
-    raise RuntimeError("no VmRSS")
 
 
 def count(db: Path) -> int:
@@ -65,11 +58,11 @@ def test_learner_memory_grows_no_faster_than_its_database(graph_env, tmp_path):
             assert time.monotonic() < deadline, f"stalled at {n} samples\n{learner.tail()}"
             learner.check()
             sim.check()
-            rss = rss_bytes(learner.pid)  # before the count: a point with n < SAMPLES is one taken
+            rss = resident_bytes(learner.pid)  # before the count: a point with n < SAMPLES is one taken
             n = count(db)                 # before the end-of-run snapshot (see growth below)
             points.append((n, rss, time.monotonic() - t0))
             time.sleep(0.5)  # sampling period of the memory probe, not a synchronisation
-        rss = rss_bytes(learner.pid)
+        rss = resident_bytes(learner.pid)
         points.append((count(db), rss, time.monotonic() - t0))
         learner.stop()  # measured: free the core for the reference
         sim.stop()

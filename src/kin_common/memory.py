@@ -97,3 +97,17 @@ def populate(arr, start: int, stop: int) -> bool:
     if hi <= lo:
         return True
     return f(lo, hi - lo, _MADV_POPULATE_WRITE) == 0
+
+
+def resident_bytes(pid: int | str = "self") -> int:
+    """A process's resident set size in bytes. From smaps_rollup, which walks the page tables:
+    the counters behind /proc/<pid>/status and statm are batched per thread before Linux 6.2
+    and synced every 64 faults, so a few huge-page faults (numpy asks for huge pages on large
+    arrays) can stay out of them for a long time. status's VmRSS where smaps_rollup is missing
+    (Linux < 4.14)."""
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            return next(int(line.split()[1]) << 10 for line in f if line.startswith("Rss:"))
+    except FileNotFoundError:
+        with open(f"/proc/{pid}/status") as f:
+            return next(int(line.split()[1]) << 10 for line in f if line.startswith("VmRSS:"))

@@ -5,16 +5,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-from kin_common.memory import node_allocator_settings
+from kin_common.memory import node_allocator_settings, resident_bytes
 from kin_learner.babbling import GoalBabbler
 from kin_learner.models import make_model
 from kin_learner.store import SampleStore
 from kin_sim.arm import load_arm
-
-
-def rss() -> int:
-    with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmRSS:"))
 
 
 def main(arm_path: str, n: int, every: int) -> None:
@@ -28,7 +23,7 @@ def main(arm_path: str, n: int, every: int) -> None:
             added = model.database.own_count
             store.append(babbler.observe(q, arm.fk(q)), q, arm.fk(q), 0, added)
             if (i + 1) % every == 0:
-                print(i + 1, rss(), flush=True)
+                print(i + 1, resident_bytes(), flush=True)
 
 
 if __name__ == "__main__":
