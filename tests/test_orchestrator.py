@@ -112,6 +112,28 @@ def test_a_condition_babbling_reaches_the_target_learner_only(tmp_path):
     assert babbling("plain") == babbling(None) == ("uniform", 0.0, "jump")
 
 
+def test_learners_prefetch_only_where_a_run_has_a_spare_core(monkeypatch, tmp_path):
+    from kin_bringup import orchestrator
+    from kin_common.errors import ConfigError
+
+    monkeypatch.setattr(orchestrator, "available_cores", lambda: 2)
+    monkeypatch.delenv("KIN_PREFETCH", raising=False)
+
+    def prefetch(parallel):
+        orch = Orchestrator(experiment_from_dict(dict(TINY, parallel=parallel), (tmp_path / "t.yaml").resolve()),
+                            tmp_path / "out")
+        return orch._learner_params(orch.exp.target_arm_path, "wnn", {}, 10, 0, tmp_path / "s.db", "r", 0, 0)["prefetch"]
+    assert prefetch(1) is True  # one run on two cores: the simulator's turn leaves a core idle
+    assert prefetch(2) is False and prefetch(3) is False  # a run per core: CPU-bound
+    monkeypatch.setenv("KIN_PREFETCH", "on")
+    assert prefetch(2) is True
+    monkeypatch.setenv("KIN_PREFETCH", "off")
+    assert prefetch(1) is False
+    monkeypatch.setenv("KIN_PREFETCH", "sometimes")
+    with pytest.raises(ConfigError, match=r"KIN_PREFETCH: got 'sometimes'; allowed: auto, on, off"):
+        prefetch(1)
+
+
 def test_a_trust_block_splits_between_the_transfer_node_and_the_target_learner():
     from kin_bringup.orchestrator import _trust_params
 

@@ -25,14 +25,18 @@ MODELS = ("nn", "wnn", "nswnn", "llm")
 MAX_PARALLEL = 16
 
 
+def available_cores() -> int:
+    """The cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
 def default_parallel() -> int:
     """One run per core this process may use, at most MAX_PARALLEL (each run is three or more
     node processes, but a babbling run keeps about one core busy: learner and simulator alternate)."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, MAX_PARALLEL))
+    return max(1, min(available_cores(), MAX_PARALLEL))
 
 TOP = {
     "name": Field(str, help="experiment name (results folder, summary.json)"),

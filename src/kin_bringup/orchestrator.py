@@ -32,7 +32,7 @@ from std_msgs.msg import UInt64
 from std_srvs.srv import Trigger
 
 from kin_bringup import resume
-from kin_bringup.experiment import Condition, Experiment
+from kin_bringup.experiment import Condition, Experiment, available_cores
 from kin_bringup.forkserver import ForkServer
 from kin_bringup.process import NodeDied, NodeProcess, start_node, stop_all
 from kin_common import dds, qos
@@ -370,6 +370,7 @@ class Orchestrator:
         self.forked_nodes = 0  # node processes started as forks of it (the others: new interpreters)
         self._count_lock = threading.Lock()
         self.fingerprint = resume.fingerprint(exp.resolved())
+        self.prefetch = learner_prefetch(exp.parallel)
         self.grid_file = self.out / "grid.csv"
         self.logs = self.out / "logs"
 
@@ -400,6 +401,7 @@ class Orchestrator:
         b, t = babbling or self.exp.babbling, self.exp.timeouts
         out = {"arm": str(arm_path), "model": model, "samples": samples, "seed": seed, "store": str(store),
                "run_id": run_id, "eval_every": eval_every, "transfer_at": transfer_at,
+               "prefetch": self.prefetch,
                "transfer_timeout_s": t["transfer_s"], "reply_timeout_s": t["reply_s"],
                # every babbling key of the config is the learner parameter babbling.<key>
                **{f"babbling.{k}": v for k, v in b.items()}}
@@ -702,6 +704,21 @@ class Orchestrator:
                 for f in list(running):
                     f.exception()
                 raise
+
+
+PREFETCH_CHOICES = ("auto", "on", "off")
+
+
+def learner_prefetch(parallel: int, setting: str | None = None) -> bool:
+    """Whether the learners of a sweep prefetch (search ahead for the next command while the
+    simulator works). That shortens one run's lockstep loop but costs CPU: about 0.84 instead
+    of 0.9 ms of wall per sample, 1.15 instead of 1.04 ms of CPU (two-link, wnn). With a run per core
+    a sweep is bound by CPU, so `auto` turns it off then (docs/results.md, "Speed"). It changes
+    no command (tests/test_babbling.py). KIN_PREFETCH=on/off overrides `auto`."""
+    setting = os.environ.get("KIN_PREFETCH", "auto") if setting is None else setting
+    if setting not in PREFETCH_CHOICES:
+        raise ConfigError("KIN_PREFETCH", setting, ", ".join(PREFETCH_CHOICES))
+    return parallel < available_cores() if setting == "auto" else setting == "on"
 
 
 def _trust_params(trust: dict | None) -> dict:
