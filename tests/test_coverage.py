@@ -67,6 +67,30 @@ def test_coverage_counts_reachable_cells_near_the_samples():
     assert coverage(cells, ARM.fk(ARM.sample_q(np.random.default_rng(3), 50_000))) > 0.99
 
 
+def test_coverage_marks_disks_exactly_as_a_dilation_would():
+    """coverage_of_cells marks each visited cell's disk directly when they are few, and dilates
+    the raster when they are many: both against scipy's binary_dilation (zero border), with
+    cells on the raster's edges and corners."""
+    from scipy.ndimage import binary_dilation
+
+    from kin_eval.coverage import CoverageCells, coverage_of_cells
+
+    rng = np.random.default_rng(4)
+    mask = rng.random((23, 31)) < 0.7
+    cells = CoverageCells(mask=mask, x0=0.0, y0=0.0, cell_m=0.005)
+    ny, nx = mask.shape
+    corners = [0, nx - 1, (ny - 1) * nx, ny * nx - 1, nx, 2 * nx - 1]
+    for n in (1, 3, 12, 40, 400):  # from a few disks to more marks than cells (the dilation)
+        for radius_m in (0.0, 0.005, 0.02, 0.03):
+            ids = np.r_[corners[: min(n, 6)], rng.integers(-1, mask.size, n)]
+            visited = np.zeros(mask.size, dtype=bool)
+            visited[ids[ids >= 0]] = True
+            r = round(radius_m / 0.005)
+            di, dj = np.mgrid[-r : r + 1, -r : r + 1]
+            want = binary_dilation(visited.reshape(mask.shape), structure=di**2 + dj**2 <= r * r)
+            assert coverage_of_cells(cells, ids, radius_m) == np.count_nonzero(want & mask) / mask.sum(), (n, radius_m)
+
+
 def test_babbling_coverage_grows_with_samples():
     model = make_model("llm", ARM.dof, ARM.limits)
     b = GoalBabbler.for_arm(model, ARM, seed=0, sigma=0.2, sigma_delta_ratio=1.0)

@@ -84,18 +84,35 @@ def coverage_cells(arm: Arm, cell_m: float = COVERAGE_CELL_M) -> CoverageCells:
     return cells
 
 
+def _disk(r: int) -> np.ndarray:
+    """(2r+1, 2r+1) mask of the cells whose centres lie within r cells of the middle one's."""
+    di, dj = np.mgrid[-r : r + 1, -r : r + 1]
+    return di**2 + dj**2 <= r * r
+
+
 def coverage_of_cells(cells: CoverageCells, ids: np.ndarray, radius_m: float = COVERAGE_RADIUS_M) -> float:
     """Share of the reachable cells within radius_m of a visited cell (flat ids, -1 ignored)."""
     if cells.reachable == 0:
         return float("nan")
     ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+    ids = np.unique(ids[ids >= 0])
+    r = max(int(round(radius_m / cells.cell_m)), 0)
+    disk = _disk(r)
+    ny, nx = cells.mask.shape
     visited = np.zeros(cells.mask.size, dtype=bool)
-    visited[ids[ids >= 0]] = True
-    visited = visited.reshape(cells.mask.shape)
-    r = int(round(radius_m / cells.cell_m))
-    if r > 0:
-        di, dj = np.mgrid[-r : r + 1, -r : r + 1]
-        visited = binary_dilation(visited, structure=di**2 + dj**2 <= r * r)
+    if ids.size * np.count_nonzero(disk) < cells.mask.size:
+        # Few visited cells (an evaluator's usual case): mark each one's disk directly, dropping
+        # the offsets off the raster, which is the dilation below with its zero border. 0.3
+        # instead of 6 ms at 1000 two-link samples; an evaluator computes one per evaluation.
+        di, dj = np.nonzero(disk)
+        i, j = np.divmod(ids, nx)
+        ii, jj = i[:, None] + (di - r), j[:, None] + (dj - r)
+        on = (ii >= 0) & (ii < ny) & (jj >= 0) & (jj < nx)
+        visited[(ii * nx + jj)[on]] = True
+        visited = visited.reshape(ny, nx)
+    else:
+        visited[ids] = True
+        visited = binary_dilation(visited.reshape(ny, nx), structure=disk)
     return float(np.count_nonzero(visited & cells.mask)) / cells.reachable
 
 
