@@ -1,5 +1,6 @@
 """kin_common.memory: the allocator settings every node process applies, and page pre-faulting."""
 
+import ctypes
 import mmap
 import os
 import platform
@@ -9,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from kin_common.memory import fix_mmap_threshold, populate
+from kin_common.memory import fix_mmap_threshold, populate, resident_in
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc only")
@@ -84,28 +85,48 @@ def test_node_settings_cap_malloc_arenas_at_two():
     assert _probe("node", "arenas") <= 2
 
 
-def _resident(arr) -> int:
-    """Bytes of arr's whole pages that are in memory, by mincore(2): the page tables themselves,
-    not the RSS counters, which kernels before 6.2 batch per thread (a populate that maps 64 MiB
-    as 32 huge pages may not show in /proc/self/statm at all)."""
-    import ctypes
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.mincore.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
-    page = mmap.PAGESIZE
-    lo = -(-arr.ctypes.data // page) * page
-    hi = (arr.ctypes.data + arr.nbytes) // page * page
-    vec = (ctypes.c_ubyte * ((hi - lo) // page))()
-    assert libc.mincore(lo, hi - lo, vec) == 0, os.strerror(ctypes.get_errno())
-    return sum(v & 1 for v in vec) * page
+def _populate_shows_here() -> str | None:
+    """Why this platform cannot show what populate does, or None: on a fresh anonymous mapping
+    madvise(MADV_POPULATE_WRITE) itself must leave every page resident by mincore, and none
+    before. (CI once saw populate succeed on a 64 MiB array with 1 MiB more RSS after it; a
+    sandboxed kernel may accept the advice and do nothing, or report every page resident.)"""
+    size = 8 << 20
+    m = mmap.mmap(-1, size)
+    try:
+        ref = np.frombuffer(m, dtype=np.uint8)
+        try:
+            return _populate_shows_on(ref)
+        finally:
+            del ref  # the mapping closes only once no array holds it
+    finally:
+        m.close()
+
+
+def _populate_shows_on(ref: np.ndarray) -> str | None:
+    before = resident_in(ref)
+    if before is None:
+        return "no mincore"
+    if before != 0:
+        return f"mincore reports {before >> 20} MiB of a fresh mapping resident"
+    madvise = ctypes.CDLL(None, use_errno=True).madvise
+    madvise.argtypes, madvise.restype = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int), ctypes.c_int
+    if madvise(ref.ctypes.data, ref.nbytes, 23) != 0:  # MADV_POPULATE_WRITE
+        return f"MADV_POPULATE_WRITE: {os.strerror(ctypes.get_errno())}"
+    after = resident_in(ref)
+    if after != ref.nbytes:
+        return f"MADV_POPULATE_WRITE left {(ref.nbytes - after) >> 20} of {ref.nbytes >> 20} MiB not resident"
+    return None
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux only")
 def test_populate_faults_pages_in_and_leaves_contents_alone():
+    why = _populate_shows_here()
+    if why is not None:
+        pytest.skip(why)
     fresh = np.empty((1 << 21, 4))  # 64 MiB from mmap, no page touched yet
-    assert _resident(fresh) < 16 << 20
-    if not populate(fresh, 0, fresh.shape[0]):
-        pytest.skip("kernel without MADV_POPULATE_WRITE")
-    assert _resident(fresh) > 60 << 20  # resident now, though nothing was written
+    assert resident_in(fresh) < 16 << 20
+    assert populate(fresh, 0, fresh.shape[0]) is True
+    assert resident_in(fresh) > 60 << 20  # resident now, though nothing was written
     a = np.arange(3 << 16, dtype=float).reshape(-1, 3)
     b = a.copy()
     assert populate(a, 100, 60000) is True

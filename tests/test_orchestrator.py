@@ -114,6 +114,7 @@ def test_a_condition_babbling_reaches_the_target_learner_only(tmp_path):
 
 def test_learners_prefetch_only_where_a_run_has_a_spare_core(monkeypatch, tmp_path):
     from kin_bringup import orchestrator
+    from kin_bringup.orchestrator import learner_prefetch
     from kin_common.errors import ConfigError
 
     monkeypatch.setattr(orchestrator, "available_cores", lambda: 2)
@@ -125,6 +126,7 @@ def test_learners_prefetch_only_where_a_run_has_a_spare_core(monkeypatch, tmp_pa
         return orch._learner_params(orch.exp.target_arm_path, "wnn", {}, 10, 0, tmp_path / "s.db", "r", 0, 0)["prefetch"]
     assert prefetch(1) is True  # one run on two cores: the simulator's turn leaves a core idle
     assert prefetch(2) is False and prefetch(3) is False  # a run per core: CPU-bound
+    assert learner_prefetch(1) is True  # what a sweep with a single run left to do gets
     monkeypatch.setenv("KIN_PREFETCH", "on")
     assert prefetch(2) is True
     monkeypatch.setenv("KIN_PREFETCH", "off")
@@ -132,6 +134,20 @@ def test_learners_prefetch_only_where_a_run_has_a_spare_core(monkeypatch, tmp_pa
     monkeypatch.setenv("KIN_PREFETCH", "sometimes")
     with pytest.raises(ConfigError, match=r"KIN_PREFETCH: got 'sometimes'; allowed: auto, on, off"):
         prefetch(1)
+
+
+def test_a_sweep_with_fewer_runs_than_workers_keeps_the_prefetch(graph_env, tmp_path, monkeypatch):
+    """parallel counts the runs that could go side by side; with one run to do, one goes."""
+    from kin_bringup import orchestrator
+
+    monkeypatch.setattr(orchestrator, "available_cores", lambda: 2)
+    monkeypatch.delenv("KIN_PREFETCH", raising=False)
+    cfg = dict(TINY, samples=20, eval_every=20, parallel=2, conditions={"scratch": {"model": "wnn"}})
+    exp = experiment_from_dict(cfg, (tmp_path / "t.yaml").resolve())
+    (r,) = Orchestrator(exp, tmp_path / "out").run()
+    assert r.error is None, r.error
+    params = yaml.safe_load(next((tmp_path / "out" / "params").glob("*_learner.yaml")).read_text())
+    assert params["/**"]["ros__parameters"]["prefetch"] is True
 
 
 def test_a_trust_block_splits_between_the_transfer_node_and_the_target_learner():

@@ -370,7 +370,8 @@ class Orchestrator:
         self.forked_nodes = 0  # node processes started as forks of it (the others: new interpreters)
         self._count_lock = threading.Lock()
         self.fingerprint = resume.fingerprint(exp.resolved())
-        self.prefetch = learner_prefetch(exp.parallel)
+        self._prefetch_setting = prefetch_setting()  # a bad KIN_PREFETCH fails before any run
+        self.prefetch = learner_prefetch(exp.parallel, self._prefetch_setting)  # _run sets it per phase
         self.grid_file = self.out / "grid.csv"
         self.logs = self.out / "logs"
 
@@ -660,6 +661,7 @@ class Orchestrator:
             def pretrained(seed, outcome):
                 if isinstance(outcome, BaseException):
                     source_errors[seed] = f"source pre-training failed: {outcome}"
+            self.prefetch = learner_prefetch(min(self.exp.parallel, len(seeds)), self._prefetch_setting)
             self._pool(seeds, self.pretrain_source, pretrained)
         runnable = []
         for spec in specs:
@@ -677,6 +679,8 @@ class Orchestrator:
                 outcome = RunResult(spec, RunCurve(spec.condition.name, spec.run, spec.seed), 0.0,
                                     self.out / "samples" / f"{spec.tag}.db", error=f"internal error: {outcome}\n{tb}")
             finish(outcome)
+        # as many side by side as there are runs to do, not more (a resume with one run left)
+        self.prefetch = learner_prefetch(min(self.exp.parallel, len(runnable)), self._prefetch_setting)
         self._pool(runnable, self.run_one, ran)
         return results
 
@@ -709,16 +713,20 @@ class Orchestrator:
 PREFETCH_CHOICES = ("auto", "on", "off")
 
 
-def learner_prefetch(parallel: int, setting: str | None = None) -> bool:
-    """Whether the learners of a sweep prefetch (search ahead for the next command while the
-    simulator works). That shortens one run's lockstep loop but costs CPU: about 0.84 instead
-    of 0.9 ms of wall per sample, 1.15 instead of 1.04 ms of CPU (two-link, wnn). With a run per core
-    a sweep is bound by CPU, so `auto` turns it off then (docs/results.md, "Speed"). It changes
-    no command (tests/test_babbling.py). KIN_PREFETCH=on/off overrides `auto`."""
-    setting = os.environ.get("KIN_PREFETCH", "auto") if setting is None else setting
+def prefetch_setting() -> str:
+    """KIN_PREFETCH: auto (the default), on or off."""
+    setting = os.environ.get("KIN_PREFETCH", "auto")
     if setting not in PREFETCH_CHOICES:
         raise ConfigError("KIN_PREFETCH", setting, ", ".join(PREFETCH_CHOICES))
-    return parallel < available_cores() if setting == "auto" else setting == "on"
+    return setting
+
+
+def learner_prefetch(side_by_side: int, setting: str = "auto") -> bool:
+    """Whether learners prefetch (search ahead for the next command while the simulator works)
+    when `side_by_side` runs share this machine. Prefetching shortens a run but costs CPU, so
+    `auto` turns it off once there is a run per core and the sweep is bound by CPU
+    (docs/results.md, "Speed"). It changes no command (tests/test_babbling.py)."""
+    return side_by_side < available_cores() if setting == "auto" else setting == "on"
 
 
 def _trust_params(trust: dict | None) -> dict:

@@ -83,6 +83,14 @@ def _libc_madvise():
     return _madvise
 
 
+def _whole_pages(arr, start: int, stop: int) -> tuple[int, int]:
+    """Addresses [lo, hi) of the whole pages under rows [start, stop) of a C-contiguous array
+    (hi <= lo: none)."""
+    row = arr.strides[0] if arr.ndim else arr.itemsize
+    base = arr.ctypes.data
+    return -(-(base + start * row) // _PAGE) * _PAGE, (base + stop * row) // _PAGE * _PAGE
+
+
 def populate(arr, start: int, stop: int) -> bool:
     """Fault in the whole pages under rows [start, stop) of a C-contiguous array, contents
     unchanged; the partial pages at either end are left to fault as usual. False where the
@@ -90,24 +98,32 @@ def populate(arr, start: int, stop: int) -> bool:
     f = _libc_madvise()
     if not f or not arr.flags.c_contiguous or stop <= start:
         return False
-    row = arr.strides[0] if arr.ndim else arr.itemsize
-    base = arr.ctypes.data
-    lo = -(-(base + start * row) // _PAGE) * _PAGE
-    hi = (base + stop * row) // _PAGE * _PAGE
+    lo, hi = _whole_pages(arr, start, stop)
     if hi <= lo:
         return True
     return f(lo, hi - lo, _MADV_POPULATE_WRITE) == 0
 
 
+def resident_in(arr) -> int | None:
+    """Bytes of the whole pages under a C-contiguous array that are in memory, by mincore(2),
+    which reads the page tables; None where the platform has no mincore (a diagnostic for tests
+    and benchmarks)."""
+    mincore = _libc_function("mincore", (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p), ctypes.c_int)
+    if mincore is None or not arr.flags.c_contiguous:
+        return None
+    lo, hi = _whole_pages(arr, 0, arr.shape[0] if arr.ndim else 1)
+    if hi <= lo:
+        return 0
+    vec = (ctypes.c_ubyte * ((hi - lo) // _PAGE))()
+    if mincore(lo, hi - lo, vec) != 0:
+        return None
+    return sum(v & 1 for v in vec) * _PAGE
+
+
 def resident_bytes(pid: int | str = "self") -> int:
-    """A process's resident set size in bytes. From smaps_rollup, which walks the page tables:
-    the counters behind /proc/<pid>/status and statm are batched per thread before Linux 6.2
-    and synced every 64 faults, so a few huge-page faults (numpy asks for huge pages on large
-    arrays) can stay out of them for a long time. status's VmRSS where smaps_rollup is missing
-    (Linux < 4.14)."""
-    try:
-        with open(f"/proc/{pid}/smaps_rollup") as f:
-            return next(int(line.split()[1]) << 10 for line in f if line.startswith("Rss:"))
-    except FileNotFoundError:
-        with open(f"/proc/{pid}/status") as f:
-            return next(int(line.split()[1]) << 10 for line in f if line.startswith("VmRSS:"))
+    """A process's resident set size in bytes (VmRSS of /proc/<pid>/status)."""
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) << 10
+    raise RuntimeError(f"no VmRSS in /proc/{pid}/status")

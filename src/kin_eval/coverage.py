@@ -96,6 +96,8 @@ def coverage_of_cells(cells: CoverageCells, ids: np.ndarray, radius_m: float = C
         return float("nan")
     ids = np.asarray(ids, dtype=np.int64).reshape(-1)
     ids = np.unique(ids[ids >= 0])
+    if ids.size and ids[-1] >= cells.mask.size:
+        raise IndexError(f"cell id {ids[-1]} outside the raster's {cells.mask.size} cells")
     r = max(int(round(radius_m / cells.cell_m)), 0)
     disk = _disk(r)
     ny, nx = cells.mask.shape
