@@ -1,6 +1,5 @@
 """kin_common.memory: the allocator settings every node process applies, and page pre-faulting."""
 
-import ctypes
 import mmap
 import os
 import platform
@@ -86,36 +85,30 @@ def test_node_settings_cap_malloc_arenas_at_two():
 
 
 def _populate_shows_here() -> str | None:
-    """Why this platform cannot show what populate does, or None: on a fresh anonymous mapping
-    madvise(MADV_POPULATE_WRITE) itself must leave every page resident by mincore, and none
-    before. (CI once saw populate succeed on a 64 MiB array with 1 MiB more RSS after it; a
-    sandboxed kernel may accept the advice and do nothing, or report every page resident.)"""
-    size = 8 << 20
-    m = mmap.mmap(-1, size)
+    """Why this platform cannot show what populate does, or None: on a fresh private anonymous
+    mapping (what numpy's large arrays get), madvise(MADV_POPULATE_WRITE) itself must leave
+    every page resident by mincore, and none before. (CI once saw populate succeed on a 64 MiB
+    array with 1 MiB more RSS after it; a sandboxed kernel may accept the advice and do
+    nothing, or report every page resident.)"""
+    m = mmap.mmap(-1, 8 << 20, flags=mmap.MAP_PRIVATE)
     try:
         ref = np.frombuffer(m, dtype=np.uint8)
         try:
-            return _populate_shows_on(ref)
+            before = resident_in(ref)
+            if before is None:
+                return "no mincore"
+            if before != 0:
+                return f"mincore reports {before >> 20} MiB of a fresh mapping resident"
+            try:
+                m.madvise(23)  # MADV_POPULATE_WRITE
+            except OSError as e:
+                return f"MADV_POPULATE_WRITE: {e.strerror}"
+            missing = ref.nbytes - resident_in(ref)
+            return f"MADV_POPULATE_WRITE left {missing >> 20} of 8 MiB not resident" if missing else None
         finally:
             del ref  # the mapping closes only once no array holds it
     finally:
         m.close()
-
-
-def _populate_shows_on(ref: np.ndarray) -> str | None:
-    before = resident_in(ref)
-    if before is None:
-        return "no mincore"
-    if before != 0:
-        return f"mincore reports {before >> 20} MiB of a fresh mapping resident"
-    madvise = ctypes.CDLL(None, use_errno=True).madvise
-    madvise.argtypes, madvise.restype = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int), ctypes.c_int
-    if madvise(ref.ctypes.data, ref.nbytes, 23) != 0:  # MADV_POPULATE_WRITE
-        return f"MADV_POPULATE_WRITE: {os.strerror(ctypes.get_errno())}"
-    after = resident_in(ref)
-    if after != ref.nbytes:
-        return f"MADV_POPULATE_WRITE left {(ref.nbytes - after) >> 20} of {ref.nbytes >> 20} MiB not resident"
-    return None
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux only")
