@@ -84,31 +84,30 @@ def test_node_settings_cap_malloc_arenas_at_two():
     assert _probe("node", "arenas") <= 2
 
 
+def _fresh_pages(nbytes: int) -> np.ndarray:
+    """The bytes of a new private anonymous mapping, no page touched yet. Not np.empty: in a
+    long-lived test process malloc served even 64 MiB from memory it already held (CI: 63 of
+    64 MiB resident before populate, and not zeros)."""
+    return np.frombuffer(mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE), dtype=np.uint8)
+
+
 def _populate_shows_here() -> str | None:
-    """Why this platform cannot show what populate does, or None: on a fresh private anonymous
-    mapping (what numpy's large arrays get), madvise(MADV_POPULATE_WRITE) itself must leave
-    every page resident by mincore, and none before. (CI once saw populate succeed on a 64 MiB
-    array with 1 MiB more RSS after it; a sandboxed kernel may accept the advice and do
-    nothing, or report every page resident.)"""
-    m = mmap.mmap(-1, 8 << 20, flags=mmap.MAP_PRIVATE)
+    """Why this platform cannot show what populate does, or None: on a fresh mapping,
+    madvise(MADV_POPULATE_WRITE) itself must leave every page resident by mincore, and none
+    before (a sandboxed kernel may accept the advice and do nothing, or report every page
+    resident)."""
+    ref = _fresh_pages(8 << 20)
+    before = resident_in(ref)
+    if before is None:
+        return "no mincore"
+    if before != 0:
+        return f"mincore reports {before >> 20} MiB of a fresh mapping resident"
     try:
-        ref = np.frombuffer(m, dtype=np.uint8)
-        try:
-            before = resident_in(ref)
-            if before is None:
-                return "no mincore"
-            if before != 0:
-                return f"mincore reports {before >> 20} MiB of a fresh mapping resident"
-            try:
-                m.madvise(23)  # MADV_POPULATE_WRITE
-            except OSError as e:
-                return f"MADV_POPULATE_WRITE: {e.strerror}"
-            missing = ref.nbytes - resident_in(ref)
-            return f"MADV_POPULATE_WRITE left {missing >> 20} of 8 MiB not resident" if missing else None
-        finally:
-            del ref  # the mapping closes only once no array holds it
-    finally:
-        m.close()
+        ref.base.obj.madvise(23)  # MADV_POPULATE_WRITE, on the mmap itself
+    except OSError as e:
+        return f"MADV_POPULATE_WRITE: {e.strerror}"
+    missing = ref.nbytes - resident_in(ref)
+    return f"MADV_POPULATE_WRITE left {missing >> 20} of 8 MiB not resident" if missing else None
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux only")
@@ -116,10 +115,10 @@ def test_populate_faults_pages_in_and_leaves_contents_alone():
     why = _populate_shows_here()
     if why is not None:
         pytest.skip(why)
-    fresh = np.empty((1 << 21, 4))  # 64 MiB from mmap, no page touched yet
-    assert resident_in(fresh) < 16 << 20
+    fresh = _fresh_pages(64 << 20).view(float).reshape(-1, 4)
+    assert resident_in(fresh) == 0
     assert populate(fresh, 0, fresh.shape[0]) is True
-    assert resident_in(fresh) > 60 << 20  # resident now, though nothing was written
+    assert resident_in(fresh) == fresh.nbytes  # resident now, though nothing was written
     a = np.arange(3 << 16, dtype=float).reshape(-1, 3)
     b = a.copy()
     assert populate(a, 100, 60000) is True
