@@ -59,7 +59,7 @@ def test_learner_memory_grows_no_faster_than_its_database(graph_env, tmp_path):
             learner.check()
             sim.check()
             rss = resident_bytes(learner.pid)  # before the count: a point with n < SAMPLES is one taken
-            n = count(db)                 # before the end-of-run snapshot (see growth below)
+            n = count(db)                      # before the end-of-run snapshot (see growth below)
             points.append((n, rss, time.monotonic() - t0))
             time.sleep(0.5)  # sampling period of the memory probe, not a synchronisation
         rss = resident_bytes(learner.pid)
