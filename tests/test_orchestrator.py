@@ -136,6 +136,25 @@ def test_learners_prefetch_only_where_a_run_has_a_spare_core(monkeypatch, tmp_pa
         prefetch(1)
 
 
+def test_a_bad_kin_prefetch_is_refused_before_waiting_for_a_claimed_folder(tmp_path, monkeypatch):
+    """While another kin run holds the folder, the user hears about the typo, not about the wait."""
+    from kin_bringup import run
+    from kin_common.domains import claim_folder
+    from kin_common.errors import ConfigError
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(TINY))
+    monkeypatch.setattr(run, "FOLDER_WAIT_S", 0.2)  # were the check after the claim: KinError, not ConfigError
+    monkeypatch.setenv("KIN_PREFETCH", "yes")
+    held = claim_folder(tmp_path / "out")
+    try:
+        with pytest.raises(ConfigError, match="KIN_PREFETCH"):
+            run.run_experiment(str(cfg), out=str(tmp_path / "out"))
+    finally:
+        held.release()
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_sweep_with_fewer_runs_than_workers_keeps_the_prefetch(graph_env, tmp_path, monkeypatch):
     """parallel counts the runs that could go side by side; with one run to do, one goes."""
     from kin_bringup import orchestrator

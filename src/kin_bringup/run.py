@@ -43,7 +43,7 @@ from rich.progress import (
 from rich.table import Table
 
 from kin_bringup.experiment import Experiment, load_experiment
-from kin_bringup.orchestrator import Orchestrator, RunResult, RunSpec
+from kin_bringup.orchestrator import Orchestrator, RunResult, RunSpec, prefetch_setting
 from kin_bringup.resume import KeptRun, archive_config, holds_results, plan_resume
 from kin_common import dds
 from kin_common.domains import claim_folder
@@ -207,6 +207,7 @@ def run_experiment(config: str, *, runs: int | None = None, seed: int | None = N
     console = console or Console(file=_TerminalOut(sys.stdout), stderr=False,
                                  width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 132)
     exp = load_experiment(config, runs=runs, seed=seed, samples=samples, parallel=parallel)
+    prefetch_setting()  # a bad KIN_PREFETCH is refused at once, not after waiting for a claimed folder
     folder = results_dir(exp, out)
     claim = claim_folder(folder)
     if claim is None:
