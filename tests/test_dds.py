@@ -36,24 +36,28 @@ def test_only_segments_whose_lock_nobody_holds_are_removed(tmp_path):
     _segment(tmp_path, young, 1)
     _segment(tmp_path, "fastrtps_port7000", 120)  # ports are Fast DDS's own to clean
     (tmp_path / "unrelated").write_bytes(b"")
-    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path / f"{live}_el")],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout.readline().strip() == "held"  # the live owner has its lock
-        assert clean_stale_shm(tmp_path) == 1
-        left = set(os.listdir(tmp_path))
-        assert dead not in left and f"{dead}_el" not in left
-        assert {live, f"{live}_el", young, f"{young}_el", "fastrtps_port7000", "unrelated"} <= left
-        assert clean_stale_shm(tmp_path, names={young}, min_age_s=0) == 1  # only the named one
-        assert young not in os.listdir(tmp_path)
-    finally:
-        holder.stdin.close()
-        holder.wait(timeout=10)
+    with subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path / f"{live}_el")],
+                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) as holder:
+        try:
+            assert holder.stdout.readline().strip() == "held"  # the live owner has its lock
+            assert clean_stale_shm(tmp_path) == 1
+            left = set(os.listdir(tmp_path))
+            assert dead not in left and f"{dead}_el" not in left
+            assert {live, f"{live}_el", young, f"{young}_el", "fastrtps_port7000", "unrelated"} <= left
+            assert clean_stale_shm(tmp_path, names={young}, min_age_s=0) == 1  # only the named one
+            assert young not in os.listdir(tmp_path)
+        finally:
+            holder.stdin.close()
+            holder.wait(timeout=10)
     assert clean_stale_shm(tmp_path) == 1  # its owner gone, the live one is stale too
     assert clean_stale_shm(tmp_path / "nowhere") == 0
 
 
+@pytest.mark.ros
+@pytest.mark.multiprocess
 @pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="no /dev/shm")
+@pytest.mark.skipif(os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp",
+                    reason="Fast DDS's shared-memory segments only")
 def test_a_sigkilled_node_leaves_a_segment_that_is_removed_and_a_live_one_keeps_its_own(graph_env, tmp_path):
     """Fast DDS itself: a node with LOCALHOST discovery makes a shared-memory segment and holds
     its lock while it lives; after a SIGKILL the segment stays and clean_stale_shm removes it."""
@@ -70,6 +74,8 @@ def test_a_sigkilled_node_leaves_a_segment_that_is_removed_and_a_live_one_keeps_
             time.sleep(0.1)
         assert mine, f"no shared-memory segment appeared: {sim.tail()}"
         assert clean_stale_shm(names=mine, min_age_s=0) == 0  # alive: its lock is held
+        for name in mine:  # young again, so another test session's clean-up (min_age_s 5) spares them
+            os.utime(f"/dev/shm/{name}")
     finally:
         sim.kill()  # SIGKILL, and reaped
     assert set(os.listdir("/dev/shm")) >= mine  # nobody removed them

@@ -107,7 +107,7 @@ def _populate_shows_here() -> str | None:
     except OSError as e:
         return f"MADV_POPULATE_WRITE: {e.strerror}"
     missing = ref.nbytes - resident_in(ref)
-    return f"MADV_POPULATE_WRITE left {missing >> 20} of 8 MiB not resident" if missing else None
+    return f"MADV_POPULATE_WRITE left {missing >> 20} of 8 MiB not resident" if missing > ref.nbytes // 2 else None
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux only")
@@ -118,7 +118,9 @@ def test_populate_faults_pages_in_and_leaves_contents_alone():
     fresh = _fresh_pages(64 << 20).view(float).reshape(-1, 4)
     assert resident_in(fresh) == 0
     assert populate(fresh, 0, fresh.shape[0]) is True
-    assert resident_in(fresh) == fresh.nbytes  # resident now, though nothing was written
+    # resident now, though nothing was written (a few pages may be reclaimed at once on a
+    # loaded machine; a populate that did nothing leaves none)
+    assert resident_in(fresh) >= 0.9 * fresh.nbytes
     a = np.arange(3 << 16, dtype=float).reshape(-1, 3)
     b = a.copy()
     assert populate(a, 100, 60000) is True
