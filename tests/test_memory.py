@@ -121,6 +121,8 @@ def test_populate_faults_pages_in_and_leaves_contents_alone():
     # resident now, though nothing was written (a few pages may be reclaimed at once on a
     # loaded machine; a populate that did nothing leaves none)
     assert resident_in(fresh) >= 0.9 * fresh.nbytes
+    flat = fresh.reshape(-1)[None]  # C-contiguous, its axis of length 1 with stride 0
+    assert flat.flags.c_contiguous and flat.strides[0] == 0 and resident_in(flat) == resident_in(fresh)
     a = np.arange(3 << 16, dtype=float).reshape(-1, 3)
     b = a.copy()
     assert populate(a, 100, 60000) is True

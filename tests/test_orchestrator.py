@@ -131,6 +131,10 @@ def test_learners_prefetch_only_where_a_run_has_a_spare_core(monkeypatch, tmp_pa
     assert prefetch(2) is True
     monkeypatch.setenv("KIN_PREFETCH", "off")
     assert prefetch(1) is False
+    monkeypatch.setenv("KIN_PREFETCH", "On")  # in any case
+    assert prefetch(2) is True
+    monkeypatch.setenv("KIN_PREFETCH", "")  # set but empty: the default
+    assert prefetch(2) is False
     monkeypatch.setenv("KIN_PREFETCH", "sometimes")
     with pytest.raises(ConfigError, match=r"KIN_PREFETCH: got 'sometimes'; allowed: auto, on, off"):
         prefetch(1)

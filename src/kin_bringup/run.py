@@ -291,10 +291,10 @@ def _run_claimed(exp: Experiment, folder: Path, claim, console: Console, *, resu
     hup = previous.get(getattr(signal, "SIGHUP", None))
     if hup is not None:  # a lost terminal from here on: finish the summary and plots quietly
         signal.signal(signal.SIGHUP, lambda signum, frame: _quiet_after_hangup(signum, terminals))
-    stale = dds.clean_stale_shm()  # what killed nodes (fault tests, crashes) left in /dev/shm
-    if stale:
-        console.print(f"removed {stale} shared-memory segment(s) of DDS participants that died without cleaning up")
     try:
+        stale = dds.clean_stale_shm()  # what killed nodes (fault tests, crashes) left in /dev/shm
+        if stale:
+            console.print(f"removed {stale} shared-memory segment(s) of DDS participants that died without cleaning up")
         code = _summarise(console, exp, folder, results, t0, interrupted, record)
     finally:
         if hup is not None:

@@ -21,6 +21,7 @@ benchmarks call it first.
 from __future__ import annotations
 
 import ctypes
+import math
 import mmap
 import sys
 
@@ -86,7 +87,9 @@ def _libc_madvise():
 def _whole_pages(arr, start: int, stop: int) -> tuple[int, int]:
     """Addresses [lo, hi) of the whole pages under rows [start, stop) of a C-contiguous array
     (hi <= lo: none)."""
-    row = arr.strides[0] if arr.ndim else arr.itemsize
+    # a row's bytes from the shape, not strides[0]: numpy lets an axis of length 1 have any
+    # stride (np.ones(4)[None] is C-contiguous with strides (0, 8))
+    row = math.prod(arr.shape[1:]) * arr.itemsize if arr.ndim else arr.itemsize
     base = arr.ctypes.data
     return -(-(base + start * row) // _PAGE) * _PAGE, (base + stop * row) // _PAGE * _PAGE
 

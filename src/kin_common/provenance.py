@@ -112,9 +112,9 @@ def _cpu_model() -> str | None:
             for line in f:
                 if line.startswith("model name"):
                     return line.split(":", 1)[1].strip()
+        return None  # Linux without a model name (ARM): uname -p would only say "unknown"
     except OSError:  # not Linux
-        pass
-    return platform.processor() or None
+        return platform.processor() or None
 
 
 def cpu_kernels() -> dict[str, Any]:
