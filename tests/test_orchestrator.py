@@ -135,8 +135,8 @@ def test_learners_prefetch_only_where_a_run_has_a_spare_core(monkeypatch, tmp_pa
     assert prefetch(2) is True
     monkeypatch.setenv("KIN_PREFETCH", "")  # set but empty: the default
     assert prefetch(2) is False
-    monkeypatch.setenv("KIN_PREFETCH", "sometimes")
-    with pytest.raises(ConfigError, match=r"KIN_PREFETCH: got 'sometimes'; allowed: auto, on, off"):
+    monkeypatch.setenv("KIN_PREFETCH", "Sometimes")
+    with pytest.raises(ConfigError, match=r"KIN_PREFETCH: got 'Sometimes'; allowed: auto, on, off"):
         prefetch(1)
 
 

@@ -715,9 +715,10 @@ PREFETCH_CHOICES = ("auto", "on", "off")
 
 def prefetch_setting() -> str:
     """KIN_PREFETCH: auto (the default, also when set but empty), on or off, in any case."""
-    setting = os.environ.get("KIN_PREFETCH", "").strip().lower() or "auto"
+    given = os.environ.get("KIN_PREFETCH", "")
+    setting = given.strip().lower() or "auto"
     if setting not in PREFETCH_CHOICES:
-        raise ConfigError("KIN_PREFETCH", setting, ", ".join(PREFETCH_CHOICES))
+        raise ConfigError("KIN_PREFETCH", given, ", ".join(PREFETCH_CHOICES))  # as the user typed it
     return setting
 
 
