@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from kin_common.memory import fix_mmap_threshold, populate, resident_in
+from kin_common.memory import _MADV_POPULATE_WRITE, fix_mmap_threshold, populate, resident_in
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc only")
@@ -103,7 +103,7 @@ def _populate_shows_here() -> str | None:
     if before != 0:
         return f"mincore reports {before >> 20} MiB of a fresh mapping resident"
     try:
-        ref.base.obj.madvise(23)  # MADV_POPULATE_WRITE, on the mmap itself
+        ref.base.obj.madvise(_MADV_POPULATE_WRITE)  # on the mmap itself, not through populate
     except OSError as e:
         return f"MADV_POPULATE_WRITE: {e.strerror}"
     missing = ref.nbytes - resident_in(ref)
